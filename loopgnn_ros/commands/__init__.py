@@ -1,0 +1,1 @@
+"""commands package of loopgnn_ros."""

@@ -1,0 +1,1 @@
+"""The method, free of ROS: nothing below this package imports rclpy or rosbags."""

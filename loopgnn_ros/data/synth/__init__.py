@@ -1,0 +1,1 @@
+"""synth package of loopgnn_ros."""

@@ -1,0 +1,1 @@
+"""learn package of loopgnn_ros."""

@@ -1,0 +1,1 @@
+"""baselines package of loopgnn_ros."""

@@ -1,0 +1,1 @@
+"""Conversions between ROS messages (rclpy classes or rosbags dataclasses) and core types."""
