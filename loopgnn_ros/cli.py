@@ -18,10 +18,16 @@ __all__ = ["COMMANDS", "main"]
 #: sub-command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "synth": ("loopgnn_ros.commands.synth", "generate a synthetic TD2/NCLT-style bag"),
-    "extract": ("loopgnn_ros.commands.extract", "extract keyframes and local features into a cache"),
+    "extract": (
+        "loopgnn_ros.commands.extract",
+        "extract keyframes and local features into a cache",
+    ),
     "fit-vocab": ("loopgnn_ros.commands.fit_vocab", "fit a VLAD vocabulary on training keyframes"),
     "train": ("loopgnn_ros.commands.train", "train LoopGNN / Pair-NetVLAD on labelled sequences"),
-    "evaluate": ("loopgnn_ros.commands.evaluate", "evaluate methods (Table I, ablations, efficiency)"),
+    "evaluate": (
+        "loopgnn_ros.commands.evaluate",
+        "evaluate methods (Table I, ablations, efficiency)",
+    ),
     "bench": ("loopgnn_ros.commands.bench", "benchmark per-stage latency, memory and throughput"),
     "demo": ("loopgnn_ros.commands.demo", "run detector + pose graph on a synthetic bag over DDS"),
 }
