@@ -120,7 +120,7 @@ class LoopClosure:
     match_id: int
     query_stamp_ns: int
     match_stamp_ns: int
-    T_query_match: FloatArray = field(default_factory=_identity)  # noqa: N815
+    T_query_match: FloatArray = field(default_factory=_identity)
     metric_scale: bool = False
     covariance: FloatArray = field(default_factory=_zero_cov)
     score: float = 0.0

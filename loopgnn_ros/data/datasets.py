@@ -36,9 +36,7 @@ def config_dir() -> Path:
         share = import_module("ament_index_python.packages").get_package_share_directory
         return Path(share("loopgnn_ros")) / "config"
     except Exception as exc:  # pragma: no cover - only without a checkout and without ament
-        raise FileNotFoundError(
-            f"cannot find the loopgnn_ros config folder (looked in {here})"
-        ) from exc
+        raise FileNotFoundError(f"cannot find the loopgnn_ros config folder (looked in {here})") from exc
 
 
 @dataclass(frozen=True)
