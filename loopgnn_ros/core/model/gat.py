@@ -1,0 +1,72 @@
+"""Dense multi-head graph attention over padded cliques, with edge features in the attention.
+
+Shapes: ``B`` cliques, ``M`` nodes per clique (padded), ``H`` node dim, ``E`` edge dim.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+from torch.nn import functional as F  # noqa: N812
+
+__all__ = ["EdgeEmbedding", "GATLayer", "GATStack"]
+
+
+class EdgeEmbedding(nn.Module):
+    """Embed a scalar similarity with Gaussian radial basis functions and a linear map."""
+
+    def __init__(self, dim: int = 16, low: float = -0.2, high: float = 1.0) -> None:
+        super().__init__()
+        self.centers: torch.Tensor
+        self.register_buffer("centers", torch.linspace(low, high, dim), persistent=False)
+        self.width = (high - low) / max(dim - 1, 1)
+        self.proj = nn.Linear(dim, dim)
+
+    def forward(self, similarity: torch.Tensor) -> torch.Tensor:
+        """Embed similarities ``[B x M x M]`` into ``[B x M x M x E]``."""
+        rbf = torch.exp(-0.5 * ((similarity.unsqueeze(-1) - self.centers) / self.width) ** 2)
+        return F.relu(self.proj(rbf))
+
+
+class GATLayer(nn.Module):
+    """One additive-attention GAT layer with residual connection and layer norm."""
+
+    def __init__(self, dim: int = 256, edge_dim: int = 16, heads: int = 4, dropout: float = 0.2) -> None:
+        super().__init__()
+        if dim % heads:
+            raise ValueError(f"node dim {dim} must be divisible by the number of heads {heads}")
+        self.heads = heads
+        self.proj = nn.Linear(dim, dim, bias=False)
+        self.att_dst = nn.Parameter(torch.randn(heads, dim // heads) * 0.1)
+        self.att_src = nn.Parameter(torch.randn(heads, dim // heads) * 0.1)
+        self.att_edge = nn.Linear(edge_dim, heads, bias=False)
+        self.dropout = nn.Dropout(dropout)
+        self.norm = nn.LayerNorm(dim)
+
+    def forward(self, x: torch.Tensor, edges: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Update node features ``x [B x M x H]`` given ``edges [B x M x M x E]`` and ``mask [B x M]``."""
+        b, m, _ = x.shape
+        h = self.proj(x).view(b, m, self.heads, -1)  # B x M x h x d
+        dst = (h * self.att_dst).sum(-1)  # B x M x h
+        src = (h * self.att_src).sum(-1)
+        logits = dst.unsqueeze(2) + src.unsqueeze(1) + self.att_edge(edges)  # B x M(i) x M(j) x h
+        logits = F.leaky_relu(logits, 0.2).masked_fill(~mask[:, None, :, None], float("-inf"))
+        attention = self.dropout(torch.softmax(logits, dim=2))
+        messages = torch.einsum("bijh,bjhd->bihd", attention, h).reshape(b, m, -1)
+        return self.norm(x + self.dropout(F.elu(messages)))
+
+
+class GATStack(nn.Module):
+    """A chain of ``depth`` GAT layers (``depth = 0`` is the identity)."""
+
+    def __init__(
+        self, depth: int = 6, dim: int = 256, edge_dim: int = 16, heads: int = 4, dropout: float = 0.2
+    ) -> None:
+        super().__init__()
+        self.layers = nn.ModuleList(GATLayer(dim, edge_dim, heads, dropout) for _ in range(depth))
+
+    def forward(self, x: torch.Tensor, edges: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Refine node features ``x [B x M x H]`` over the clique; padded rows are zeroed."""
+        for layer in self.layers:
+            x = layer(x, edges, mask)
+        return x * mask.unsqueeze(-1).to(x.dtype)

@@ -1,0 +1,61 @@
+import numpy as np
+
+from loopgnn_ros.core.clique import (
+    build_clique,
+    cosine_similarity,
+    neighbourhood_size,
+    retrieval_cliques,
+    top_k,
+)
+
+
+def test_neighbourhood_size_clips() -> None:
+    assert neighbourhood_size(10_000, 0.01) == 100
+    assert neighbourhood_size(100_000, 0.01) == 100
+    assert neighbourhood_size(300, 0.01) == 5
+    assert neighbourhood_size(3, 0.01) == 3
+    assert neighbourhood_size(2000, 0.01, max_neighbours=10) == 10
+    assert neighbourhood_size(0, 0.01) == 0
+
+
+def test_cosine_similarity_known_values() -> None:
+    a = np.array([[1.0, 0.0], [0.0, 2.0], [1.0, 1.0], [0.0, 0.0]])
+    sim = cosine_similarity(a)
+    np.testing.assert_allclose(sim[0], [1.0, 0.0, np.sqrt(0.5), 0.0], atol=1e-6)
+    assert sim[3, 3] == 0.0
+    np.testing.assert_allclose(sim, sim.T)
+
+
+def test_top_k_excludes_and_orders() -> None:
+    sims = np.array([0.1, 0.9, 0.5, 0.95, 0.7])
+    ids, vals = top_k(sims, 3, exclude=np.array([False, False, False, True, False]))
+    assert ids.tolist() == [1, 4, 2]
+    np.testing.assert_allclose(vals, [0.9, 0.7, 0.5])
+
+
+def test_build_clique_takes_submatrices() -> None:
+    sim = np.arange(25, dtype=np.float32).reshape(5, 5)
+    labels = np.eye(5, dtype=bool)
+    clique = build_clique(3, [0, 4], sim, labels)
+    assert clique.query == 3 and clique.candidates.tolist() == [0, 4] and len(clique) == 3
+    assert clique.similarity[0].tolist() == [18.0, 15.0, 19.0]
+    assert clique.labels is not None and clique.labels.diagonal().all()
+
+
+def test_retrieval_cliques_respect_recent_window_and_sequences() -> None:
+    rng = np.random.default_rng(0)
+    desc = rng.normal(size=(40, 8))
+    seq = np.repeat([0, 1], 20)
+    cliques = retrieval_cliques(desc, ratio=0.1, min_neighbours=3, exclude_recent=5, sequence_ids=seq)
+    assert len(cliques) == 40
+    for clique in cliques:
+        q = clique.query
+        assert len(clique) == 4
+        for c in clique.candidates:
+            assert seq[c] != seq[q] or abs(int(c) - q) > 5
+        sims = cosine_similarity(desc[[q]], desc[clique.candidates])[0]
+        assert np.all(np.diff(sims) <= 1e-6)  # best first
+    intra = retrieval_cliques(
+        desc, min_neighbours=3, exclude_recent=5, sequence_ids=seq, inter_sequence=False
+    )
+    assert all(np.all(seq[c.nodes] == seq[c.query]) for c in intra)

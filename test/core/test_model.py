@@ -1,0 +1,207 @@
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from loopgnn_ros.core.model import (
+    CheckpointError,
+    GnnScorer,
+    LoopGNN,
+    ModelConfig,
+    PairNetVLAD,
+    load_checkpoint,
+    load_scorer,
+    pad_cliques,
+    save_checkpoint,
+    shipped_checkpoint_path,
+)
+from loopgnn_ros.core.model.netvlad import NetVLAD
+from loopgnn_ros.core.types import Features
+
+SMALL = ModelConfig(
+    descriptor_dim=16, n_clusters=8, node_dim=32, edge_dim=8, depth=2, heads=4, head_hidden=16
+)
+
+
+@pytest.fixture(autouse=True)
+def _threads() -> None:
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+
+
+def _descriptors(b: int, n: int, d: int) -> torch.Tensor:
+    return torch.nn.functional.normalize(torch.randn(b, n, d), dim=-1)
+
+
+def _clique(m: int, h: int) -> tuple[torch.Tensor, torch.Tensor]:
+    x = torch.randn(m, h)
+    s = torch.rand(m, m)
+    s = (s + s.T) / 2
+    s.fill_diagonal_(1.0)
+    return x, s
+
+
+def test_shapes() -> None:
+    model = LoopGNN(SMALL).eval()
+    emb = model.embed(_descriptors(3, 50, 16), torch.ones(3, 50, dtype=torch.bool))
+    assert emb.shape == (3, 32)
+    x, s, mask = pad_cliques([emb[:2], emb], [torch.eye(2), torch.eye(3)])
+    assert (
+        x.shape == (2, 3, 32) and s.shape == (2, 3, 3) and mask.tolist() == [[True, True, False], [True] * 3]
+    )
+    logits = model.edge_logits(x, s, mask)
+    assert logits.shape == (2, 3, 3)
+    scores = model.query_scores(x, s, mask)
+    assert scores.shape == (2, 2)
+    assert scores[0, 1] == 0.0  # padded candidate
+    assert torch.all((scores[1] > 0) & (scores[1] < 1))
+
+
+def test_padded_keypoints_do_not_change_embedding() -> None:
+    model = LoopGNN(SMALL).eval()
+    desc = _descriptors(1, 40, 16)
+    plain = model.embed(desc, torch.ones(1, 40, dtype=torch.bool))
+    padded = torch.cat([desc, 100.0 * torch.randn(1, 25, 16)], dim=1)
+    padded[0, -1] = float("nan")
+    mask = torch.zeros(1, 65, dtype=torch.bool)
+    mask[0, :40] = True
+    torch.testing.assert_close(model.embed(padded, mask), plain)
+
+
+def test_netvlad_is_keypoint_permutation_invariant() -> None:
+    layer = NetVLAD(8, 16)
+    desc = _descriptors(2, 30, 16)
+    mask = torch.ones(2, 30, dtype=torch.bool)
+    perm = torch.randperm(30)
+    torch.testing.assert_close(layer(desc[:, perm], mask), layer(desc, mask))
+    out = layer(desc, mask)
+    assert out.shape == (2, 128)
+    torch.testing.assert_close(out.norm(dim=-1), torch.ones(2))
+
+
+def test_netvlad_init_from_vocabulary_centres() -> None:
+    centres = torch.nn.functional.normalize(torch.randn(8, 16), dim=-1).numpy()
+    layer = NetVLAD(8, 16, alpha=50.0)
+    layer.init_from_centers(centres)
+    # a descriptor equal to a centre is softly assigned to that centre
+    weights = torch.softmax(layer.assign(torch.from_numpy(centres)), dim=-1)
+    assert torch.all(weights.argmax(-1) == torch.arange(8))
+    with pytest.raises(ValueError, match="centres"):
+        layer.init_from_centers(np.zeros((4, 16), dtype=np.float32))
+
+
+def test_query_scores_follow_candidate_permutation() -> None:
+    model = LoopGNN(SMALL).eval()
+    x, s = _clique(7, 32)
+    perm = torch.cat([torch.zeros(1, dtype=torch.long), 1 + torch.randperm(6)])
+    ones = torch.ones(1, 7, dtype=torch.bool)
+    scores = model.query_scores(x[None], s[None], ones)[0]
+    permuted = model.query_scores(x[perm][None], s[perm][:, perm][None], ones)[0]
+    torch.testing.assert_close(permuted, scores[perm[1:] - 1])
+
+
+def test_edge_logits_are_symmetric() -> None:
+    model = LoopGNN(SMALL).eval()
+    x, s = _clique(5, 32)
+    logits = model.edge_logits(x[None], s[None], torch.ones(1, 5, dtype=torch.bool))[0]
+    torch.testing.assert_close(logits, logits.T)
+
+
+def test_batched_equals_unbatched() -> None:
+    model = LoopGNN(SMALL).eval()
+    cliques = [_clique(m, 32) for m in (3, 8, 5)]
+    x, s, mask = pad_cliques([c[0] for c in cliques], [c[1] for c in cliques])
+    batched = model.query_scores(x, s, mask)
+    for i, (xi, si) in enumerate(cliques):
+        single = model.query_scores(xi[None], si[None], torch.ones(1, xi.shape[0], dtype=torch.bool))[0]
+        torch.testing.assert_close(batched[i, : xi.shape[0] - 1], single)
+
+
+def test_pair_netvlad_has_no_message_passing() -> None:
+    model = PairNetVLAD(SMALL).eval()
+    assert model.config.depth == 0 and model.config.name == "pair-netvlad"
+    assert len(model.gnn.layers) == 0
+    # without message passing an edge's score does not depend on the other clique members
+    x, s = _clique(5, 32)
+    full = model.query_scores(x[None], s[None], torch.ones(1, 5, dtype=torch.bool))[0]
+    pair = model.query_scores(x[[0, 2]][None], s[[0, 2]][:, [0, 2]][None], torch.ones(1, 2, dtype=torch.bool))
+    torch.testing.assert_close(pair[0, 0], full[1])
+
+
+def test_checkpoint_round_trip(tmp_path: Path) -> None:
+    model = LoopGNN(SMALL).eval()
+    path = tmp_path / "model.pt"
+    save_checkpoint(path, model, extractor="xfeat", vocabulary="vlad_xfeat.npz", meta={"epochs": 3})
+    loaded, info = load_checkpoint(path)
+    assert info.model == SMALL and info.extractor == "xfeat" and info.meta == {"epochs": 3}
+    assert info.vocabulary == "vlad_xfeat.npz" and info.name == "loopgnn"
+    desc = _descriptors(2, 20, 16)
+    mask = torch.ones(2, 20, dtype=torch.bool)
+    torch.testing.assert_close(loaded.embed(desc, mask), model.embed(desc, mask), rtol=0, atol=0)
+    x, s = _clique(4, 32)
+    ones = torch.ones(1, 4, dtype=torch.bool)
+    torch.testing.assert_close(
+        loaded.query_scores(x[None], s[None], ones),
+        model.query_scores(x[None], s[None], ones),
+        rtol=0,
+        atol=0,
+    )
+    half = tmp_path / "half.pt"
+    save_checkpoint(half, model, half=True)
+    small, _ = load_checkpoint(half)
+    assert half.stat().st_size < 0.6 * path.stat().st_size
+    torch.testing.assert_close(small.embed(desc, mask), model.embed(desc, mask), rtol=0.05, atol=0.02)
+
+
+def test_checkpoint_rejects_bad_files(tmp_path: Path) -> None:
+    path = tmp_path / "model.pt"
+    save_checkpoint(path, LoopGNN(SMALL))
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+    with pytest.raises(CheckpointError, match="truncated or foreign"):
+        load_checkpoint(truncated)
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"weights": torch.zeros(3)}, foreign)
+    with pytest.raises(CheckpointError, match="not a loopgnn_ros checkpoint"):
+        load_checkpoint(foreign)
+    text = tmp_path / "text.pt"
+    text.write_text("hello")
+    with pytest.raises(CheckpointError):
+        load_checkpoint(text)
+    with pytest.raises(FileNotFoundError, match="loopgnn train"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_scorer_protocol(tmp_path: Path) -> None:
+    path = tmp_path / "model.pt"
+    save_checkpoint(path, LoopGNN(SMALL))
+    scorer = load_scorer(path)
+    assert isinstance(scorer, GnnScorer) and scorer.name == "loopgnn" and scorer.needs_embedding
+    rng = np.random.default_rng(0)
+    feats = []
+    for n in (30, 0, 12):
+        desc = rng.normal(size=(n, 16)).astype(np.float32)
+        desc /= np.maximum(np.linalg.norm(desc, axis=1, keepdims=True), 1e-9)
+        feats.append(Features(np.zeros((n, 2), np.float32), desc, np.ones(n, np.float32), (64, 64)))
+    emb = np.stack([scorer.embed(f) for f in feats])
+    assert emb.shape == (3, 32) and emb.dtype == np.float32
+    np.testing.assert_allclose(scorer.embed_descriptors([f.descriptors for f in feats]), emb, atol=1e-5)
+    sim = np.eye(3, dtype=np.float32)
+    scores = scorer.score(emb, sim)
+    assert scores.shape == (2,) and np.all((scores >= 0) & (scores <= 1))
+    assert scorer.score(emb[:1], sim[:1, :1]).shape == (0,)
+    with pytest.raises(ValueError, match="embeddings"):
+        scorer.score(None, sim)
+    bad = Features(
+        np.zeros((4, 2), np.float32), np.zeros((4, 32), np.float32), np.ones(4, np.float32), (8, 8)
+    )
+    with pytest.raises(ValueError, match="extractor"):
+        scorer.embed(bad)
+
+
+def test_shipped_checkpoint_path() -> None:
+    assert shipped_checkpoint_path("loopgnn").name == "loopgnn.pt"
+    assert shipped_checkpoint_path("pair-netvlad").parent.name == "weights"
+    with pytest.raises(ValueError, match="unknown checkpoint"):
+        shipped_checkpoint_path("calc")
