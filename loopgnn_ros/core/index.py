@@ -1,0 +1,167 @@
+"""Incremental global-descriptor database with top-k% cosine retrieval and a recent-keyframe window.
+
+Brute force on a preallocated float32 matrix: one matrix-vector product and ``np.argpartition``
+per query. Measured on this project's 2-core CPU it meets the 10 ms target at 50k keyframes of
+dimension 4096 and beats ``faiss.IndexFlatIP`` for single queries (see ``loopgnn bench``), so no
+faiss dependency is taken here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = ["RetrievalConfig", "VladIndex", "neighbour_count"]
+
+I64 = npt.NDArray[np.int64]
+F32 = npt.NDArray[np.float32]
+
+
+@dataclass(frozen=True)
+class RetrievalConfig:
+    """How many past keyframes a query retrieves and which recent ones it never sees.
+
+    Attributes:
+        retrieval_ratio: fraction of the map retrieved (1% TD2, 2% NCLT in the paper).
+        min_neighbours: floor on the number retrieved.
+        max_neighbours: cap on the number retrieved (the reference implementation caps at 100).
+        exclude_recent: the keyframes just added before the query (by count) are never candidates.
+        exclude_recent_s: nor are keyframes within this many seconds before the query stamp.
+    """
+
+    retrieval_ratio: float = 0.01
+    min_neighbours: int = 5
+    max_neighbours: int = 100
+    exclude_recent: int = 20
+    exclude_recent_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.retrieval_ratio <= 1.0:
+            raise ValueError(f"retrieval_ratio must be in [0, 1], got {self.retrieval_ratio}")
+        if self.min_neighbours < 0 or self.max_neighbours < self.min_neighbours:
+            raise ValueError(
+                f"need 0 <= min_neighbours <= max_neighbours, got {self.min_neighbours}, {self.max_neighbours}"
+            )
+        if self.exclude_recent < 0 or self.exclude_recent_s < 0:
+            raise ValueError("exclude_recent and exclude_recent_s must be >= 0")
+
+
+def neighbour_count(n_keyframes: int, config: RetrievalConfig) -> int:
+    """Return ``clip(round(ratio * n), min, max)``: the neighbourhood size for a map of ``n`` keyframes."""
+    wanted = round(config.retrieval_ratio * n_keyframes)
+    return int(min(max(wanted, config.min_neighbours), config.max_neighbours))
+
+
+class VladIndex:
+    """Incremental database of L2-normalised global descriptors, queried by cosine similarity."""
+
+    def __init__(self, dim: int, config: RetrievalConfig = RetrievalConfig(), initial_capacity: int = 1024):
+        if dim <= 0:
+            raise ValueError(f"descriptor dimension must be positive, got {dim}")
+        self.dim = int(dim)
+        self.config = config
+        capacity = max(int(initial_capacity), 1)
+        self._matrix = np.zeros((capacity, self.dim), np.float32)
+        self._ids = np.zeros(capacity, np.int64)
+        self._stamps = np.zeros(capacity, np.int64)
+        self._size = 0
+
+    def __len__(self) -> int:
+        """Return the number of keyframes in the index."""
+        return self._size
+
+    @property
+    def ids(self) -> I64:
+        """Return the keyframe ids in insertion (= increasing) order."""
+        return self._ids[: self._size].copy()
+
+    @property
+    def stamps_ns(self) -> I64:
+        """Return the keyframe stamps in insertion order."""
+        return self._stamps[: self._size].copy()
+
+    def _grow(self) -> None:
+        """Double the capacity (amortised O(1) appends)."""
+        capacity = 2 * len(self._ids)
+        matrix = np.zeros((capacity, self.dim), np.float32)
+        matrix[: self._size] = self._matrix[: self._size]
+        ids = np.zeros(capacity, np.int64)
+        ids[: self._size] = self._ids[: self._size]
+        stamps = np.zeros(capacity, np.int64)
+        stamps[: self._size] = self._stamps[: self._size]
+        self._matrix, self._ids, self._stamps = matrix, ids, stamps
+
+    def add(self, keyframe_id: int, stamp_ns: int, descriptor: np.ndarray) -> None:
+        """Append one keyframe's descriptor; ids must be strictly increasing."""
+        vec = np.asarray(descriptor, dtype=np.float32).reshape(-1)
+        if vec.shape[0] != self.dim:
+            raise ValueError(f"descriptor has dimension {vec.shape[0]}, the index holds {self.dim}")
+        if self._size and keyframe_id <= self._ids[self._size - 1]:
+            raise ValueError(
+                f"keyframe ids must be strictly increasing: {keyframe_id} after {self._ids[self._size - 1]}"
+            )
+        if self._size == len(self._ids):
+            self._grow()
+        self._matrix[self._size] = vec
+        self._ids[self._size] = keyframe_id
+        self._stamps[self._size] = stamp_ns
+        self._size += 1
+
+    def _searchable(self, stamp_ns: int | None) -> int:
+        """Return how many of the oldest keyframes lie outside the recent window of the query."""
+        end = max(self._size - self.config.exclude_recent, 0)
+        if stamp_ns is not None and self.config.exclude_recent_s > 0.0 and end > 0:
+            limit = stamp_ns - round(self.config.exclude_recent_s * 1e9)
+            # stamps need not be sorted strictly: count the prefix that is old enough
+            end = min(end, int(np.searchsorted(np.maximum.accumulate(self._stamps[:end]), limit, "right")))
+        return end
+
+    def query(
+        self, descriptor: np.ndarray, *, stamp_ns: int | None = None, k: int | None = None
+    ) -> tuple[I64, F32]:
+        """Return the ids and cosine similarities of the most similar past keyframes, best first.
+
+        The most recent ``exclude_recent`` keyframes, and those within ``exclude_recent_s`` seconds before
+        ``stamp_ns``, are never returned. ``K = clip(round(ratio * len), min, max)`` unless ``k`` is given;
+        fewer are returned when fewer are searchable.
+        """
+        vec = np.asarray(descriptor, dtype=np.float32).reshape(-1)
+        if vec.shape[0] != self.dim:
+            raise ValueError(f"query has dimension {vec.shape[0]}, the index holds {self.dim}")
+        end = self._searchable(stamp_ns)
+        count = neighbour_count(self._size, self.config) if k is None else int(k)
+        count = min(count, end)
+        if count <= 0:
+            return np.zeros(0, np.int64), np.zeros(0, np.float32)
+        sims = self._matrix[:end] @ vec
+        if count < end:
+            top = np.argpartition(-sims, count - 1)[:count]
+        else:
+            top = np.arange(end)
+        # best first; ties broken by the older keyframe
+        order = top[np.lexsort((top, -sims[top]))]
+        return self._ids[order].copy(), sims[order].astype(np.float32)
+
+    def _rows(self, ids: Sequence[int]) -> I64:
+        """Return the matrix rows of keyframe ids (ids are sorted, so a binary search finds them)."""
+        wanted = np.asarray(ids, dtype=np.int64).reshape(-1)
+        stored = self._ids[: self._size]
+        rows = np.searchsorted(stored, wanted)
+        bad = (rows >= self._size) | (stored[np.minimum(rows, max(self._size - 1, 0))] != wanted)
+        if self._size == 0 and wanted.size:
+            bad = np.ones_like(wanted, dtype=bool)
+        if np.any(bad):
+            raise KeyError(f"keyframe ids not in the index: {wanted[bad][:10].tolist()}")
+        return rows.astype(np.int64)
+
+    def descriptors(self, ids: Sequence[int]) -> F32:
+        """Return the ``[K x dim]`` descriptors of the given keyframe ids."""
+        return self._matrix[self._rows(ids)].copy()
+
+    def similarity_matrix(self, ids: Sequence[int]) -> F32:
+        """Return the ``[K x K]`` cosine similarities of the given keyframes."""
+        d = self._matrix[self._rows(ids)]
+        return (d @ d.T).astype(np.float32)
