@@ -43,7 +43,8 @@ class RetrievalConfig:
             raise ValueError(f"retrieval_ratio must be in [0, 1], got {self.retrieval_ratio}")
         if self.min_neighbours < 0 or self.max_neighbours < self.min_neighbours:
             raise ValueError(
-                f"need 0 <= min_neighbours <= max_neighbours, got {self.min_neighbours}, {self.max_neighbours}"
+                "need 0 <= min_neighbours <= max_neighbours, "
+                f"got {self.min_neighbours} and {self.max_neighbours}"
             )
         if self.exclude_recent < 0 or self.exclude_recent_s < 0:
             raise ValueError("exclude_recent and exclude_recent_s must be >= 0")
@@ -137,10 +138,7 @@ class VladIndex:
         if count <= 0:
             return np.zeros(0, np.int64), np.zeros(0, np.float32)
         sims = self._matrix[:end] @ vec
-        if count < end:
-            top = np.argpartition(-sims, count - 1)[:count]
-        else:
-            top = np.arange(end)
+        top = np.argpartition(-sims, count - 1)[:count] if count < end else np.arange(end)
         # best first; ties broken by the older keyframe
         order = top[np.lexsort((top, -sims[top]))]
         return self._ids[order].copy(), sims[order].astype(np.float32)
