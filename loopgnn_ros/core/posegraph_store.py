@@ -1,0 +1,207 @@
+"""Append-only SQLite log of pose-graph measurements (keyframes and loop closures).
+
+The log holds measurements, not estimates: replaying it through :class:`~loopgnn_ros.core.posegraph.PoseGraph`
+rebuilds the same graph. Arrays are stored as little-endian float64 blobs (no pickle); every statement uses
+bound parameters; the database runs in WAL mode so a reader never blocks the writer.
+"""
+
+from __future__ import annotations
+
+import logging
+import sqlite3
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from loopgnn_ros.core.types import Keyframe, LoopClosure
+
+__all__ = ["PoseGraphStore", "PoseGraphStoreError"]
+
+_LOG = logging.getLogger(__name__)
+
+_FORMAT = "loopgnn_posegraph"
+_VERSION = "1"
+_F8 = np.dtype("<f8")
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS keyframes (
+    seq INTEGER NOT NULL UNIQUE,
+    id INTEGER PRIMARY KEY,
+    stamp_ns INTEGER NOT NULL,
+    pose BLOB NOT NULL,
+    covariance BLOB NOT NULL
+);
+CREATE TABLE IF NOT EXISTS loops (
+    seq INTEGER PRIMARY KEY,
+    query_id INTEGER NOT NULL,
+    match_id INTEGER NOT NULL,
+    query_stamp_ns INTEGER NOT NULL,
+    match_stamp_ns INTEGER NOT NULL,
+    t_query_match BLOB NOT NULL,
+    metric_scale INTEGER NOT NULL,
+    covariance BLOB NOT NULL,
+    score REAL NOT NULL,
+    inlier_ratio REAL NOT NULL,
+    inliers INTEGER NOT NULL
+);
+"""
+
+
+class PoseGraphStoreError(RuntimeError):
+    """Raised when a pose-graph file cannot be opened or read."""
+
+
+def _blob(array: np.ndarray, shape: tuple[int, ...]) -> bytes:
+    return np.ascontiguousarray(np.asarray(array, dtype=_F8).reshape(shape)).tobytes()
+
+
+def _array(blob: bytes, shape: tuple[int, ...], path: Path, what: str) -> np.ndarray:
+    expected = int(np.prod(shape)) * _F8.itemsize
+    if not isinstance(blob, bytes) or len(blob) != expected:
+        raise PoseGraphStoreError(
+            f"{path}: corrupt {what} record ({len(blob) if isinstance(blob, bytes) else type(blob)} bytes, "
+            f"expected {expected}); delete the file to start a new graph"
+        )
+    return np.frombuffer(blob, dtype=_F8).reshape(shape).astype(np.float64)
+
+
+class PoseGraphStore:
+    """Append keyframes and loop closures to a SQLite file and read them back in insertion order."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = Path(path)
+        try:
+            self._conn = sqlite3.connect(str(self.path))
+        except sqlite3.Error as exc:
+            raise PoseGraphStoreError(f"cannot open pose-graph file {self.path}: {exc}") from exc
+        try:
+            self._conn.execute("PRAGMA journal_mode=WAL")
+            self._conn.execute("PRAGMA synchronous=NORMAL")
+            self._check_or_init()
+        except sqlite3.DatabaseError as exc:
+            self._conn.close()
+            raise PoseGraphStoreError(
+                f"{self.path} is not a readable pose-graph database ({exc}); delete it or pass another path"
+            ) from exc
+        self._next_seq = self._max_seq() + 1
+
+    def _check_or_init(self) -> None:
+        tables = {
+            row[0]
+            for row in self._conn.execute("SELECT name FROM sqlite_master WHERE type='table'").fetchall()
+        }
+        if tables and "meta" not in tables:
+            raise PoseGraphStoreError(
+                f"{self.path} is an SQLite file of another kind (tables {sorted(tables)}); "
+                "pass a new path for the pose graph"
+            )
+        with self._conn:
+            self._conn.executescript(_SCHEMA)
+            meta = dict(self._conn.execute("SELECT key, value FROM meta").fetchall())
+            if not meta:
+                self._conn.executemany(
+                    "INSERT INTO meta (key, value) VALUES (?, ?)",
+                    [("format", _FORMAT), ("version", _VERSION)],
+                )
+            elif meta.get("format") != _FORMAT or meta.get("version") != _VERSION:
+                raise PoseGraphStoreError(
+                    f"{self.path} has format {meta.get('format')!r} version {meta.get('version')!r}, "
+                    f"expected {_FORMAT!r} version {_VERSION!r}; pass a new path"
+                )
+
+    def _max_seq(self) -> int:
+        row = self._conn.execute(
+            "SELECT MAX(s) FROM (SELECT MAX(seq) AS s FROM keyframes UNION ALL SELECT MAX(seq) FROM loops)"
+        ).fetchone()
+        return -1 if row is None or row[0] is None else int(row[0])
+
+    def append_keyframe(self, keyframe: Keyframe) -> None:
+        """Append one keyframe (odometry pose and covariance)."""
+        with self._conn:
+            self._conn.execute(
+                "INSERT INTO keyframes (seq, id, stamp_ns, pose, covariance) VALUES (?, ?, ?, ?, ?)",
+                (
+                    self._next_seq,
+                    int(keyframe.id),
+                    int(keyframe.stamp_ns),
+                    _blob(keyframe.pose, (4, 4)),
+                    _blob(keyframe.covariance, (6, 6)),
+                ),
+            )
+        self._next_seq += 1
+
+    def append_loop(self, closure: LoopClosure) -> None:
+        """Append one loop closure."""
+        with self._conn:
+            self._conn.execute(
+                "INSERT INTO loops (seq, query_id, match_id, query_stamp_ns, match_stamp_ns, t_query_match, "
+                "metric_scale, covariance, score, inlier_ratio, inliers) "
+                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (
+                    self._next_seq,
+                    int(closure.query_id),
+                    int(closure.match_id),
+                    int(closure.query_stamp_ns),
+                    int(closure.match_stamp_ns),
+                    _blob(closure.T_query_match, (4, 4)),
+                    int(bool(closure.metric_scale)),
+                    _blob(closure.covariance, (6, 6)),
+                    float(closure.score),
+                    float(closure.inlier_ratio),
+                    int(closure.inliers),
+                ),
+            )
+        self._next_seq += 1
+
+    def records(self) -> Iterator[Keyframe | LoopClosure]:
+        """Yield every stored keyframe and loop closure in insertion order."""
+        try:
+            keyframes = self._conn.execute(
+                "SELECT seq, id, stamp_ns, pose, covariance FROM keyframes ORDER BY seq"
+            ).fetchall()
+            loops = self._conn.execute(
+                "SELECT seq, query_id, match_id, query_stamp_ns, match_stamp_ns, t_query_match, "
+                "metric_scale, covariance, score, inlier_ratio, inliers FROM loops ORDER BY seq"
+            ).fetchall()
+        except sqlite3.DatabaseError as exc:
+            raise PoseGraphStoreError(f"{self.path}: cannot read records ({exc}); delete the file") from exc
+        items: list[tuple[int, Keyframe | LoopClosure]] = []
+        for seq, kf_id, stamp, pose, cov in keyframes:
+            items.append(
+                (
+                    int(seq),
+                    Keyframe(
+                        id=int(kf_id),
+                        stamp_ns=int(stamp),
+                        pose=_array(pose, (4, 4), self.path, "keyframe pose"),
+                        covariance=_array(cov, (6, 6), self.path, "keyframe covariance"),
+                    ),
+                )
+            )
+        for seq, q, m, qs, ms, t, metric, cov, score, ratio, inliers in loops:
+            items.append(
+                (
+                    int(seq),
+                    LoopClosure(
+                        query_id=int(q),
+                        match_id=int(m),
+                        query_stamp_ns=int(qs),
+                        match_stamp_ns=int(ms),
+                        T_query_match=_array(t, (4, 4), self.path, "loop transform"),
+                        metric_scale=bool(metric),
+                        covariance=_array(cov, (6, 6), self.path, "loop covariance"),
+                        score=float(score),
+                        inlier_ratio=float(ratio),
+                        inliers=int(inliers),
+                    ),
+                )
+            )
+        items.sort(key=lambda item: item[0])
+        _LOG.debug("read %d records from %s", len(items), self.path)
+        yield from (record for _, record in items)
+
+    def close(self) -> None:
+        """Close the database connection."""
+        self._conn.close()
