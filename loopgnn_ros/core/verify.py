@@ -1,0 +1,231 @@
+"""Geometric verification of a loop candidate: mutual matching, fundamental matrix, relative pose.
+
+``verify_pair`` matches the query's and the candidate's descriptors (mutual nearest neighbours),
+fits a fundamental matrix with USAC_MAGSAC (or RANSAC) and scores the pair by its inlier ratio.
+An accepted pair gets its relative camera pose from the essential matrix ``E = K_q^T F K_m`` and
+``cv2.recoverPose``: ``T_query_match`` maps match-camera points into the query camera
+(``p_query = R p_match + t``), with ``t`` a unit direction (monocular: scale unknown).
+Degenerate inputs never raise: they come back rejected, with the reason.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import numpy.typing as npt
+
+from loopgnn_ros.core.types import Features
+
+__all__ = ["VERIFY_METHODS", "Verification", "VerificationConfig", "mutual_matches", "verify_pair"]
+
+_LOG = logging.getLogger(__name__)
+
+#: robust estimators ``VerificationConfig.method`` may name
+VERIFY_METHODS: dict[str, int] = {"magsac": cv2.USAC_MAGSAC, "ransac": cv2.RANSAC}
+_MIN_POINTS_F = 8  # fewest correspondences a fundamental matrix needs
+_MIN_POSE_POINTS = 5  # fewest inliers in front of both cameras for a pose
+
+
+@dataclass(frozen=True)
+class VerificationConfig:
+    """Parameters of matching and robust two-view geometry.
+
+    Attributes:
+        method: ``magsac`` (cv2.USAC_MAGSAC, default: faster at equal accuracy) or ``ransac`` (cv2.RANSAC).
+        threshold_px: epipolar inlier threshold in pixels.
+        confidence: estimator confidence.
+        max_iterations: estimator iteration cap.
+        min_matches: fewest mutual matches to attempt verification.
+        cosine_threshold: mutual matches of cosine descriptors need a similarity above this.
+        ratio_threshold: Lowe ratio for Euclidean descriptors (0 = off).
+        hamming_threshold: ORB matches need a Hamming distance at most this.
+        min_inlier_ratio: a pair is accepted when inliers / matches reaches this.
+    """
+
+    method: str = "magsac"
+    threshold_px: float = 3.0
+    confidence: float = 0.999
+    max_iterations: int = 10_000
+    min_matches: int = 16
+    cosine_threshold: float = 0.82
+    ratio_threshold: float = 0.0
+    hamming_threshold: int = 64
+    min_inlier_ratio: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.method not in VERIFY_METHODS:
+            raise ValueError(
+                f"unknown verification method {self.method!r}: choose {', '.join(VERIFY_METHODS)}"
+            )
+        if self.threshold_px <= 0 or not 0 < self.confidence < 1 or self.max_iterations <= 0:
+            raise ValueError("threshold_px and max_iterations must be > 0 and confidence in (0, 1)")
+
+
+@dataclass(frozen=True)
+class Verification:
+    """Outcome of verifying one pair.
+
+    Attributes:
+        accepted: the pair passed (enough matches, inlier ratio reached, pose recovered).
+        inlier_ratio: inliers / matches of the fundamental matrix (0 when not estimated): the verified score.
+        inliers: number of fundamental-matrix inliers.
+        matches: number of mutual matches.
+        T_query_match: 4x4 pose of the match camera in the query camera, unit translation; None when not
+            estimated.
+        reason: empty when accepted, else why the pair was rejected.
+    """
+
+    accepted: bool
+    inlier_ratio: float
+    inliers: int
+    matches: int
+    T_query_match: npt.NDArray[np.float64] | None
+    reason: str
+
+
+def _mutual(best_ab: np.ndarray, best_ba: np.ndarray) -> npt.NDArray[np.int64]:
+    """Return the indices ``i`` of a whose best match in b has ``i`` as its best match."""
+    idx = np.arange(len(best_ab))
+    return idx[best_ba[best_ab] == idx]
+
+
+def _empty_matches() -> npt.NDArray[np.int64]:
+    return np.zeros((0, 2), np.int64)
+
+
+def mutual_matches(
+    desc_a: np.ndarray, desc_b: np.ndarray, metric: str, config: VerificationConfig = VerificationConfig()
+) -> npt.NDArray[np.int64]:
+    """Return mutual nearest-neighbour matches ``[M x 2]`` (index in a, index in b).
+
+    ``cosine``: highest dot product of unit descriptors, kept above ``cosine_threshold``;
+    ``euclidean``: smallest L2 distance, with an optional Lowe ratio test; ``hamming``: packed uint8
+    binary descriptors, OpenCV brute force with cross check, kept at most ``hamming_threshold``.
+    """
+    a, b = np.asarray(desc_a), np.asarray(desc_b)
+    if a.ndim != 2 or b.ndim != 2 or len(a) == 0 or len(b) == 0:
+        return _empty_matches()
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"descriptor dimensions differ: {a.shape[1]} vs {b.shape[1]}")
+    if metric == "hamming":
+        if a.dtype != np.uint8 or b.dtype != np.uint8:
+            raise ValueError("hamming matching needs packed uint8 descriptors (ORB)")
+        matcher = cv2.BFMatcher.create(cv2.NORM_HAMMING, crossCheck=True)
+        found = [m for m in matcher.match(a, b) if m.distance <= config.hamming_threshold]
+        if not found:
+            return _empty_matches()
+        return np.array([(m.queryIdx, m.trainIdx) for m in found], np.int64).reshape(-1, 2)
+    fa, fb = a.astype(np.float32, copy=False), b.astype(np.float32, copy=False)
+    if metric == "cosine":
+        fa = fa / np.maximum(np.linalg.norm(fa, axis=1, keepdims=True), 1e-12)
+        fb = fb / np.maximum(np.linalg.norm(fb, axis=1, keepdims=True), 1e-12)
+        sims = fa @ fb.T
+        best_ab = np.argmax(sims, axis=1)
+        # a second product is faster than a column-wise (strided) argmax
+        ia = _mutual(best_ab, np.argmax(fb @ fa.T, axis=1))
+        ia = ia[sims[ia, best_ab[ia]] > config.cosine_threshold]
+    elif metric == "euclidean":
+        d2 = (fa * fa).sum(1)[:, None] - 2.0 * (fa @ fb.T) + (fb * fb).sum(1)[None, :]
+        np.maximum(d2, 0.0, out=d2)
+        best_ab = np.argmin(d2, axis=1)
+        ia = _mutual(best_ab, np.argmin(np.ascontiguousarray(d2.T), axis=1))
+        if config.ratio_threshold > 0.0 and d2.shape[1] >= 2:
+            two = np.partition(d2[ia], 1, axis=1)[:, :2]
+            keep = np.sqrt(two[:, 0]) < config.ratio_threshold * np.sqrt(two[:, 1])
+            ia = ia[keep]
+    else:
+        raise ValueError(f"unknown descriptor metric {metric!r}: expected cosine, euclidean or hamming")
+    return np.stack([ia, best_ab[ia]], axis=1).astype(np.int64)
+
+
+def _normalized(points: np.ndarray, K: np.ndarray) -> npt.NDArray[np.float64]:
+    """Return pixel points in normalised camera coordinates ``K^-1 [x y 1]``."""
+    homog = np.hstack([points, np.ones((len(points), 1))])
+    return (np.linalg.solve(K, homog.T).T[:, :2]).astype(np.float64)
+
+
+def _refit_fundamental(pts_m: np.ndarray, pts_q: np.ndarray, F: np.ndarray) -> npt.NDArray[np.float64]:
+    """Return the least-squares (normalised 8-point) fundamental matrix of the inliers, or ``F``."""
+    if len(pts_m) < _MIN_POINTS_F:
+        return np.asarray(F, np.float64)
+    try:
+        refit, _ = cv2.findFundamentalMat(pts_m, pts_q, cv2.FM_8POINT)
+    except cv2.error:
+        return np.asarray(F, np.float64)
+    if refit is None or refit.shape != (3, 3) or not np.all(np.isfinite(refit)):
+        return np.asarray(F, np.float64)
+    return np.asarray(refit, np.float64)
+
+
+def _reject(reason: str, matches: int, inliers: int = 0, ratio: float = 0.0) -> Verification:
+    return Verification(False, ratio, inliers, matches, None, reason)
+
+
+def verify_pair(  # noqa: PLR0917 - the contract signature
+    query: Features,
+    match: Features,
+    K_query: np.ndarray,
+    K_match: np.ndarray | None,
+    metric: str,
+    config: VerificationConfig = VerificationConfig(),
+) -> Verification:
+    """Verify a loop candidate geometrically and estimate ``T_query_match`` (unit translation).
+
+    Args:
+        query: features of the query keyframe.
+        match: features of the candidate keyframe.
+        K_query: 3x3 intrinsics of the query image (the prepared image the keypoints refer to).
+        K_match: 3x3 intrinsics of the candidate image; None = same as ``K_query``.
+        metric: descriptor metric of the extractor (``cosine``, ``euclidean`` or ``hamming``).
+        config: matching and estimator parameters.
+    """
+    Kq = np.asarray(K_query, dtype=np.float64).reshape(3, 3)
+    Km = Kq if K_match is None else np.asarray(K_match, dtype=np.float64).reshape(3, 3)
+    pairs = mutual_matches(query.descriptors, match.descriptors, metric, config)
+    n = len(pairs)
+    if n < max(config.min_matches, _MIN_POINTS_F):
+        return _reject(f"too few matches ({n} < {max(config.min_matches, _MIN_POINTS_F)})", n)
+    pts_q = np.ascontiguousarray(query.keypoints[pairs[:, 0]], dtype=np.float64)
+    pts_m = np.ascontiguousarray(match.keypoints[pairs[:, 1]], dtype=np.float64)
+    try:
+        # points1 = match, points2 = query: x_query^T F x_match = 0
+        F, mask = cv2.findFundamentalMat(
+            pts_m,
+            pts_q,
+            VERIFY_METHODS[config.method],
+            config.threshold_px,
+            config.confidence,
+            config.max_iterations,
+        )
+    except cv2.error as exc:
+        return _reject(f"fundamental matrix estimation failed ({exc.err})", n)
+    if F is None or mask is None or F.shape[0] < 3 or not np.all(np.isfinite(F[:3])):
+        return _reject("fundamental matrix not found", n)
+    F = F[:3]
+    inlier_mask = mask.reshape(-1).astype(bool)
+    inliers = int(inlier_mask.sum())
+    ratio = inliers / n
+    if ratio < config.min_inlier_ratio:
+        return _reject(f"inlier ratio {ratio:.2f} < {config.min_inlier_ratio:.2f}", n, inliers, ratio)
+    F = _refit_fundamental(pts_m[inlier_mask], pts_q[inlier_mask], F)
+    E = Kq.T @ F @ Km
+    norm = float(np.linalg.norm(E))
+    if norm < 1e-12 or np.linalg.matrix_rank(E / norm, tol=1e-6) < 2:
+        return _reject("degenerate essential matrix", n, inliers, ratio)
+    n_m = _normalized(pts_m[inlier_mask], Km)
+    n_q = _normalized(pts_q[inlier_mask], Kq)
+    try:
+        # recoverPose(E, points1, points2) gives x2 = R x1 + t: points1 = match, points2 = query
+        good, R, t, _ = cv2.recoverPose(E / norm, n_m, n_q, np.eye(3))
+    except cv2.error as exc:
+        return _reject(f"pose recovery failed ({exc.err})", n, inliers, ratio)
+    if int(good) < _MIN_POSE_POINTS or not np.all(np.isfinite(R)) or not np.all(np.isfinite(t)):
+        return _reject(f"degenerate essential matrix ({int(good)} points in front)", n, inliers, ratio)
+    T = np.eye(4)
+    T[:3, :3] = R
+    t_vec = np.asarray(t, dtype=np.float64).reshape(3)
+    T[:3, 3] = t_vec / max(float(np.linalg.norm(t_vec)), 1e-12)
+    return Verification(True, ratio, inliers, n, T, "")
