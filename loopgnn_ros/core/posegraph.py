@@ -27,7 +27,7 @@ import logging
 import math
 from collections import deque
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -228,6 +228,19 @@ class PoseGraph:
 
     def __init__(self, config: PoseGraphConfig | None = None, store: PoseGraphStore | None = None) -> None:
         self.config = config or PoseGraphConfig()
+        self._store: PoseGraphStore | None = None
+        if store is not None:
+            stored = store.extrinsic()
+            if stored is not None and not np.allclose(stored, self.config.extrinsic, atol=1e-9):
+                _LOG.warning("%s: using the stored body_t_camera instead of the configured one", store.path)
+                self.config = replace(self.config, body_t_camera=tuple(float(v) for v in stored.ravel()))
+        self._reset()
+        if store is not None:
+            self._replay(store.records())
+            store.set_extrinsic(self.config.extrinsic)
+            self._store = store
+
+    def _reset(self) -> None:
         self._ext = self.config.extrinsic
         self._ext_inv = invert(self._ext)
         params = gtsam.ISAM2Params()
@@ -236,13 +249,13 @@ class PoseGraph:
         self._isam = gtsam.ISAM2(params)
         self._nodes: dict[int, _Node] = {}
         self._order: list[int] = []
+        self._records: list[Keyframe | LoopClosure] = []  # every measurement in the graph, in order
         self._base_factors: list[Any] = []  # prior + odometry, always inliers
         self._loops: list[_Loop] = []
         self._loop_pairs: set[tuple[int, int]] = set()
         self._pending: deque[LoopClosure] = deque()
         self._estimate: gtsam.Values | None = None
         self._thresholds: dict[int, float] = {}
-        self._store: PoseGraphStore | None = None
         self.stats: dict[str, int] = {
             "keyframes": 0,
             "loops": 0,
@@ -254,9 +267,37 @@ class PoseGraph:
             "gnc_runs": 0,
             "gnc_failures": 0,
         }
+
+    @property
+    def body_t_camera(self) -> FloatArray:
+        """Return the camera extrinsic ``T_body_camera`` loop closures are interpreted with."""
+        return self._ext.copy()
+
+    def set_extrinsic(self, body_t_camera: npt.ArrayLike) -> bool:
+        """Use another camera extrinsic and rebuild the graph from its measurements if it changed.
+
+        Returns:
+            True if the extrinsic changed (and the graph was rebuilt).
+
+        Raises:
+            ValueError: if ``body_t_camera`` is not a rigid 4x4 transform.
+        """
+        ext = np.asarray(body_t_camera, dtype=np.float64)
+        if ext.shape != (4, 4) or not is_valid_pose(ext):
+            raise ValueError("body_t_camera must be a rigid 4x4 transform")
+        if np.allclose(ext, self._ext, atol=1e-9):
+            return False
+        _LOG.info("camera extrinsic changed: rebuilding the pose graph (%d keyframes)", len(self._order))
+        records, pending, store = list(self._records), list(self._pending), self._store
+        self.config = replace(self.config, body_t_camera=tuple(float(v) for v in ext.ravel()))
+        self._store = None
+        self._reset()
+        self._replay(records)
+        self._pending.extend(pending)
+        self._store = store
         if store is not None:
-            self._replay(store.records())
-            self._store = store
+            store.set_extrinsic(ext)
+        return True
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -381,6 +422,7 @@ class PoseGraph:
         self._nodes[kid] = node
         self._order.append(kid)
         self.stats["keyframes"] += 1
+        self._records.append(keyframe)
         if self._store is not None:
             self._store.append_keyframe(keyframe)
         self._flush_pending()
@@ -508,6 +550,7 @@ class PoseGraph:
         self.stats["loops"] += 1
         self.stats["loops_metric"] += int(metric)
         self.stats["loops_triangulated"] += int(scale is not None)
+        self._records.append(closure)
         if self._store is not None:
             self._store.append_loop(closure)
         self._activate([loop], [])

@@ -117,6 +117,29 @@ class PoseGraphStore:
         ).fetchone()
         return -1 if row is None or row[0] is None else int(row[0])
 
+    def extrinsic(self) -> np.ndarray | None:
+        """Return the stored camera extrinsic ``T_body_camera`` (4x4), or None if none was stored."""
+        row = self._conn.execute("SELECT value FROM meta WHERE key = 'body_t_camera'").fetchone()
+        if row is None:
+            return None
+        try:
+            values = np.array([float(v) for v in str(row[0]).split()], dtype=np.float64)
+        except ValueError as exc:
+            raise PoseGraphStoreError(f"{self.path}: corrupt body_t_camera entry; delete the file") from exc
+        if values.shape != (16,):
+            raise PoseGraphStoreError(f"{self.path}: corrupt body_t_camera entry; delete the file")
+        return values.reshape(4, 4)
+
+    def set_extrinsic(self, body_t_camera: np.ndarray) -> None:
+        """Store the camera extrinsic the loop closures are interpreted with."""
+        text = " ".join(repr(float(v)) for v in np.asarray(body_t_camera, dtype=np.float64).ravel())
+        with self._conn:
+            self._conn.execute(
+                "INSERT INTO meta (key, value) VALUES ('body_t_camera', ?) "
+                "ON CONFLICT(key) DO UPDATE SET value = excluded.value",
+                (text,),
+            )
+
     def append_keyframe(self, keyframe: Keyframe) -> None:
         """Append one keyframe (odometry pose and covariance)."""
         with self._conn:

@@ -336,3 +336,29 @@ def test_write_tum_round_trip(tmp_path: Path) -> None:
     np.testing.assert_allclose(traj.poses_se3[0][:3, :3], poses[0][:3, :3], atol=1e-8)
     with pytest.raises(ValueError, match="one stamp per pose"):
         write_tum(path, stamps[:1], poses)
+
+
+def test_set_extrinsic_rebuilds_and_persists(world, tmp_path: Path) -> None:
+    gt, odom, stamps = world
+    ext = load_dataset_config("td2").body_t_camera
+    closures = loops(gt, stamps, N, metric=False, ext=ext)
+    right = run(
+        PoseGraph(PoseGraphConfig(body_t_camera=tuple(float(v) for v in ext.ravel()))),
+        keyframes(odom, stamps),
+        closures,
+    )
+    path = tmp_path / "graph.db"
+    with PoseGraph.open(path) as graph:
+        run(graph, keyframes(odom, stamps), closures)
+        assert graph.add_loop(dataclasses.replace(closures[0], query_id=999)) == "pending"
+        assert graph.set_extrinsic(ext)
+        assert not graph.set_extrinsic(ext)
+        assert graph.pending_loops == 1
+        np.testing.assert_allclose(graph.body_t_camera, ext)
+        for k, pose in right.estimate().items():
+            np.testing.assert_allclose(graph.estimate()[k], pose, atol=1e-9)
+    with PoseGraph.open(path) as again:  # default config: the stored extrinsic wins
+        np.testing.assert_allclose(again.body_t_camera, ext)
+        assert ate(gt, again.estimate()) == pytest.approx(ate(gt, right.estimate()), abs=1e-9)
+    with pytest.raises(ValueError, match="rigid"):
+        PoseGraph().set_extrinsic(np.zeros((4, 4)))
