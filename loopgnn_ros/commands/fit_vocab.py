@@ -1,0 +1,142 @@
+"""``loopgnn fit-vocab``: fit a VLAD vocabulary on the keyframes of training sequences.
+
+Examples::
+
+    loopgnn fit-vocab train.bag other_train_folder/ --extractor xfeat --out vocab.npz
+    loopgnn fit-vocab --synthetic td2 --seeds 0,1 --frames 300 --out loopgnn_ros/weights/vlad_xfeat.npz
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["add_arguments", "iter_images", "run"]
+
+_LOG = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Declare the command line of ``loopgnn fit-vocab``."""
+    parser.add_argument(
+        "inputs",
+        nargs="*",
+        type=Path,
+        metavar="INPUT",
+        help="training sequences: bags, keyframe folders or image folders (*.png, *.jpg)",
+    )
+    parser.add_argument("--extractor", default="xfeat", help="local feature extractor (default: xfeat)")
+    parser.add_argument("--out", type=Path, required=True, help="output vocabulary .npz")
+    parser.add_argument("--dataset", default=None, help="dataset config of the inputs (td2, nclt, path)")
+    parser.add_argument("--clusters", type=int, default=64, help="number of VLAD centres (default: 64)")
+    parser.add_argument("--seed", type=int, default=0, help="k-means seed (default: 0)")
+    parser.add_argument(
+        "--max-descriptors", type=int, default=200_000, help="descriptors clustered at most (default: 200000)"
+    )
+    parser.add_argument("--max-keypoints", type=int, default=2048, help="keypoints per image (default: 2048)")
+    parser.add_argument("--stride", type=int, default=1, help="use every N-th keyframe (default: 1)")
+    parser.add_argument("--device", default="cpu", help="torch device of deep extractors (default: cpu)")
+    parser.add_argument("--batch-size", type=int, default=8, help="images per extraction batch (default: 8)")
+    parser.add_argument(
+        "--synthetic",
+        default=None,
+        metavar="DATASET",
+        help="also fit on synthetic TRAIN-split frames of this dataset preset (td2, nclt)",
+    )
+    parser.add_argument("--seeds", default="0", help="synthetic sequence seeds, comma separated (default: 0)")
+    parser.add_argument(
+        "--frames", type=int, default=300, help="frames per synthetic sequence (default: 300)"
+    )
+
+
+def _synthetic_images(dataset: str, seeds: list[int], n_frames: int, stride: int) -> Iterator[np.ndarray]:
+    """Yield prepared images of synthetic train-split sequences."""
+    from loopgnn_ros.core.image import prepare_image
+    from loopgnn_ros.data.datasets import load_dataset_config
+
+    make_sequence = importlib.import_module("loopgnn_ros.data.synth").make_sequence
+    config = load_dataset_config(dataset)
+    for seed in seeds:
+        sequence = make_sequence(config, seed=seed, n_frames=n_frames, split="train")
+        for i, frame in enumerate(sequence.frames()):
+            if i % stride == 0:
+                yield prepare_image(
+                    frame.image, config.prepare_width, config.prepare_height, valid_rows=config.valid_rows
+                )
+
+
+def _sequence_images(path: Path, dataset: str | None, stride: int) -> Iterator[np.ndarray]:
+    """Yield the prepared keyframe images of one input sequence."""
+    from loopgnn_ros.data.sequence import load_sequence
+
+    sequence = load_sequence(path, dataset=dataset)
+    _LOG.info("%s: %d keyframes", path, len(sequence))
+    for i in range(0, len(sequence), stride):
+        yield sequence.image(i)
+
+
+def iter_images(args: argparse.Namespace) -> Iterator[np.ndarray]:
+    """Yield every training image the command line names."""
+    for path in args.inputs:
+        yield from _sequence_images(path, args.dataset, args.stride)
+    if args.synthetic:
+        seeds = [int(s) for s in str(args.seeds).split(",") if s.strip()]
+        yield from _synthetic_images(args.synthetic, seeds, args.frames, args.stride)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Extract features from the inputs, fit the vocabulary and save it; return the exit code."""
+    from tqdm import tqdm
+
+    from loopgnn_ros.core.features import create_extractor
+    from loopgnn_ros.core.vlad import VladVocabulary
+
+    if not args.inputs and not args.synthetic:
+        _LOG.error("nothing to fit on: give INPUT sequences and/or --synthetic DATASET")
+        return 2
+    if args.stride < 1 or args.batch_size < 1:
+        _LOG.error("--stride and --batch-size must be >= 1")
+        return 2
+    extractor = create_extractor(args.extractor, max_keypoints=args.max_keypoints, device=args.device)
+    descriptors: list[np.ndarray] = []
+    batch: list[np.ndarray] = []
+    n_images = 0
+    with tqdm(desc=f"{args.extractor} features", unit="img") as bar:
+        for image in iter_images(args):
+            batch.append(image)
+            if len(batch) == args.batch_size:
+                descriptors.extend(f.descriptors for f in extractor.extract_batch(batch))
+                n_images += len(batch)
+                bar.update(len(batch))
+                batch = []
+        if batch:
+            descriptors.extend(f.descriptors for f in extractor.extract_batch(batch))
+            n_images += len(batch)
+            bar.update(len(batch))
+    if not descriptors:
+        _LOG.error("the inputs hold no images")
+        return 1
+    vocabulary = VladVocabulary.fit(
+        descriptors,
+        n_clusters=args.clusters,
+        metric=extractor.metric,
+        extractor=extractor.name,
+        seed=args.seed,
+        max_descriptors=args.max_descriptors,
+    )
+    vocabulary.save(args.out)
+    _LOG.info(
+        "wrote %s: %d x %d %s centres from %d images (%d descriptors)",
+        args.out,
+        vocabulary.n_clusters,
+        vocabulary.descriptor_dim,
+        vocabulary.metric,
+        n_images,
+        sum(len(d) for d in descriptors),
+    )
+    return 0
