@@ -8,6 +8,7 @@ keyframes of one world yields intra- and inter-sequence loops.
 
 from __future__ import annotations
 
+import importlib
 import logging
 import zipfile
 from collections.abc import Iterable, Iterator, Sequence
@@ -23,7 +24,7 @@ from loopgnn_ros.core.vlad import VladVocabulary
 
 __all__ = [
     "CliquePool",
-    "KeyframeCache",
+    "DescriptorCache",
     "build_pools",
     "extract_cache",
     "sequence_cache",
@@ -38,7 +39,7 @@ F32 = npt.NDArray[np.float32]
 
 
 @dataclass
-class KeyframeCache:
+class DescriptorCache:
     """Local descriptors and ground truth of one sequence's keyframes.
 
     Attributes:
@@ -112,11 +113,11 @@ class KeyframeCache:
             arrays["loop_gt"] = self.loop_gt
         tmp = path.with_name(path.name + ".tmp")
         with tmp.open("wb") as stream:
-            np.savez(stream, **arrays)
+            np.savez(stream, **arrays)  # type: ignore[arg-type]
         tmp.replace(path)
 
     @classmethod
-    def load(cls, path: Path) -> KeyframeCache:
+    def load(cls, path: Path) -> DescriptorCache:
         """Read a cache written by :meth:`save`.
 
         Raises:
@@ -152,7 +153,7 @@ def extract_cache(
     *,
     loop_gt: np.ndarray | None = None,
     total: int | None = None,
-) -> KeyframeCache:
+) -> DescriptorCache:
     """Extract descriptors of prepared keyframe images.
 
     Args:
@@ -178,7 +179,7 @@ def extract_cache(
         packed[i, : d.shape[0]] = d
         counts[i] = d.shape[0]
     gt = None if not poses or any(p is None for p in poses) else np.stack(poses).astype(np.float64)
-    return KeyframeCache(
+    return DescriptorCache(
         name=name,
         world=world,
         extractor=extractor.name,
@@ -195,8 +196,8 @@ def _synthetic_keyframes(
 ) -> Iterator[tuple[int, np.ndarray, np.ndarray | None]]:
     from loopgnn_ros.core.image import prepare_image
     from loopgnn_ros.core.keyframes import KeyframeSelector
-    from loopgnn_ros.data.synth import make_sequence
 
+    make_sequence = importlib.import_module("loopgnn_ros.data.synth").make_sequence
     sequence = make_sequence(dataset, seed=seed, n_frames=n_frames, split=split)
     config = sequence.dataset
     selector = KeyframeSelector(config.keyframe_distance_m)
@@ -215,7 +216,7 @@ def synthetic_cache(
     *,
     world: str | None = None,
     cache_dir: Path | None = None,
-) -> KeyframeCache:
+) -> DescriptorCache:
     """Return the keyframe cache of a synthetic sequence, extracting it on first use.
 
     Keyframes are selected on the odometry poses (as online) and labelled on the ground-truth poses.
@@ -224,7 +225,7 @@ def synthetic_cache(
     path = None if cache_dir is None else Path(cache_dir) / f"{name}-{extractor.name}.npz"
     if path is not None and path.is_file():
         _LOG.info("using cached keyframes %s", path)
-        cache = KeyframeCache.load(path)
+        cache = DescriptorCache.load(path)
     else:
         cache = extract_cache(
             name, world or name, _synthetic_keyframes(dataset, seed, split, n_frames), extractor
@@ -244,7 +245,7 @@ def sequence_cache(
     loop_gt: Path | None = None,
     world: str | None = None,
     cache_dir: Path | None = None,
-) -> KeyframeCache:
+) -> DescriptorCache:
     """Return the keyframe cache of a bag, keyframe folder or image folder (``load_sequence`` input)."""
     from loopgnn_ros.data.sequence import load_sequence
 
@@ -252,7 +253,7 @@ def sequence_cache(
     name = path.stem if path.is_file() else path.name
     cached = None if cache_dir is None else Path(cache_dir) / f"{name}-{extractor.name}.npz"
     if cached is not None and cached.is_file():
-        cache = KeyframeCache.load(cached)
+        cache = DescriptorCache.load(cached)
     else:
         seq = load_sequence(path, dataset=dataset, loop_gt=loop_gt, cache_dir=cache_dir)
         gt = seq.gt_poses
@@ -280,12 +281,12 @@ class CliquePool:
         cliques: cliques whose node indices number the pool's keyframes.
     """
 
-    caches: list[KeyframeCache]
+    caches: list[DescriptorCache]
     offsets: npt.NDArray[np.int64]
     labels: npt.NDArray[np.bool_]
     cliques: list[Clique]
 
-    def locate(self, node: int) -> tuple[KeyframeCache, int]:
+    def locate(self, node: int) -> tuple[DescriptorCache, int]:
         """Return the sequence and local index of pool keyframe ``node``."""
         s = int(np.searchsorted(self.offsets, node, side="right") - 1)
         return self.caches[s], node - int(self.offsets[s])
@@ -296,7 +297,7 @@ class CliquePool:
         return cache.descriptor_set(i)
 
 
-def _pool_labels(caches: Sequence[KeyframeCache]) -> npt.NDArray[np.bool_]:
+def _pool_labels(caches: Sequence[DescriptorCache]) -> npt.NDArray[np.bool_]:
     if len(caches) == 1:
         return caches[0].labels()
     if any(c.gt_poses is None for c in caches):
@@ -309,7 +310,7 @@ def _pool_labels(caches: Sequence[KeyframeCache]) -> npt.NDArray[np.bool_]:
 
 
 def build_pools(
-    caches: Sequence[KeyframeCache],
+    caches: Sequence[DescriptorCache],
     vocabulary: VladVocabulary,
     *,
     ratio: float = 0.01,
@@ -323,7 +324,7 @@ def build_pools(
     With ``inter_sequence`` the candidates of a query come from every sequence of its world (the
     paper's training protocol); without, only from its own sequence (the test protocol).
     """
-    worlds: dict[str, list[KeyframeCache]] = {}
+    worlds: dict[str, list[DescriptorCache]] = {}
     for cache in caches:
         worlds.setdefault(cache.world if inter_sequence else f"{cache.world}/{cache.name}", []).append(cache)
     pools = []

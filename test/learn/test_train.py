@@ -5,7 +5,7 @@ import torch
 from loopgnn_ros.core.clique import build_clique, cosine_similarity
 from loopgnn_ros.core.model import LoopGNN, ModelConfig
 from loopgnn_ros.core.vlad import VladVocabulary
-from loopgnn_ros.learn.dataset import KeyframeCache, build_pools
+from loopgnn_ros.learn.dataset import DescriptorCache, build_pools
 from loopgnn_ros.learn.train import TrainConfig, clique_loss, evaluate_pools, pool_query_scores, train_model
 
 SMALL = ModelConfig(
@@ -40,10 +40,10 @@ class ToyWorld:
         pose[0, 3] = self.positions[place] + self.rng.uniform(-1, 1)
         return desc, pose
 
-    def sequence(self, name: str, passes: int) -> KeyframeCache:
+    def sequence(self, name: str, passes: int) -> DescriptorCache:
         places = [p for _ in range(passes) for p in range(5)]
         views = [self.view(p) for p in places]
-        return KeyframeCache(
+        return DescriptorCache(
             name=name,
             world="toy",
             extractor="toy",

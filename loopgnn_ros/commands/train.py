@@ -1,0 +1,179 @@
+"""``loopgnn train``: train LoopGNN (or Pair-NetVLAD with ``--depth 0``) on labelled sequences.
+
+Examples::
+
+    loopgnn train --synthetic td2 --train-seeds 0 1 2 3 --val-seeds 10 --frames 600 --out loopgnn.pt
+    loopgnn train train/*.bag --val val.bag --dataset td2 --out loopgnn.pt
+    loopgnn train nclt/2012-01-22 nclt/2012-02-02 --same-world --val nclt/2012-02-12 --out nclt.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+__all__ = ["add_arguments", "run"]
+
+_LOG = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Declare the command line of ``loopgnn train``."""
+    parser.add_argument(
+        "inputs",
+        nargs="*",
+        type=Path,
+        metavar="INPUT",
+        help="training bags, keyframe folders or image folders",
+    )
+    parser.add_argument(
+        "--val", nargs="*", type=Path, default=[], metavar="INPUT", help="validation sequences"
+    )
+    parser.add_argument("--dataset", default=None, help="dataset config of the inputs (td2, nclt or a YAML)")
+    parser.add_argument(
+        "--same-world",
+        action="store_true",
+        help="all training inputs share one ground-truth frame (NCLT): inter-sequence loops between them",
+    )
+    parser.add_argument("--synthetic", default=None, metavar="DATASET", help="train on synthetic sequences")
+    parser.add_argument("--train-seeds", nargs="*", type=int, default=[0, 1], help="synthetic train seeds")
+    parser.add_argument("--val-seeds", nargs="*", type=int, default=[100], help="synthetic validation seeds")
+    parser.add_argument(
+        "--frames", type=int, default=600, help="frames per synthetic sequence (default: 600)"
+    )
+    parser.add_argument("--extractor", default="xfeat", help="local feature extractor (default: xfeat)")
+    parser.add_argument("--max-keypoints", type=int, default=2048, help="keypoints per image (default: 2048)")
+    parser.add_argument("--vocabulary", type=Path, default=None, help="VLAD vocabulary (default: shipped)")
+    parser.add_argument("--cache-dir", type=Path, default=Path(".cache/loopgnn"), help="descriptor cache")
+    parser.add_argument("--epochs", type=int, default=10, help="epochs (default: 10)")
+    parser.add_argument("--depth", type=int, default=6, help="GAT layers; 0 = Pair-NetVLAD (default: 6)")
+    parser.add_argument("--retrieval-ratio", type=float, default=0.01, help="clique size as map fraction")
+    parser.add_argument("--min-neighbours", type=int, default=5, help="clique size floor (default: 5)")
+    parser.add_argument("--max-neighbours", type=int, default=100, help="clique size cap (default: 100)")
+    parser.add_argument("--exclude-recent", type=int, default=20, help="recent keyframes never retrieved")
+    parser.add_argument("--intra-only", action="store_true", help="no inter-sequence cliques in training")
+    parser.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default: 1e-4)")
+    parser.add_argument("--weight-decay", type=float, default=1e-4, help="Adam weight decay (default: 1e-4)")
+    parser.add_argument("--dropout", type=float, default=0.2, help="dropout (default: 0.2)")
+    parser.add_argument("--batch-size", type=int, default=2, help="cliques per step (default: 2)")
+    parser.add_argument("--query-weight", type=float, default=1.0, help="extra weight of query edges")
+    parser.add_argument("--patience", type=int, default=3, help="early-stopping patience in epochs")
+    parser.add_argument(
+        "--train-keypoints", type=int, default=1024, help="keypoints sampled per node in training"
+    )
+    parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
+    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch default)")
+    parser.add_argument("--device", default="cpu", help="torch device (default: cpu)")
+    parser.add_argument("--half", action="store_true", help="store the weights as float16 (half the size)")
+    parser.add_argument("--out", type=Path, default=None, help="checkpoint path (default: ./<name>.pt)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Build the training data, train, and save the checkpoint; return the exit code."""
+    import torch
+
+    from loopgnn_ros.core.features import create_extractor
+    from loopgnn_ros.core.model import LoopGNN, ModelConfig, save_checkpoint
+    from loopgnn_ros.core.model.checkpoint import file_sha256
+    from loopgnn_ros.core.vlad import VladVocabulary, shipped_vocabulary_path
+    from loopgnn_ros.learn.dataset import build_pools, sequence_cache, synthetic_cache
+    from loopgnn_ros.learn.train import TrainConfig, train_model
+
+    if not args.inputs and not args.synthetic:
+        _LOG.error("nothing to train on: give INPUT sequences or --synthetic DATASET")
+        return 2
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+    extractor = create_extractor(args.extractor, max_keypoints=args.max_keypoints, device=args.device)
+    cache_dir = args.cache_dir
+    train, val = [], []
+    for path in args.inputs:
+        world = "shared" if args.same_world else None
+        train.append(sequence_cache(path, extractor, dataset=args.dataset, world=world, cache_dir=cache_dir))
+    for path in args.val:
+        val.append(sequence_cache(path, extractor, dataset=args.dataset, cache_dir=cache_dir))
+    if args.synthetic:
+        for seed in args.train_seeds:
+            train.append(
+                synthetic_cache(args.synthetic, seed, "train", args.frames, extractor, cache_dir=cache_dir)
+            )
+        for seed in args.val_seeds:
+            val.append(
+                synthetic_cache(args.synthetic, seed, "val", args.frames, extractor, cache_dir=cache_dir)
+            )
+    vocab_path = args.vocabulary or shipped_vocabulary_path(args.extractor)
+    if vocab_path.is_file():
+        vocabulary = VladVocabulary.load(vocab_path)
+    else:
+        _LOG.warning("no vocabulary at %s: fitting one on the training descriptors", vocab_path)
+        metric = "cosine" if extractor.metric == "cosine" else extractor.metric
+        vocabulary = VladVocabulary.fit(
+            [c.descriptor_set(i) for c in train for i in range(len(c))],
+            metric=metric,
+            extractor=extractor.name,
+        )
+        vocabulary.save(vocab_path)
+    retrieval = {
+        "ratio": args.retrieval_ratio,
+        "min_neighbours": args.min_neighbours,
+        "max_neighbours": args.max_neighbours,
+        "exclude_recent": args.exclude_recent,
+    }
+    train_pools = build_pools(train, vocabulary, inter_sequence=not args.intra_only, **retrieval)
+    val_pools = build_pools(val, vocabulary, inter_sequence=False, **retrieval)
+    n_cliques = sum(len(p.cliques) for p in train_pools)
+    _LOG.info(
+        "training on %d keyframes (%d sequences, %d worlds), %d cliques; validating on %d keyframes",
+        sum(len(c) for c in train),
+        len(train),
+        len(train_pools),
+        n_cliques,
+        sum(len(c) for c in val),
+    )
+    torch.manual_seed(args.seed)
+    model_config = ModelConfig(
+        descriptor_dim=vocabulary.descriptor_dim,
+        n_clusters=vocabulary.n_clusters,
+        depth=args.depth,
+        dropout=args.dropout,
+    )
+    model = LoopGNN(model_config)
+    model.encoder.netvlad.init_from_centers(vocabulary.centers)
+    config = TrainConfig(
+        epochs=args.epochs,
+        lr=args.lr,
+        weight_decay=args.weight_decay,
+        batch_size=args.batch_size,
+        query_weight=args.query_weight,
+        patience=args.patience,
+        seed=args.seed,
+        train_keypoints=args.train_keypoints,
+        device=args.device,
+    )
+    result = train_model(model, train_pools, val_pools, config)
+    out = args.out or Path(f"{model_config.name}.pt")
+    meta = result.meta(config)
+    meta["retrieval"] = retrieval
+    meta["inter_sequence"] = not args.intra_only
+    meta["train_sequences"] = [c.name for c in train]
+    meta["val_sequences"] = [c.name for c in val]
+    save_checkpoint(
+        out,
+        model,
+        extractor=extractor.name,
+        vocabulary=vocab_path.name,
+        vocabulary_sha256=file_sha256(vocab_path),
+        meta=meta,
+        half=args.half,
+    )
+    _LOG.info(
+        "saved %s to %s: best epoch %d, val AP %.4f, val MR %.4f, %.0f s",
+        model_config.name,
+        out,
+        result.best_epoch,
+        result.best_ap,
+        result.best_mr,
+        result.wall_s,
+    )
+    return 0
