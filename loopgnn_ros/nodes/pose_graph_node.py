@@ -1,9 +1,293 @@
-"""Entry point placeholder: replaced when its issue lands."""
+"""``pose_graph`` node: keyframes and loop closures in, optimised path, markers and TUM trajectory out.
 
+Wiring only: the graph is :class:`loopgnn_ros.core.posegraph.PoseGraph`. Parameters mirror
+:class:`PoseGraphConfig` and :class:`PoseGraphNodeConfig` one-to-one (see ``config/pose_graph.yaml``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
 import sys
+from collections import Counter
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from loopgnn_ros.core.posegraph import OUTLIER_GUARDS, ROBUST_KERNELS, PoseGraphConfig
+
+__all__ = ["DESCRIPTIONS", "PoseGraphNodeConfig", "create_node", "main", "parameter_defaults"]
+
+_LOG = logging.getLogger(__name__)
 
 
-def main() -> None:
-    """Exit with a clear message: this executable is not built yet."""
-    sys.stderr.write("loopgnn_ros: 'pose_graph_node' is not built yet\n")
-    sys.exit(3)
+@dataclass(frozen=True)
+class PoseGraphNodeConfig:
+    """Settings of the node around the pose graph."""
+
+    keyframes_topic: str = "/detector/keyframes"
+    loop_closures_topic: str = "/detector/loop_closures"
+    map_frame: str = "map"
+    map_path: str = ""  # SQLite file of the graph's measurements; empty = in memory
+    trajectory_path: str = "pose_graph_trajectory.tum"  # written by ~/save_trajectory
+    extrinsic_from_messages: bool = True  # adopt LoopClosure.body_t_camera when it differs from the parameter
+    queue_depth: int = 1000  # RELIABLE subscription history depth
+
+
+#: Parameter descriptions (``ros2 param describe``), one per field of both dataclasses.
+DESCRIPTIONS: dict[str, str] = {
+    "robust_kernel": f"robust kernel of loop factors ({' | '.join(ROBUST_KERNELS)})",
+    "robust_parameter": "kernel parameter in whitened units (huber/cauchy k, dcs phi)",
+    "odometry_sigma_rot": "odometry noise between consecutive keyframes, rotation (rad)",
+    "odometry_sigma_trans": "odometry noise between consecutive keyframes, translation (m)",
+    "use_keyframe_covariance": "odometry noise from the keyframes' covariance increment when valid",
+    "prior_sigma_rot": "prior on the first keyframe, rotation (rad)",
+    "prior_sigma_trans": "prior on the first keyframe, translation (m)",
+    "loop_sigma_rot": "loop closure noise, rotation (rad)",
+    "loop_sigma_trans": "metric loop closure noise, translation (m)",
+    "loop_sigma_direction": "scale-free loop closure noise, translation direction (rad)",
+    "outlier_guard": f"outlier guard on loop closures ({' | '.join(OUTLIER_GUARDS)})",
+    "gnc_inlier_probability": "chi-square quantile of the per-loop inlier threshold (0..1)",
+    "relinearize_threshold": "iSAM2 relinearisation threshold",
+    "relinearize_skip": "iSAM2: relinearise every this many updates",
+    "extra_isam2_updates": "extra iSAM2 iterations after a loop changes the graph",
+    "scale_from_triangulation": "give scale-free loops metric scale by triangulating against odometry",
+    "triangulation_window": "neighbouring loops used for triangulation: max keyframe id distance",
+    "triangulation_min_angle_deg": "minimum angle between the triangulated rays (deg)",
+    "triangulation_max_residual_ratio": "max triangulation residual relative to the baseline",
+    "max_pending_loops": "loop closures kept while waiting for their keyframes",
+    "body_t_camera": "camera extrinsic T_body_camera, 16 row-major values",
+    "keyframes_topic": "loopgnn_interfaces/Keyframe input topic",
+    "loop_closures_topic": "loopgnn_interfaces/LoopClosure input topic",
+    "map_frame": "frame id of the published path and markers",
+    "map_path": "SQLite file of the graph (restart rebuilds it); empty = in memory",
+    "trajectory_path": "TUM file written by the ~/save_trajectory service",
+    "extrinsic_from_messages": "use the extrinsic carried by LoopClosure messages",
+    "queue_depth": "history depth of the RELIABLE input subscriptions",
+}
+
+
+def parameter_defaults() -> dict[str, Any]:
+    """Return ``{parameter name: default}`` of both config dataclasses (lists for tuples)."""
+    out: dict[str, Any] = {}
+    for config in (PoseGraphConfig(), PoseGraphNodeConfig()):
+        for f in dataclasses.fields(config):
+            value = getattr(config, f.name)
+            out[f.name] = [float(v) for v in value] if isinstance(value, tuple) else value
+    return out
+
+
+def _build(cls: type[Any], values: Mapping[str, Any]) -> Any:
+    kwargs: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        value = values[f.name]
+        default = getattr(cls(), f.name)
+        if isinstance(default, tuple):
+            value = tuple(float(v) for v in value)
+        elif isinstance(default, float):
+            value = float(value)
+        kwargs[f.name] = value
+    return cls(**kwargs)
+
+
+def _make_node_class() -> type:
+    """Return the node class (built lazily so that importing this module needs no rclpy)."""
+    from geometry_msgs.msg import Point
+    from loopgnn_interfaces.msg import Keyframe as KeyframeMsg
+    from loopgnn_interfaces.msg import LoopClosure as LoopClosureMsg
+    from nav_msgs.msg import Path as PathMsg
+    from rcl_interfaces.msg import ParameterDescriptor
+    from rclpy.node import Node
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import ColorRGBA
+    from std_srvs.srv import Trigger
+    from visualization_msgs.msg import Marker, MarkerArray
+
+    import msg_adapters as ma
+    from loopgnn_ros.core.posegraph import InvalidInputError, PoseGraph, write_tum
+
+    class PoseGraphNode(Node):  # type: ignore[misc]
+        """rclpy node around a :class:`PoseGraph`."""
+
+        def __init__(self, **kwargs: Any) -> None:
+            super().__init__("pose_graph", **kwargs)
+            for name, default in parameter_defaults().items():
+                self.declare_parameter(name, default, ParameterDescriptor(description=DESCRIPTIONS[name]))
+            values = {name: self.get_parameter(name).value for name in parameter_defaults()}
+            self.config: PoseGraphConfig = _build(PoseGraphConfig, values)
+            self.node_config: PoseGraphNodeConfig = _build(PoseGraphNodeConfig, values)
+            nc = self.node_config
+            self.graph = PoseGraph.open(nc.map_path, self.config)
+            self.skipped: Counter[str] = Counter()
+            self.received = Counter[str]()
+            reliable = QoSProfile(
+                history=HistoryPolicy.KEEP_LAST, depth=nc.queue_depth, reliability=ReliabilityPolicy.RELIABLE
+            )
+            latched = QoSProfile(
+                history=HistoryPolicy.KEEP_LAST,
+                depth=1,
+                reliability=ReliabilityPolicy.RELIABLE,
+                durability=DurabilityPolicy.TRANSIENT_LOCAL,
+            )
+            self.pub_path = self.create_publisher(PathMsg, "~/path", latched)
+            self.pub_markers = self.create_publisher(MarkerArray, "~/graph_markers", latched)
+            self.create_subscription(KeyframeMsg, nc.keyframes_topic, self._on_keyframe, reliable)
+            self.create_subscription(LoopClosureMsg, nc.loop_closures_topic, self._on_loop, reliable)
+            self.create_service(Trigger, "~/save_trajectory", self._on_save)
+            self.get_logger().info(
+                f"pose graph ready: {len(self.graph)} keyframes, {self.graph.stats['loops']} loops "
+                f"({nc.map_path or 'in memory'}), guard {self.config.outlier_guard}, "
+                f"kernel {self.config.robust_kernel}; "
+                f"listening on {nc.keyframes_topic}, {nc.loop_closures_topic}"
+            )
+            if len(self.graph):
+                self._publish()
+
+        # --------------------------------------------------------------- inputs
+        def _skip(self, reason: str, detail: str) -> None:
+            self.skipped[reason] += 1
+            self.get_logger().warning(f"skipped {reason} ({self.skipped[reason]} so far): {detail}")
+
+        def _on_keyframe(self, msg: Any) -> None:
+            self.received["keyframes"] += 1
+            try:
+                keyframe = ma.keyframe_from_msg(msg)
+                added = self.graph.add_keyframe(keyframe)
+            except (ValueError, InvalidInputError) as exc:
+                self._skip("invalid_keyframe", str(exc))
+                return
+            if added:
+                self._publish()
+
+        def _on_loop(self, msg: Any) -> None:
+            self.received["loop_closures"] += 1
+            try:
+                closure = ma.loop_closure_from_msg(msg)
+                if self.node_config.extrinsic_from_messages:
+                    self._adopt_extrinsic(msg)
+                status = self.graph.add_loop(closure)
+            except (ValueError, InvalidInputError) as exc:
+                self._skip("invalid_loop_closure", str(exc))
+                return
+            if status == "added":
+                self.get_logger().info(
+                    f"loop {closure.query_id} -> {closure.match_id} added "
+                    f"({'metric' if closure.metric_scale else 'scale-free'}); "
+                    f"{self.graph.stats['loops_rejected']} of {self.graph.stats['loops']} "
+                    "rejected by the guard"
+                )
+                self._publish()
+            elif status == "pending":
+                self.get_logger().info(
+                    f"loop {closure.query_id} -> {closure.match_id} waits for its keyframes "
+                    f"({self.graph.pending_loops} pending)"
+                )
+
+        def _adopt_extrinsic(self, msg: Any) -> None:
+            try:
+                ext = ma.body_t_camera_from_msg(msg)
+            except ValueError:
+                return  # an unset extrinsic (zero quaternion): keep the parameter
+            if self.graph.set_extrinsic(ext):
+                self.get_logger().info("adopted the camera extrinsic of the loop closure messages")
+
+        # --------------------------------------------------------------- outputs
+        def _publish(self) -> None:
+            frame = self.node_config.map_frame
+            trajectory = self.graph.trajectory()
+            path = PathMsg()
+            path.header = ma.make_header(trajectory[-1].stamp_ns if trajectory else 0, frame)
+            path.poses = [ma.stamped_pose_to_pose_stamped(p, frame_id=frame) for p in trajectory]
+            self.pub_path.publish(path)
+            self.pub_markers.publish(self._markers(path.header))
+
+        def _markers(self, header: Any) -> Any:
+            est = self.graph.estimate()
+
+            def point(kid: int) -> Any:
+                x, y, z = (float(v) for v in est[kid][:3, 3])
+                return Point(x=x, y=y, z=z)
+
+            def lines(ns: int, name: str, pairs: Sequence[tuple[int, int]], rgba: tuple[float, ...]) -> Any:
+                marker = Marker()
+                marker.header = header
+                marker.ns = name
+                marker.id = ns
+                marker.type = Marker.LINE_LIST
+                marker.action = Marker.ADD
+                marker.pose.orientation.w = 1.0
+                marker.scale.x = 0.05
+                marker.color = ColorRGBA(r=rgba[0], g=rgba[1], b=rgba[2], a=1.0)
+                marker.points = [point(k) for pair in pairs for k in pair]
+                return marker
+
+            edges = self.graph.loop_edges()
+            accepted = [(e.closure.query_id, e.closure.match_id) for e in edges if e.active]
+            rejected = [(e.closure.query_id, e.closure.match_id) for e in edges if not e.active]
+            array = MarkerArray()
+            array.markers = [
+                lines(0, "odometry", self.graph.odometry_edges(), (0.2, 0.4, 1.0)),
+                lines(1, "loops", accepted, (0.1, 0.9, 0.2)),
+                lines(2, "rejected_loops", rejected, (1.0, 0.1, 0.1)),
+            ]
+            return array
+
+        def _on_save(self, request: Any, response: Any) -> Any:
+            path = Path(self.node_config.trajectory_path)
+            trajectory = self.graph.trajectory()
+            try:
+                write_tum(path, [p.stamp_ns for p in trajectory], [p.pose for p in trajectory])
+            except OSError as exc:
+                response.success = False
+                response.message = f"cannot write {path}: {exc}"
+                return response
+            response.success = True
+            response.message = f"wrote {len(trajectory)} poses to {path}"
+            self.get_logger().info(response.message)
+            return response
+
+        def shutdown(self) -> None:
+            """Close the graph's file."""
+            self.graph.close()
+
+    return PoseGraphNode
+
+
+def create_node(**kwargs: Any) -> Any:
+    """Create a pose-graph node (rclpy must be initialised); kwargs go to ``rclpy.node.Node``."""
+    return _make_node_class()(**kwargs)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Run the ``pose_graph`` console script (the ros2/demos ``main()`` idiom)."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+
+    from loopgnn_ros.core.posegraph import PoseGraphStoreError
+
+    args = list(sys.argv if argv is None else argv)
+    logging.basicConfig(level=logging.INFO, format="[%(levelname)s] %(name)s: %(message)s")
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = create_node()
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ValueError, PoseGraphStoreError) as exc:
+        logging.getLogger("pose_graph").error("cannot start the pose graph: %s", exc)
+        code = 2
+    finally:
+        if node is not None:
+            node.shutdown()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    sys.exit(code)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,222 @@
+"""The pose_graph node over real Fast DDS: keyframes and loop closures in, optimised Path out."""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import yaml
+
+from loopgnn_ros.core.geometry import BODY_T_OPTICAL, make_pose
+from loopgnn_ros.core.types import Keyframe, LoopClosure
+from loopgnn_ros.nodes.pose_graph_node import DESCRIPTIONS, parameter_defaults
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "core"))
+from posegraph_synth import ate, circle_world, keyframes, loops  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[2]
+N = 20
+
+
+def test_yaml_mirrors_the_configs() -> None:
+    data = yaml.safe_load((REPO / "config" / "pose_graph.yaml").read_text())
+    params = data["pose_graph"]["ros__parameters"]
+    defaults = parameter_defaults()
+    assert set(params) == set(defaults) == set(DESCRIPTIONS)
+    for name, value in defaults.items():
+        assert (
+            params[name] == pytest.approx(value) if isinstance(value, float | list) else params[name] == value
+        )
+
+
+def _world() -> tuple[np.ndarray, list[Keyframe], list[LoopClosure]]:
+    gt, odom, stamps = circle_world(N, radius=3.0, lap2_radius=3.4)
+    return gt, keyframes(odom, stamps), loops(gt, stamps, N, metric=False, every=2)
+
+
+def _offline_ate(gt: np.ndarray, kfs: list[Keyframe], closures: list[LoopClosure]) -> float:
+    """ATE of the core PoseGraph fed directly (the node must agree up to arrival order)."""
+    from loopgnn_ros.core.posegraph import PoseGraph
+
+    graph = PoseGraph()
+    for kf in kfs:
+        graph.add_keyframe(kf)
+    for closure in closures:
+        graph.add_loop(closure)
+    return ate(gt, graph.estimate())
+
+
+class _Io:
+    """Test-side node: publishes Keyframe/LoopClosure messages and records the pose graph's Path."""
+
+    def __init__(self, context: Any, prefix: str) -> None:
+        import rclpy
+        from loopgnn_interfaces.msg import Keyframe as KeyframeMsg
+        from loopgnn_interfaces.msg import LoopClosure as LoopClosureMsg
+        from nav_msgs.msg import Path as PathMsg
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+        from std_srvs.srv import Trigger
+        from visualization_msgs.msg import MarkerArray
+
+        self.node = rclpy.create_node("pose_graph_test_io", context=context)
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        latched = QoSProfile(
+            depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+        )
+        self.pub_kf = self.node.create_publisher(KeyframeMsg, f"{prefix}/keyframes", qos)
+        self.pub_loop = self.node.create_publisher(LoopClosureMsg, f"{prefix}/loop_closures", qos)
+        self.paths: list[Any] = []
+        self.markers: list[Any] = []
+        self.node.create_subscription(PathMsg, "/pose_graph/path", self.paths.append, latched)
+        self.node.create_subscription(MarkerArray, "/pose_graph/graph_markers", self.markers.append, latched)
+        self.save = self.node.create_client(Trigger, "/pose_graph/save_trajectory")
+
+    def matched(self) -> bool:
+        return self.pub_kf.get_subscription_count() > 0 and self.pub_loop.get_subscription_count() > 0
+
+    def keyframe(self, kf: Keyframe, *, nan: bool = False) -> None:
+        import msg_adapters as ma
+
+        msg = ma.keyframe_to_msg(kf, frame_id="odom")
+        if nan:
+            msg.pose.position.x = math.nan
+        self.pub_kf.publish(msg)
+
+    def loop(self, closure: LoopClosure, ext: np.ndarray = BODY_T_OPTICAL) -> None:
+        import msg_adapters as ma
+
+        self.pub_loop.publish(ma.loop_closure_to_msg(closure, frame_id="odom", body_t_camera=ext))
+
+    def path_size(self) -> int:
+        return len(self.paths[-1].poses) if self.paths else 0
+
+
+def _positions(path_msg: Any) -> np.ndarray:
+    return np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in path_msg.poses])
+
+
+@pytest.mark.ros
+def test_node_optimises_over_dds(ros_context, spin_until, tmp_path: Path) -> None:
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from std_srvs.srv import Trigger
+
+    from loopgnn_ros.nodes.pose_graph_node import create_node
+
+    gt, kfs, closures = _world()
+    tum = tmp_path / "out" / "traj.tum"
+    node = create_node(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter("keyframes_topic", value="/test/keyframes"),
+            Parameter("loop_closures_topic", value="/test/loop_closures"),
+            Parameter("trajectory_path", value=str(tum)),
+        ],
+    )
+    io = _Io(ros_context, "/test")
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    executor.add_node(io.node)
+    try:
+        assert spin_until(executor, io.matched, timeout_s=20.0)
+        early = closures[-1]
+        io.loop(early)  # its query keyframe is not there yet: buffered
+        by_query = {c.query_id: c for c in closures[:-1]}
+        for kf in kfs:
+            io.keyframe(kf, nan=kf.id == 5)  # keyframe 5 arrives as NaN: a counted skip ...
+            if kf.id == 5:
+                io.keyframe(kf)  # ... and then valid
+            if kf.id in by_query:
+                io.loop(by_query[kf.id])
+        assert spin_until(
+            executor, lambda: node.graph.stats["loops"] == len(closures) and io.path_size() == len(kfs), 30.0
+        )
+        assert node.skipped["invalid_keyframe"] == 1
+        assert node.graph.pending_loops == 0
+        positions = _positions(io.paths[-1])
+        est = node.graph.estimate()
+        np.testing.assert_allclose(positions, [est[k][:3, 3] for k in range(len(kfs))], atol=1e-9)
+        odom = np.array([kf.pose for kf in kfs])
+        optimised = np.array([make_pose(p) for p in positions])
+        assert ate(gt, optimised) < 0.7 * ate(gt, odom)
+        assert ate(gt, optimised) == pytest.approx(_offline_ate(gt, kfs, closures), abs=0.02)
+        assert io.paths[-1].header.frame_id == "map"
+
+        def markers() -> dict[str, int]:
+            return {m.ns: len(m.points) for m in io.markers[-1].markers} if io.markers else {}
+
+        expected = {"odometry": 2 * (len(kfs) - 1), "loops": 2 * len(closures), "rejected_loops": 0}
+        assert spin_until(executor, lambda: markers() == expected, 10.0), markers()
+
+        assert io.save.wait_for_service(timeout_sec=10.0)
+        future = io.save.call_async(Trigger.Request())
+        assert spin_until(executor, future.done, 10.0)
+        assert future.result().success, future.result().message
+        assert len(tum.read_text().splitlines()) == len(kfs)
+    finally:
+        executor.shutdown()
+        node.shutdown()
+        node.destroy_node()
+        io.node.destroy_node()
+
+
+PG_ARGS = [
+    "-m",
+    "loopgnn_ros.nodes.pose_graph_node",
+    "--ros-args",
+    "-p",
+    "keyframes_topic:=/proc/keyframes",
+    "-p",
+    "loop_closures_topic:=/proc/loop_closures",
+]
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_node_process_restarts_on_its_map(
+    ros_context, ros_process, spin_until, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A separate pose_graph process with a map file: stop it, start it again, the same path comes back."""
+    from loopgnn_ros.data.datasets import load_dataset_config
+
+    gt, kfs, _ = _world()
+    ext = load_dataset_config("td2").body_t_camera
+    stamps = [kf.stamp_ns for kf in kfs]
+    closures = loops(gt, stamps, N, metric=False, every=2, ext=ext)  # the detector's camera has a lever arm
+    args = [*PG_ARGS, "-p", f"map_path:={tmp_path / 'graph.db'}"]
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
+    first = ros_process(args, cwd=str(REPO))
+    io = _Io(ros_context, "/proc")
+    try:
+        assert spin_until(io.node, io.matched, timeout_s=60.0), first.stderr
+        by_query = {c.query_id: c for c in closures}
+        for kf in kfs:
+            io.keyframe(kf)
+            if kf.id in by_query:
+                io.loop(by_query[kf.id], ext)
+        last = closures[-1].query_id
+
+        def optimised() -> bool:
+            if io.path_size() != len(kfs):
+                return False
+            pos = _positions(io.paths[-1])
+            return ate(gt, np.array([make_pose(p) for p in pos])) < 0.7 * ate(
+                gt, np.array([k.pose for k in kfs])
+            )
+
+        assert spin_until(io.node, optimised, timeout_s=60.0)
+        before = _positions(io.paths[-1])
+        assert last < len(kfs)
+        first.terminate()
+        first.communicate(timeout=20)
+        io.paths.clear()
+        second = ros_process(args, cwd=str(REPO))  # the restart rebuilds the graph and publishes it (latched)
+        assert spin_until(io.node, lambda: io.path_size() == len(kfs), timeout_s=60.0), second.poll()
+        np.testing.assert_allclose(_positions(io.paths[-1]), before, atol=1e-6)
+    finally:
+        io.node.destroy_node()
