@@ -17,7 +17,7 @@ from loopgnn_ros.core.types import Keyframe, LoopClosure
 from loopgnn_ros.nodes.pose_graph_node import DESCRIPTIONS, parameter_defaults
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "core"))
-from posegraph_synth import ate, circle_world, keyframes, loops  # noqa: E402
+from posegraph_synth import ate, circle_world, keyframes, loops
 
 REPO = Path(__file__).resolve().parents[2]
 N = 20
