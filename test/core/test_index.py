@@ -1,0 +1,99 @@
+import numpy as np
+import pytest
+
+from loopgnn_ros.core.index import RetrievalConfig, VladIndex, neighbour_count
+
+
+def _unit(rng, n, d):
+    x = rng.normal(size=(n, d)).astype(np.float32)
+    return x / np.linalg.norm(x, axis=1, keepdims=True)
+
+
+def test_neighbour_count_floor_and_cap():
+    cfg = RetrievalConfig(retrieval_ratio=0.01, min_neighbours=5, max_neighbours=100)
+    assert neighbour_count(100, cfg) == 5
+    assert neighbour_count(1000, cfg) == 10
+    assert neighbour_count(50_000, cfg) == 100
+
+
+def test_query_orders_by_cosine_and_returns_ids():
+    rng = np.random.default_rng(0)
+    x = _unit(rng, 50, 16)
+    idx = VladIndex(16, RetrievalConfig(exclude_recent=0, min_neighbours=7), initial_capacity=3)
+    for i in range(50):
+        idx.add(100 + 3 * i, i * 10**9, x[i])
+    assert len(idx) == 50
+    np.testing.assert_array_equal(idx.ids, 100 + 3 * np.arange(50))
+    ids, sims = idx.query(x[10])
+    assert len(ids) == 7 and ids.dtype == np.int64 and sims.dtype == np.float32
+    expected = np.argsort(-(x @ x[10]))[:7]
+    np.testing.assert_array_equal(ids, 100 + 3 * expected)
+    assert ids[0] == 130 and sims[0] == pytest.approx(1.0, abs=1e-5)
+    assert np.all(np.diff(sims) <= 0)
+    ids3, _ = idx.query(x[10], k=3)
+    np.testing.assert_array_equal(ids3, ids[:3])
+
+
+def test_recent_window_by_count_and_time():
+    rng = np.random.default_rng(1)
+    x = _unit(rng, 30, 8)
+    idx = VladIndex(8, RetrievalConfig(exclude_recent=5, min_neighbours=100, max_neighbours=100))
+    for i in range(30):
+        idx.add(i, i * 10**9, x[i])
+    ids, _ = idx.query(x[29])
+    assert sorted(ids.tolist()) == list(range(25))  # the 5 most recent never come back
+    timed = VladIndex(
+        8, RetrievalConfig(exclude_recent=0, exclude_recent_s=10.0, min_neighbours=100, max_neighbours=100)
+    )
+    for i in range(30):
+        timed.add(i, i * 10**9, x[i])
+    ids, _ = timed.query(x[29], stamp_ns=30 * 10**9)
+    assert sorted(ids.tolist()) == list(range(21))  # stamps <= 20 s
+    both = VladIndex(
+        8, RetrievalConfig(exclude_recent=15, exclude_recent_s=10.0, min_neighbours=100, max_neighbours=100)
+    )
+    for i in range(30):
+        both.add(i, i * 10**9, x[i])
+    assert sorted(both.query(x[0], stamp_ns=30 * 10**9)[0].tolist()) == list(range(15))
+    # too few old keyframes: empty result, no error
+    small = VladIndex(8, RetrievalConfig(exclude_recent=20))
+    small.add(0, 0, x[0])
+    ids, sims = small.query(x[0])
+    assert ids.shape == (0,) and sims.shape == (0,)
+
+
+def test_descriptors_and_similarity_matrix():
+    rng = np.random.default_rng(2)
+    x = _unit(rng, 10, 4)
+    idx = VladIndex(4)
+    for i in range(10):
+        idx.add(2 * i, i, x[i])
+    np.testing.assert_allclose(idx.descriptors([4, 0]), x[[2, 0]])
+    sim = idx.similarity_matrix([0, 6, 18])
+    np.testing.assert_allclose(sim, x[[0, 3, 9]] @ x[[0, 3, 9]].T, atol=1e-6)
+    with pytest.raises(KeyError):
+        idx.descriptors([3])
+
+
+def test_rejects_bad_input():
+    idx = VladIndex(4)
+    idx.add(5, 0, np.ones(4) / 2)
+    with pytest.raises(ValueError, match="increasing"):
+        idx.add(5, 1, np.ones(4) / 2)
+    with pytest.raises(ValueError, match="dimension"):
+        idx.add(6, 1, np.ones(3))
+    with pytest.raises(ValueError, match="dimension"):
+        idx.query(np.ones(5))
+    with pytest.raises(ValueError):
+        RetrievalConfig(min_neighbours=10, max_neighbours=5)
+
+
+def test_growth_keeps_content():
+    rng = np.random.default_rng(3)
+    x = _unit(rng, 1000, 32)
+    idx = VladIndex(32, RetrievalConfig(exclude_recent=0), initial_capacity=1)
+    for i in range(1000):
+        idx.add(i, i, x[i])
+    np.testing.assert_array_equal(idx.descriptors(range(1000)), x)
+    ids, _ = idx.query(x[500])
+    assert ids[0] == 500 and len(ids) == 10
