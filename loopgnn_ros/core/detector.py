@@ -1,0 +1,326 @@
+"""LoopDetector: one keyframe in, loop closures out; the one code path for the live node and evaluation.
+
+Per keyframe: extract local features → VLAD → retrieve the top-k% past keyframes (minus a recent
+window) → node embedding (once per keyframe, stored) → score the clique → verify the best candidates
+with RANSAC → loop closures. The keyframe joins the index and the map only after its own query, so a
+frame never matches itself.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from loopgnn_ros.core.features import Extractor, extractor_metric
+from loopgnn_ros.core.index import RetrievalConfig, VladIndex
+from loopgnn_ros.core.scoring import CliqueScorer
+from loopgnn_ros.core.store import MapMetadata, MapStore
+from loopgnn_ros.core.types import CameraIntrinsics, Features, Keyframe, LoopClosure
+from loopgnn_ros.core.verify import VerificationConfig, verify_pair
+from loopgnn_ros.core.vlad import VladVocabulary
+
+__all__ = [
+    "STAGES",
+    "Candidate",
+    "DetectionResult",
+    "DetectorConfig",
+    "LoopDetector",
+    "closure_covariance",
+    "vocabulary_sha",
+]
+
+_LOG = logging.getLogger(__name__)
+
+#: keys of :attr:`DetectionResult.timings_ms`
+STAGES = ("extract", "vlad", "embed", "retrieval", "gnn", "verify", "total")
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Settings of the loop detector (mirrored one-to-one as ROS parameters and YAML).
+
+    Attributes:
+        extractor: local feature extractor name.
+        max_keypoints: keypoints per image.
+        image_width, image_height: size of the prepared images the features are extracted from.
+        retrieval: VLAD neighbourhood settings.
+        verification: mutual matching and RANSAC settings.
+        scorer: ``loopgnn`` | ``pair-netvlad`` | ``xfeat-ransac`` | ``vlad``.
+        score_threshold: candidates scoring at least this are verified, best first ...
+        max_verifications: ... at most this many per keyframe (0 = no limit).
+        accept_unverified: report scores without verifying (vlad / pair-netvlad rows in evaluation).
+    """
+
+    extractor: str = "xfeat"
+    max_keypoints: int = 2048
+    image_width: int = 512
+    image_height: int = 512
+    retrieval: RetrievalConfig = field(default_factory=RetrievalConfig)
+    verification: VerificationConfig = field(default_factory=VerificationConfig)
+    scorer: str = "loopgnn"
+    score_threshold: float = 0.5
+    max_verifications: int = 10
+    accept_unverified: bool = False
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One retrieved keyframe, its score and (when verified) the verification outcome."""
+
+    match_id: int
+    similarity: float
+    score: float
+    verified: bool
+    inlier_ratio: float
+    accepted: bool
+
+
+@dataclass(frozen=True)
+class DetectionResult:
+    """What one keyframe produced: every retrieved candidate, the accepted closures, stage timings."""
+
+    keyframe_id: int
+    candidates: list[Candidate]
+    closures: list[LoopClosure]
+    timings_ms: dict[str, float]
+
+
+def vocabulary_sha(vocabulary: VladVocabulary) -> str:
+    """Return a SHA-256 fingerprint of a vocabulary's centres and metric (what a map is tied to)."""
+    digest = hashlib.sha256()
+    digest.update(vocabulary.metric.encode())
+    digest.update(np.ascontiguousarray(vocabulary.centers, dtype=np.float32).tobytes())
+    return digest.hexdigest()
+
+
+def closure_covariance(inliers: int) -> npt.NDArray[np.float64]:
+    """Return a 6x6 covariance (x y z roll pitch yaw) of a verified loop that shrinks with inliers.
+
+    The translation block is the variance of the unit translation direction. With 100 inliers the
+    standard deviations are 0.1 (direction) and 0.05 rad (rotation); they scale with ``1/sqrt(n)``.
+    """
+    n = max(int(inliers), 1)
+    sigma_dir = 1.0 / np.sqrt(n)
+    sigma_rot = 0.5 / np.sqrt(n)
+    return np.diag([sigma_dir**2] * 3 + [sigma_rot**2] * 3).astype(np.float64)
+
+
+def _cosine_matrix(rows: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
+    norms = np.linalg.norm(rows, axis=1, keepdims=True)
+    unit = rows / np.maximum(norms, 1e-12)
+    return np.clip(unit @ unit.T, -1.0, 1.0).astype(np.float32)
+
+
+class LoopDetector:
+    """Detect loops keyframe by keyframe against an incremental map.
+
+    Args:
+        config: detector settings.
+        intrinsics: intrinsics of the prepared images (``image_width x image_height``).
+        extractor: local feature extractor; None when only :meth:`process_features` is used.
+        vocabulary: VLAD vocabulary of the extractor's descriptors.
+        scorer: clique scorer (see :func:`loopgnn_ros.core.scoring.create_scorer`).
+        store: persistent map; None keeps an in-memory one. A store that already holds keyframes is
+            loaded into the index and new keyframes continue after its largest id.
+
+    Raises:
+        ValueError: if the vocabulary was fitted for another extractor.
+        loopgnn_ros.core.store.MapStoreError: if the store was built with another extractor/vocabulary.
+    """
+
+    def __init__(  # noqa: PLR0917 - the contract's positional signature
+        self,
+        config: DetectorConfig,
+        intrinsics: CameraIntrinsics,
+        extractor: Extractor | None,
+        vocabulary: VladVocabulary,
+        scorer: CliqueScorer,
+        store: MapStore | None = None,
+    ) -> None:
+        if vocabulary.extractor and vocabulary.extractor != config.extractor:
+            raise ValueError(
+                f"vocabulary was fitted on {vocabulary.extractor!r} descriptors but the detector uses "
+                f"{config.extractor!r}: pass the matching vocabulary (loopgnn fit-vocab)"
+            )
+        if extractor is not None and extractor.name != config.extractor:
+            raise ValueError(
+                f"extractor {extractor.name!r} does not match config.extractor {config.extractor!r}"
+            )
+        self.config = config
+        self.intrinsics = intrinsics
+        self.extractor = extractor
+        self.vocabulary = vocabulary
+        self.scorer = scorer
+        self.metric = extractor.metric if extractor is not None else extractor_metric(config.extractor)
+        descriptor_dim = int(vocabulary.centers.shape[1])
+        meta = MapMetadata(config.extractor, vocabulary_sha(vocabulary), descriptor_dim)
+        if store is None:
+            store = MapStore(None, meta)
+        else:
+            store.check_metadata(meta)
+        self.store = store
+        self.index = VladIndex(vocabulary.dim, config.retrieval)
+        self._embeddings: dict[int, npt.NDArray[np.float32]] = {}
+        self._last_stamp: int | None = None
+        self._reload()
+
+    def _reload(self) -> None:
+        count = 0
+        for keyframe_id, stamp_ns, vlad in self.store.vlad_descriptors():
+            self.index.add(keyframe_id, stamp_ns, vlad)
+            self._last_stamp = stamp_ns
+            count += 1
+        for keyframe_id, embedding in self.store.embeddings():
+            self._embeddings[keyframe_id] = embedding
+        if count:
+            _LOG.info("loaded %d keyframes from the map; new ids start at %d", count, self.next_id)
+
+    @property
+    def next_id(self) -> int:
+        """Return the id the next keyframe should carry."""
+        return self.store.next_id()
+
+    def __len__(self) -> int:
+        """Return the number of keyframes in the map."""
+        return len(self.index)
+
+    def process(self, keyframe: Keyframe, image: npt.NDArray[np.uint8]) -> DetectionResult:
+        """Extract features from a prepared image and run :meth:`process_features`.
+
+        Raises:
+            RuntimeError: if the detector was built without an extractor.
+        """
+        if self.extractor is None:
+            raise RuntimeError("this LoopDetector has no extractor: pass one or call process_features")
+        start = time.perf_counter()
+        features = self.extractor.extract(image)
+        extract_ms = (time.perf_counter() - start) * 1e3
+        return self._run(keyframe, features, extract_ms, start)
+
+    def process_features(self, keyframe: Keyframe, features: Features) -> DetectionResult:
+        """Detect loops of a keyframe whose local features are already extracted, then add it to the map.
+
+        Raises:
+            ValueError: if the keyframe id does not follow the map's ids or its stamp goes back in time.
+        """
+        return self._run(keyframe, features, 0.0, time.perf_counter())
+
+    def _run(
+        self, keyframe: Keyframe, features: Features, extract_ms: float, start: float
+    ) -> DetectionResult:
+        if keyframe.id < self.next_id:
+            raise ValueError(f"keyframe id {keyframe.id} must be at least the map's next id {self.next_id}")
+        if self._last_stamp is not None and keyframe.stamp_ns < self._last_stamp:
+            raise ValueError(
+                f"keyframe stamp {keyframe.stamp_ns} is older than the last keyframe's {self._last_stamp}"
+            )
+        timings = dict.fromkeys(STAGES, 0.0)
+        timings["extract"] = extract_ms
+        tic = time.perf_counter()
+        vlad = self.vocabulary.encode(features.descriptors).astype(np.float32, copy=False)
+        timings["vlad"] = (time.perf_counter() - tic) * 1e3
+
+        tic = time.perf_counter()
+        embedding = self.scorer.embed(features) if self.scorer.needs_embedding else None
+        timings["embed"] = (time.perf_counter() - tic) * 1e3
+
+        tic = time.perf_counter()
+        ids, sims = self.index.query(vlad, stamp_ns=keyframe.stamp_ns) if len(self.index) else ([], [])
+        ids = np.asarray(ids, dtype=np.int64)
+        sims = np.asarray(sims, dtype=np.float32)
+        timings["retrieval"] = (time.perf_counter() - tic) * 1e3
+
+        candidates: list[Candidate] = []
+        closures: list[LoopClosure] = []
+        if ids.size:
+            tic = time.perf_counter()
+            scores = self._score(ids, vlad, embedding)
+            timings["gnn"] = (time.perf_counter() - tic) * 1e3
+            tic = time.perf_counter()
+            candidates, closures = self._verify(keyframe, features, ids, sims, scores)
+            timings["verify"] = (time.perf_counter() - tic) * 1e3
+
+        self.index.add(keyframe.id, keyframe.stamp_ns, vlad)
+        self.store.add(keyframe, features, vlad, embedding)
+        for closure in closures:
+            self.store.add_closure(closure)
+        if embedding is not None:
+            self._embeddings[keyframe.id] = np.asarray(embedding, dtype=np.float32)
+        self._last_stamp = keyframe.stamp_ns
+        timings["total"] = (time.perf_counter() - start) * 1e3
+        return DetectionResult(keyframe.id, candidates, closures, timings)
+
+    def _score(
+        self,
+        ids: npt.NDArray[np.int64],
+        vlad: npt.NDArray[np.float32],
+        embedding: npt.NDArray[np.float32] | None,
+    ) -> npt.NDArray[np.float32]:
+        rows = np.vstack([vlad[None, :], self.index.descriptors(ids.tolist())]).astype(np.float32)
+        similarity = _cosine_matrix(rows)
+        embeddings = None
+        if self.scorer.needs_embedding:
+            if embedding is None:
+                raise RuntimeError(f"scorer {self.scorer.name} needs embeddings but returned none")
+            missing = [int(i) for i in ids if int(i) not in self._embeddings]
+            if missing:
+                raise RuntimeError(
+                    f"keyframes {missing[:5]} have no stored embedding for scorer {self.scorer.name}: "
+                    "the map was built with another scorer; point map_path at a new file"
+                )
+            embeddings = np.vstack([embedding[None, :], *[self._embeddings[int(i)][None, :] for i in ids]])
+        scores = np.asarray(self.scorer.score(embeddings, similarity), dtype=np.float32).reshape(-1)
+        if scores.shape[0] != ids.shape[0]:
+            raise RuntimeError(
+                f"scorer {self.scorer.name} returned {scores.shape[0]} scores for {ids.shape[0]}"
+            )
+        return scores
+
+    def _verify(
+        self,
+        keyframe: Keyframe,
+        features: Features,
+        ids: npt.NDArray[np.int64],
+        sims: npt.NDArray[np.float32],
+        scores: npt.NDArray[np.float32],
+    ) -> tuple[list[Candidate], list[LoopClosure]]:
+        cfg = self.config
+        order = sorted(range(ids.shape[0]), key=lambda k: (-float(scores[k]), -float(sims[k])))
+        budget = cfg.max_verifications if cfg.max_verifications > 0 else len(order)
+        K = self.intrinsics.matrix
+        candidates: list[Candidate] = []
+        closures: list[LoopClosure] = []
+        for k in order:
+            match_id, score, sim = int(ids[k]), float(scores[k]), float(sims[k])
+            passes = score >= cfg.score_threshold
+            if cfg.accept_unverified or not passes or budget <= 0:
+                accepted = passes and cfg.accept_unverified
+                candidates.append(Candidate(match_id, sim, score, False, 0.0, accepted))
+                continue
+            budget -= 1
+            result = verify_pair(features, self.store.features(match_id), K, K, self.metric, cfg.verification)
+            candidates.append(
+                Candidate(match_id, sim, score, True, float(result.inlier_ratio), result.accepted)
+            )
+            if result.accepted and result.T_query_match is not None:
+                match = self.store.keyframe(match_id)
+                closures.append(
+                    LoopClosure(
+                        query_id=keyframe.id,
+                        match_id=match_id,
+                        query_stamp_ns=keyframe.stamp_ns,
+                        match_stamp_ns=match.stamp_ns,
+                        T_query_match=np.asarray(result.T_query_match, dtype=np.float64),
+                        metric_scale=False,
+                        covariance=closure_covariance(result.inliers),
+                        score=score,
+                        inlier_ratio=float(result.inlier_ratio),
+                        inliers=int(result.inliers),
+                    )
+                )
+        return candidates, closures

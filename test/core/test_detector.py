@@ -1,0 +1,137 @@
+"""Tests of the LoopDetector on a point-cloud world (exact geometry) and on rendered synthetic frames."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from threadpoolctl import threadpool_limits
+from detector_world import INTRINSICS, World, circle_poses, keyframes
+
+from loopgnn_ros.core.detector import STAGES, DetectorConfig, LoopDetector, closure_covariance
+from loopgnn_ros.core.geometry import camera_relative_pose, rotation_error_deg, translation_direction_error
+from loopgnn_ros.core.index import RetrievalConfig
+from loopgnn_ros.core.scoring import VerifyAllScorer, VladScorer
+from loopgnn_ros.core.store import MapStore, MapStoreError
+from loopgnn_ros.core.vlad import VladVocabulary
+from loopgnn_ros.data.labels import is_loop
+
+CONFIG = DetectorConfig(
+    scorer="xfeat-ransac", max_verifications=3, retrieval=RetrievalConfig(exclude_recent=10)
+)
+STEP_M = 0.8
+LAP = int(round(2 * np.pi * 10.0 / STEP_M))
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_blas_thread() -> Iterator[None]:
+    with threadpool_limits(1):  # threaded BLAS on a loaded 2-core machine is 30x slower on small products
+        yield
+
+
+@pytest.fixture(scope="module")
+def world() -> World:
+    return World.ring()
+
+
+@pytest.fixture(scope="module")
+def observations(world: World) -> tuple[list, list]:
+    rng = np.random.default_rng(1)
+    poses = circle_poses(laps=1.5, step_m=STEP_M)
+    return poses, [world.observe(p, rng) for p in poses]
+
+
+@pytest.fixture(scope="module")
+def vocabulary(observations: tuple[list, list]) -> VladVocabulary:
+    _, feats = observations
+    return VladVocabulary.fit(
+        [f.descriptors for f in feats[::6]], n_clusters=16, metric="cosine", extractor="xfeat"
+    )
+
+
+def _run(detector: LoopDetector, poses: list, feats: list, first: int = 0) -> list:
+    return [detector.process_features(kf, f) for kf, f in zip(keyframes(poses, first), feats, strict=True)]
+
+
+def test_finds_true_loops_and_no_false_ones(
+    observations: tuple[list, list], vocabulary: VladVocabulary
+) -> None:
+    poses, feats = observations
+    detector = LoopDetector(CONFIG, INTRINSICS, None, vocabulary, VerifyAllScorer())
+    results = _run(detector, poses, feats)
+    lap = LAP
+    closures = [c for r in results for c in r.closures]
+    assert closures, "no loop found on the second lap"
+    for c in closures:
+        assert c.query_id > c.match_id
+        assert is_loop(poses[c.query_id], poses[c.match_id]), (c.query_id, c.match_id)
+        truth = camera_relative_pose(poses[c.query_id], poses[c.match_id])
+        assert rotation_error_deg(truth[:3, :3], c.T_query_match[:3, :3]) < 8.0
+        if np.linalg.norm(truth[:3, 3]) > 0.3:
+            assert translation_direction_error(truth[:3, 3], c.T_query_match[:3, 3]) < 0.5
+        assert c.metric_scale is False
+        assert c.inliers >= CONFIG.verification.min_matches
+        np.testing.assert_allclose(c.covariance, closure_covariance(c.inliers))
+    # every keyframe of the second lap (after the recent window) closes a loop
+    looped = {c.query_id for c in closures}
+    second_lap = set(range(lap + 2, len(poses)))
+    assert len(looped & second_lap) >= 0.9 * len(second_lap)
+    assert looped <= set(range(lap - 4, len(poses)))  # none on the first lap
+    # a frame never matches itself, nor the recent window
+    for r in results:
+        assert all(c.match_id < r.keyframe_id - CONFIG.retrieval.exclude_recent for c in r.candidates)
+        assert set(r.timings_ms) == set(STAGES)
+        assert r.timings_ms["total"] >= r.timings_ms["verify"] >= 0.0
+        verified = [c for c in r.candidates if c.verified]
+        assert len(verified) <= CONFIG.max_verifications
+    assert len(detector) == len(poses) == len(detector.store)
+    assert len(detector.store.closures()) == len(closures)
+
+
+def test_vlad_scorer_threshold_limits_verification(
+    observations: tuple[list, list], vocabulary: VladVocabulary
+) -> None:
+    poses, feats = observations
+    config = DetectorConfig(scorer="vlad", score_threshold=1.01, retrieval=RetrievalConfig(exclude_recent=10))
+    detector = LoopDetector(config, INTRINSICS, None, vocabulary, VladScorer())
+    results = _run(detector, poses[:40], feats[:40])
+    assert all(not c.verified for r in results for c in r.candidates)
+    assert not any(r.closures for r in results)
+    scored = [c for r in results for c in r.candidates]
+    assert scored and all(0.0 <= c.score <= 1.0 for c in scored)
+    assert all(c.score == pytest.approx(max(c.similarity, 0.0), abs=1e-5) for c in scored)
+
+
+def test_restart_on_saved_map_finds_old_keyframes(
+    tmp_path: Path, observations: tuple[list, list], vocabulary: VladVocabulary
+) -> None:
+    poses, feats = observations
+    lap = LAP
+    path = tmp_path / "map.db"
+    first = LoopDetector(CONFIG, INTRINSICS, None, vocabulary, VerifyAllScorer(), MapStore(path))
+    _run(first, poses[:lap], feats[:lap])
+    first.store.close()
+
+    store = MapStore(path, cache_size=4)
+    second = LoopDetector(CONFIG, INTRINSICS, None, vocabulary, VerifyAllScorer(), store)
+    assert len(second) == lap and second.next_id == lap
+    results = _run(second, poses[lap : lap + 10], feats[lap : lap + 10], first=lap)
+    matches = {c.match_id for r in results for c in r.closures}
+    assert matches and max(matches) < lap  # loops to keyframes of the first run
+    assert [r.keyframe_id for r in results] == list(range(lap, lap + 10))
+    with pytest.raises(ValueError, match="next id"):
+        second.process_features(keyframes(poses[:1], 3)[0], feats[0])
+    store.close()
+
+    other = VladVocabulary.fit(
+        [f.descriptors for f in feats[1::5]], n_clusters=8, metric="cosine", extractor="xfeat"
+    )
+    with pytest.raises(MapStoreError, match="vocabulary_sha"):
+        LoopDetector(CONFIG, INTRINSICS, None, other, VerifyAllScorer(), MapStore(path))
+
+
+def test_rejects_mismatched_vocabulary(vocabulary: VladVocabulary) -> None:
+    with pytest.raises(ValueError, match="fitted on"):
+        LoopDetector(DetectorConfig(extractor="orb"), INTRINSICS, None, vocabulary, VerifyAllScorer())
