@@ -50,7 +50,7 @@ class World:
 
 def circle_poses(radius: float = 10.0, laps: float = 2.0, step_m: float = 0.5) -> list[np.ndarray]:
     """Return body poses every ``step_m`` along a circle, heading along the tangent (counter-clockwise)."""
-    n = int(round(laps * 2 * np.pi * radius / step_m))
+    n = round(laps * 2 * np.pi * radius / step_m)
     poses = []
     for i in range(n):
         a = i * step_m / radius

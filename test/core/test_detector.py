@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from threadpoolctl import threadpool_limits
 from detector_world import INTRINSICS, World, circle_poses, keyframes
+from threadpoolctl import threadpool_limits
 
 from loopgnn_ros.core.detector import STAGES, DetectorConfig, LoopDetector, closure_covariance
 from loopgnn_ros.core.geometry import camera_relative_pose, rotation_error_deg, translation_direction_error
@@ -22,7 +22,7 @@ CONFIG = DetectorConfig(
     scorer="xfeat-ransac", max_verifications=3, retrieval=RetrievalConfig(exclude_recent=10)
 )
 STEP_M = 0.8
-LAP = int(round(2 * np.pi * 10.0 / STEP_M))
+LAP = round(2 * np.pi * 10.0 / STEP_M)
 
 
 @pytest.fixture(autouse=True, scope="module")
