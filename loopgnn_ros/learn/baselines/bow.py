@@ -17,7 +17,14 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["BowVocabulary", "bow_similarity", "hamming_distances", "shipped_bow_path"]
+from loopgnn_ros.learn.baselines.base import (
+    MethodUnavailableError,
+    PairScores,
+    SequenceData,
+    cliques_to_pairs,
+)
+
+__all__ = ["BowMethod", "BowVocabulary", "bow_similarity", "hamming_distances", "shipped_bow_path"]
 
 _LOG = logging.getLogger(__name__)
 _POPCOUNT = np.array([bin(i).count("1") for i in range(256)], dtype=np.uint16)
@@ -261,3 +268,49 @@ def bow_similarity(query: FloatArray, database: FloatArray) -> FloatArray:
     if database.shape[0] == 0 or nz.size == 0:
         return np.zeros(database.shape[0], dtype=np.float32)
     return np.minimum(database[:, nz], query[nz][None, :]).sum(axis=1).astype(np.float32)
+
+
+class BowMethod:
+    """DBoW2-style baseline on ORB features with its own retrieval: top-k% by BoW score.
+
+    The candidate set (past keyframes or all, minus the recent window) and the neighbour count are
+    the same as for the VLAD methods; only the ranking differs.
+    """
+
+    name = "bow"
+    verifies = False
+
+    def run(self, data: SequenceData) -> PairScores:
+        """Score the BoW-retrieved pairs of one sequence."""
+        import time
+
+        feats = data.features("orb")
+        vocab = self._vocabulary(data, feats)
+        tic = time.perf_counter()
+        vectors = vocab.transform_batch([f.descriptors for f in feats])
+        sim = np.stack([bow_similarity(v, vectors) for v in vectors]) if len(vectors) else np.zeros((0, 0))
+        pairs = cliques_to_pairs(data, data.neighbourhoods(sim), lambda q, c: sim[q, c], self.name)
+        pairs.seconds = time.perf_counter() - tic
+        return pairs
+
+    @staticmethod
+    def _vocabulary(data: SequenceData, feats: Sequence[object]) -> BowVocabulary:
+        key = ("bow-vocabulary",)
+        if key in data.memo:
+            vocab: BowVocabulary = data.memo[key]
+            return vocab
+        given = data.settings.bow_vocabulary
+        path = given or shipped_bow_path()
+        if path.is_file():
+            vocab = BowVocabulary.load(path)
+        elif given is not None or not data.settings.allow_fit:
+            raise MethodUnavailableError(f"no BoW vocabulary at {path}: build one with BowVocabulary.fit")
+        else:
+            _LOG.warning(
+                "no BoW vocabulary at %s: fitting one on %s itself (not held out; pass --bow-vocabulary)",
+                path,
+                data.name,
+            )
+            vocab = BowVocabulary.fit([f.descriptors for f in data.features("orb")])
+        data.memo[key] = vocab
+        return vocab

@@ -1,0 +1,231 @@
+"""``loopgnn evaluate``: Table I rows, the neighbourhood / extractor ablations and the efficiency figure."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import logging
+import sys
+from pathlib import Path
+
+__all__ = ["add_arguments", "run"]
+
+_LOG = logging.getLogger(__name__)
+
+DEFAULT_METHODS = "vlad,bow,xfeat-ransac"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Declare the command line of ``loopgnn evaluate``."""
+    parser.add_argument(
+        "inputs",
+        nargs="+",
+        type=Path,
+        metavar="INPUT",
+        help="bag with ground truth, keyframe folder, or image folder (with --loop-gt)",
+    )
+    parser.add_argument(
+        "--methods",
+        default=None,
+        help="comma-separated rows: vlad, bow, xfeat-ransac, pair-netvlad, loopgnn, "
+        f"loopgnn-ransac (default {DEFAULT_METHODS}; with --experiment: its rows)",
+    )
+    parser.add_argument(
+        "--dataset", default=None, help="dataset config (td2, nclt or a YAML); default: detect"
+    )
+    parser.add_argument(
+        "--protocol",
+        choices=("online", "paper"),
+        default="online",
+        help="online: each keyframe queries its past (as the node); "
+        "paper: each keyframe queries all others, edge scores averaged over cliques",
+    )
+    parser.add_argument(
+        "--retrieval-ratio",
+        type=float,
+        default=None,
+        help="VLAD neighbourhood as a fraction of the map (default: the dataset's, else 0.01)",
+    )
+    parser.add_argument("--neighbours", type=int, default=100, help="cap on the neighbours per query")
+    parser.add_argument("--min-neighbours", type=int, default=5, help="floor on the neighbours per query")
+    parser.add_argument(
+        "--exclude-recent",
+        type=int,
+        default=20,
+        help="keyframes either side of a query that are never candidates",
+    )
+    parser.add_argument("--loop-gt", type=Path, default=None, help="loop matrix of an image folder")
+    parser.add_argument("--extractor", default="xfeat", help="local features of the VLAD/GNN/RANSAC rows")
+    parser.add_argument("--max-keypoints", type=int, default=2048, help="keypoints per image")
+    parser.add_argument(
+        "--vocabulary",
+        type=Path,
+        default=None,
+        help="VLAD vocabulary (.npz); default: the shipped one of --extractor",
+    )
+    parser.add_argument(
+        "--bow-vocabulary",
+        type=Path,
+        default=None,
+        help="BoW vocabulary tree (.npz); default: shipped, else fitted on the inputs",
+    )
+    parser.add_argument("--checkpoint", type=Path, default=None, help="loopgnn checkpoint (default: shipped)")
+    parser.add_argument(
+        "--pair-checkpoint", type=Path, default=None, help="pair-netvlad checkpoint (default: shipped)"
+    )
+    parser.add_argument(
+        "--ransac-fraction",
+        type=float,
+        default=0.005,
+        help="loopgnn-ransac verifies this fraction of the scored pairs, best first",
+    )
+    parser.add_argument(
+        "--ransac-threshold", type=float, default=0.9, help="... and every pair whose GNN score is above this"
+    )
+    parser.add_argument(
+        "--experiment",
+        choices=("efficiency", "neighbourhood", "extractor"),
+        default=None,
+        help="efficiency: AP vs verified pairs; neighbourhood: 0.5/1/1.5%% for loopgnn; "
+        "extractor: pair-netvlad and loopgnn per extractor",
+    )
+    parser.add_argument("--json", type=Path, default=None, help="write the results JSON here")
+    parser.add_argument(
+        "--plots", type=Path, default=None, help="write PR-curve PNGs (one per sequence) here"
+    )
+    parser.add_argument("--cache", type=Path, default=None, help="keyframe and feature cache folder")
+    parser.add_argument(
+        "--no-fit",
+        action="store_true",
+        help="fail a row instead of fitting a missing vocabulary on the evaluated frames",
+    )
+    parser.add_argument("--device", default="cpu", help="torch device of learned models")
+    parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
+
+
+def _settings(args: argparse.Namespace) -> object:
+    from loopgnn_ros.core.index import RetrievalConfig
+    from loopgnn_ros.learn.baselines.base import EvalSettings
+
+    checkpoints = tuple(
+        (name, path)
+        for name, path in (("loopgnn", args.checkpoint), ("pair-netvlad", args.pair_checkpoint))
+        if path is not None
+    )
+    return EvalSettings(
+        protocol=args.protocol,
+        retrieval=RetrievalConfig(
+            retrieval_ratio=args.retrieval_ratio or 0.01,
+            min_neighbours=args.min_neighbours,
+            max_neighbours=args.neighbours,
+            exclude_recent=args.exclude_recent,
+        ),
+        extractor=args.extractor,
+        max_keypoints=args.max_keypoints,
+        vocabulary=args.vocabulary,
+        bow_vocabulary=args.bow_vocabulary,
+        checkpoints=checkpoints,
+        ransac_fraction=args.ransac_fraction,
+        ransac_threshold=args.ransac_threshold,
+        allow_fit=not args.no_fit and args.experiment != "extractor",
+        device=args.device,
+        progress=not args.no_progress,
+        cache_dir=args.cache,
+    )
+
+
+def _dataset_ratio(name: str | None) -> float | None:
+    if not name:
+        return None
+    from loopgnn_ros.data.datasets import load_dataset_config
+
+    try:
+        return load_dataset_config(name).retrieval_ratio
+    except (FileNotFoundError, ValueError):
+        return None
+
+
+def run(args: argparse.Namespace) -> int:
+    """Evaluate the methods on every input; print the table, write JSON and plots."""
+    from loopgnn_ros.data.sequence import load_sequence
+    from loopgnn_ros.learn import report
+    from loopgnn_ros.learn.baselines import Method, create_method
+    from loopgnn_ros.learn.baselines.base import EvalSettings
+    from loopgnn_ros.learn.evaluate import EvaluationResult, SequenceResult, evaluate_sequence
+    from loopgnn_ros.learn.experiments import efficiency_curve, experiment_methods
+
+    try:
+        methods: list[Method] = experiment_methods(args.experiment) if args.experiment else []
+        if args.methods or not args.experiment:
+            names = [m.strip() for m in (args.methods or DEFAULT_METHODS).split(",") if m.strip()]
+            methods += [create_method(n) for n in names if n not in {m.name for m in methods}]
+        base = _settings(args)
+    except ValueError as exc:
+        sys.stderr.write(f"loopgnn evaluate: {exc}\n")
+        return 2
+    assert isinstance(base, EvalSettings)
+    results: list[SequenceResult] = []
+    extra: dict[str, dict[str, object]] = {}
+    seen: set[str] = set()
+    for path in args.inputs:
+        try:
+            sequence = load_sequence(
+                path,
+                dataset=args.dataset,
+                loop_gt=args.loop_gt,
+                cache_dir=args.cache,
+                progress=not args.no_progress,
+            )
+        except (FileNotFoundError, ValueError) as exc:
+            sys.stderr.write(f"loopgnn evaluate: cannot read {path}: {exc}\n")
+            return 2
+        if sequence.name in seen:  # two inputs of the same name must not collide in the JSON
+            sequence.name = f"{sequence.name}_{len(seen)}"
+        seen.add(sequence.name)
+        ratio = (
+            args.retrieval_ratio or _dataset_ratio(args.dataset or getattr(sequence, "dataset", None)) or 0.01
+        )
+        settings = dataclasses.replace(
+            base, retrieval=dataclasses.replace(base.retrieval, retrieval_ratio=ratio)
+        )
+        result = evaluate_sequence(sequence, methods, settings, keep_data=args.experiment == "efficiency")
+        if args.experiment == "efficiency" and result.data is not None:
+            if "loopgnn" in result.skipped:
+                sys.stderr.write(f"efficiency: skipped on {sequence.name}: {result.skipped['loopgnn']}\n")
+            else:
+                curve = efficiency_curve(result.data)
+                extra.setdefault("efficiency", {})[sequence.name] = curve
+                folder = args.plots or (args.json.parent if args.json else Path("."))
+                png = report.plot_efficiency(
+                    sequence.name,
+                    curve["loopgnn-ransac"],
+                    curve["xfeat-ransac"],  # type: ignore[arg-type]
+                    folder / f"efficiency_{sequence.name}.png",
+                )
+                sys.stdout.write(_efficiency_text(sequence.name, curve) + f"  plot: {png}\n")
+        result.data = None
+        if args.plots:
+            report.plot_pr_curves(result, args.plots)
+        results.append(result)
+    evaluation = EvaluationResult(results, extra)
+    sys.stdout.write(report.format_table(evaluation))
+    if args.json:
+        report.write_json(evaluation, args.json)
+        sys.stdout.write(f"results: {args.json}\n")
+    if args.plots:
+        sys.stdout.write(f"PR curves: {args.plots}\n")
+    return 0 if any(r.runs for r in results) else 1
+
+
+def _efficiency_text(name: str, curve: dict[str, object]) -> str:
+    lines = [f"efficiency on {name}: AP of loopgnn-ransac verifying its top-N pairs"]
+    for point in curve["loopgnn-ransac"]:  # type: ignore[attr-defined]
+        ap = point["ap"]
+        lines.append(
+            f"  top {point['top_n']:>7}  verified {point['pairs_verified']:>7}  AP "
+            + ("-" if ap is None else f"{100 * ap:.2f}%")
+        )
+    ref = curve.get("xfeat-ransac")
+    if isinstance(ref, dict) and ref.get("ap") is not None:
+        lines.append(f"  xfeat-ransac verified {ref['pairs_verified']:>7}  AP {100 * ref['ap']:.2f}%")
+    return "\n".join(lines) + "\n"

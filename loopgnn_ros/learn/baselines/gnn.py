@@ -1,0 +1,199 @@
+"""Learned rows: ``pair-netvlad`` and ``loopgnn`` (GNN scores, unverified) and ``loopgnn-ransac``.
+
+All three go through the clique-scorer interface of ``loopgnn_ros.core.model.scorer``. ``online``
+drives ``LoopDetector``; ``paper`` scores the clique of every keyframe over the whole sequence and
+averages each pair's query-edge scores over the cliques it appears in (at most two: once as the
+query's edge, once as the candidate's).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from loopgnn_ros.core.index import RetrievalConfig
+from loopgnn_ros.learn.baselines.base import (
+    MethodUnavailableError,
+    PairScores,
+    SequenceData,
+    cliques_to_pairs,
+    run_detector,
+    verified_score,
+)
+
+__all__ = ["GnnMethod", "GnnRansacMethod", "checkpoint_path", "load_gnn_scorer"]
+
+_LOG = logging.getLogger(__name__)
+
+
+def checkpoint_path(data: SequenceData, model: str, extractor: str) -> Path:
+    """Return the checkpoint of ``model`` for ``extractor``: given, else shipped.
+
+    Shipped checkpoints are ``<model>.pt`` for xfeat and ``<model>_<extractor>.pt`` for the others.
+    """
+    given = data.settings.checkpoint(model)
+    if given is not None:
+        return given
+    try:
+        from loopgnn_ros.core.model.scorer import shipped_checkpoint_path
+    except ImportError as exc:
+        raise MethodUnavailableError(f"{model} needs loopgnn_ros.core.model.scorer ({exc})") from exc
+    default = Path(shipped_checkpoint_path(model))
+    return default if extractor == "xfeat" else default.with_name(f"{model}_{extractor}.pt")
+
+
+def load_gnn_scorer(data: SequenceData, model: str, extractor: str) -> Any:
+    """Load (once per sequence) the clique scorer of ``model``.
+
+    Raises:
+        MethodUnavailableError: if the model code or the checkpoint is missing.
+    """
+    path = checkpoint_path(data, model, extractor)
+    key = ("scorer", str(path))
+    if key in data.memo:
+        return data.memo[key]
+    if not path.is_file():
+        raise MethodUnavailableError(
+            f"no {model} checkpoint for {extractor} at {path}: train one with `loopgnn train` "
+            f"or pass --checkpoint"
+        )
+    from loopgnn_ros.core.model.scorer import load_scorer
+
+    scorer = load_scorer(path, device=data.settings.device)
+    data.memo[key] = scorer
+    return scorer
+
+
+class GnnMethod:
+    """Unverified clique scores of a learned model (``loopgnn``, or ``pair-netvlad`` = depth 0).
+
+    Args:
+        model: ``loopgnn`` or ``pair-netvlad``.
+        retrieval_ratio: neighbourhood override (the ``neighbourhood`` experiment), None = settings.
+        extractor: local features override (the ``extractor`` experiment), None = settings.
+        name: row name, default ``model``.
+    """
+
+    verifies = False
+
+    def __init__(
+        self,
+        model: str = "loopgnn",
+        *,
+        retrieval_ratio: float | None = None,
+        extractor: str | None = None,
+        name: str | None = None,
+    ) -> None:
+        self.model = model
+        self.retrieval_ratio = retrieval_ratio
+        self.extractor = extractor
+        self.name = name or model
+
+    def _retrieval(self, data: SequenceData) -> RetrievalConfig:
+        cfg = data.settings.retrieval
+        if self.retrieval_ratio is None:
+            return cfg
+        return RetrievalConfig(
+            retrieval_ratio=self.retrieval_ratio,
+            min_neighbours=cfg.min_neighbours,
+            max_neighbours=cfg.max_neighbours,
+            exclude_recent=cfg.exclude_recent,
+            exclude_recent_s=cfg.exclude_recent_s,
+        )
+
+    def run(self, data: SequenceData) -> PairScores:
+        """Score the retrieved pairs of one sequence (memoised: loopgnn-ransac reuses them)."""
+        ext = self.extractor or data.settings.extractor
+        retrieval = self._retrieval(data)
+        key = ("gnn", self.model, ext, retrieval)
+        if key in data.memo:
+            cached: PairScores = data.memo[key]
+            return cached
+        scorer = load_gnn_scorer(data, self.model, ext)
+        if data.settings.protocol == "online":
+            pairs = run_detector(
+                data, scorer, extractor=ext, verify_all=False, retrieval=retrieval, desc=self.name
+            )
+        else:
+            pairs = self._paper(data, scorer, ext, retrieval)
+        data.memo[key] = pairs
+        return pairs
+
+    def _paper(self, data: SequenceData, scorer: Any, ext: str, retrieval: RetrievalConfig) -> PairScores:
+        sim = data.similarity(ext)
+        feats = data.features(ext)
+        neighbourhoods = data.neighbourhoods(sim, retrieval)
+        tic = time.perf_counter()
+        embeddings = None
+        if scorer.needs_embedding:
+            batch = getattr(scorer, "embed_descriptors", None)
+            chunks = [feats[i : i + 32] for i in range(0, len(feats), 32)]
+            embeddings = np.concatenate(
+                [
+                    np.asarray(batch([f.descriptors for f in c]) if batch else [scorer.embed(f) for f in c])
+                    for c in data.progress(chunks, "embed")
+                ]
+            ).astype(np.float32)
+
+        def score(q: int, cands: np.ndarray) -> np.ndarray:
+            clique = np.r_[q, cands]
+            emb = None if embeddings is None else embeddings[clique]
+            return np.asarray(scorer.score(emb, sim[np.ix_(clique, clique)]), dtype=np.float64)
+
+        pairs = cliques_to_pairs(data, neighbourhoods, score, self.name)
+        pairs.seconds = time.perf_counter() - tic
+        return pairs
+
+
+def select_for_verification(scores: np.ndarray, fraction: float, threshold: float) -> np.ndarray:
+    """Return the indices to verify, best first: the top ``fraction`` (>= 1) and all above ``threshold``."""
+    if scores.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    order = np.argsort(-scores, kind="stable")
+    top = max(1, math.ceil(fraction * scores.size)) if fraction > 0 else 0
+    above = int(np.count_nonzero(scores > threshold))
+    return order[: max(top, above)]
+
+
+class GnnRansacMethod:
+    """Verify the top ``ransac_fraction`` of the GNN scores plus every score above ``ransac_threshold``.
+
+    A verified pair scores its inlier ratio (0 if rejected); unverified pairs score 0.
+    """
+
+    name = "loopgnn-ransac"
+    verifies = True
+
+    def __init__(self, model: str = "loopgnn", *, top_n: int | None = None) -> None:
+        self.base = GnnMethod(model)
+        self.top_n = top_n
+
+    def run(self, data: SequenceData) -> PairScores:
+        """Score and verify the pairs of one sequence."""
+        base = self.base.run(data)
+        ext = data.settings.extractor
+        tic = time.perf_counter()
+        if self.top_n is not None:
+            chosen = np.argsort(-base.score, kind="stable")[: self.top_n]
+        else:
+            chosen = select_for_verification(
+                base.score, data.settings.ransac_fraction, data.settings.ransac_threshold
+            )
+        score = np.zeros(len(base), dtype=np.float64)
+        verified = np.zeros(len(base), dtype=bool)
+        poses = {}
+        for idx in data.progress(chosen.tolist(), self.name):
+            outcome = data.verify(ext, int(base.query[idx]), int(base.match[idx]))
+            score[idx] = verified_score(outcome)
+            verified[idx] = True
+            if outcome.T_query_match is not None:
+                poses[int(idx)] = outcome.T_query_match
+        _LOG.debug("%s: verified %d of %d pairs", data.name, verified.sum(), len(base))
+        return PairScores(
+            base.query, base.match, score, verified, poses, seconds=base.seconds + time.perf_counter() - tic
+        )

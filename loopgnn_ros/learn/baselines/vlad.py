@@ -1,0 +1,33 @@
+"""The ``vlad`` baseline: score = VLAD cosine similarity of the retrieved pair (no verification)."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from loopgnn_ros.learn.baselines.base import PairScores, SequenceData, cliques_to_pairs, run_detector
+
+__all__ = ["VladMethod"]
+
+
+class VladMethod:
+    """Rank the VLAD-retrieved pairs by their VLAD cosine similarity."""
+
+    name = "vlad"
+    verifies = False
+
+    def run(self, data: SequenceData) -> PairScores:
+        """Score the retrieved pairs of one sequence."""
+        from loopgnn_ros.core.scoring import VladScorer
+
+        ext = data.settings.extractor
+        if data.settings.protocol == "online":
+            return run_detector(data, VladScorer(), extractor=ext, verify_all=False, desc=self.name)
+        sim = data.similarity(ext)
+        tic = time.perf_counter()
+        pairs = cliques_to_pairs(
+            data, data.neighbourhoods(sim), lambda q, c: np.clip(sim[q, c], 0.0, 1.0), self.name
+        )
+        pairs.seconds = time.perf_counter() - tic
+        return pairs

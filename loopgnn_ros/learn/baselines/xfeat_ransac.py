@@ -1,0 +1,40 @@
+"""The ``xfeat-ransac`` baseline: verify every VLAD-retrieved pair; score = inlier ratio (0 if rejected)."""
+
+from __future__ import annotations
+
+import time
+
+from loopgnn_ros.learn.baselines.base import PairScores, SequenceData, run_detector, verified_score
+
+__all__ = ["XFeatRansacMethod"]
+
+
+class XFeatRansacMethod:
+    """Mutual matching + fundamental-matrix RANSAC on every retrieved pair (``--extractor`` features)."""
+
+    name = "xfeat-ransac"
+    verifies = True
+
+    def run(self, data: SequenceData) -> PairScores:
+        """Verify and score the retrieved pairs of one sequence."""
+        from loopgnn_ros.core.scoring import VerifyAllScorer
+
+        ext = data.settings.extractor
+        if data.settings.protocol == "online":
+            return run_detector(data, VerifyAllScorer(), extractor=ext, verify_all=True, desc=self.name)
+        sim = data.similarity(ext)
+        neighbourhoods = data.neighbourhoods(sim)
+        tic = time.perf_counter()
+        keys = sorted(
+            {(max(q, int(c)), min(q, int(c))) for q, cands in enumerate(neighbourhoods) for c in cands}
+        )
+        records, verified, poses = [], {}, {}
+        for q, m in data.progress(keys, self.name):
+            outcome = data.verify(ext, q, m)
+            records.append((q, m, verified_score(outcome)))
+            verified[(q, m)] = True
+            if outcome.T_query_match is not None:
+                poses[(q, m)] = outcome.T_query_match
+        pairs = PairScores.from_records(records, verified=verified, poses=poses)
+        pairs.seconds = time.perf_counter() - tic
+        return pairs

@@ -1,0 +1,82 @@
+"""The paper's experiments on top of the evaluator: efficiency figure, neighbourhood and extractor tables."""
+
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import numpy as np
+
+from loopgnn_ros.learn.baselines import Method, create_method
+from loopgnn_ros.learn.baselines.base import SequenceData
+from loopgnn_ros.learn.baselines.gnn import GnnMethod, GnnRansacMethod
+from loopgnn_ros.learn.evaluate import pair_metrics
+
+__all__ = [
+    "EXPERIMENTS",
+    "NEIGHBOURHOOD_RATIOS",
+    "efficiency_curve",
+    "efficiency_grid",
+    "experiment_methods",
+]
+
+_LOG = logging.getLogger(__name__)
+
+EXPERIMENTS = ("efficiency", "neighbourhood", "extractor")
+
+#: the paper's neighbourhood ablation (Table IV)
+NEIGHBOURHOOD_RATIOS = (0.005, 0.01, 0.015)
+
+
+def experiment_methods(name: str) -> list[Method]:
+    """Return the rows an experiment evaluates.
+
+    Raises:
+        ValueError: unknown experiment.
+    """
+    if name == "efficiency":
+        return [create_method("xfeat-ransac"), create_method("loopgnn"), create_method("loopgnn-ransac")]
+    if name == "neighbourhood":
+        return [
+            GnnMethod("loopgnn", retrieval_ratio=r, name=f"loopgnn@{100 * r:g}%")
+            for r in NEIGHBOURHOOD_RATIOS
+        ]
+    if name == "extractor":
+        from loopgnn_ros.core.features import EXTRACTOR_NAMES
+
+        return [
+            GnnMethod(model, extractor=ext, name=f"{model}[{ext}]")
+            for ext in EXTRACTOR_NAMES
+            for model in ("pair-netvlad", "loopgnn")
+        ]
+    raise ValueError(f"unknown experiment {name!r}: choose one of {', '.join(EXPERIMENTS)}")
+
+
+def efficiency_grid(n_pairs: int, points: int = 12) -> list[int]:
+    """Return increasing top-N values from about 10 to ``n_pairs`` (log spaced)."""
+    if n_pairs <= 0:
+        return []
+    start = min(10, n_pairs)
+    grid = np.unique(np.round(np.geomspace(start, n_pairs, points)).astype(int))
+    return [int(n) for n in grid]
+
+
+def efficiency_curve(data: SequenceData, points: int = 12) -> dict[str, Any]:
+    """Return AP/MR of loopgnn-ransac verifying its top-N pairs for a range of N, and xfeat-ransac's point.
+
+    Verifications are cached per pair, so pairs xfeat-ransac already verified are not verified again.
+    """
+    base = GnnMethod("loopgnn").run(data)
+    curve = []
+    for n in efficiency_grid(len(base), points):
+        run = pair_metrics(data, GnnRansacMethod(top_n=n).run(data), verifies=True)
+        curve.append(
+            {"top_n": n, **{k: run.metrics[k] for k in ("pairs_verified", "ap", "mr", "ap_all", "mr_all")}}
+        )
+    reference = None
+    try:
+        ref = pair_metrics(data, create_method("xfeat-ransac").run(data), verifies=True)
+        reference = {k: ref.metrics[k] for k in ("pairs_verified", "ap", "mr", "ap_all", "mr_all")}
+    except Exception as exc:  # the curve is still useful without its reference point
+        _LOG.error("efficiency: xfeat-ransac reference failed: %s", exc)
+    return {"loopgnn-ransac": curve, "xfeat-ransac": reference}

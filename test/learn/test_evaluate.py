@@ -1,0 +1,185 @@
+"""End-to-end tests of the evaluation protocol on small sequences built here."""
+
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from loopgnn_ros.core.features import create_extractor
+from loopgnn_ros.core.geometry import BODY_T_OPTICAL, make_pose
+from loopgnn_ros.core.index import RetrievalConfig
+from loopgnn_ros.core.types import CameraIntrinsics, Keyframe
+from loopgnn_ros.core.vlad import VladVocabulary
+from loopgnn_ros.data.sequence import KeyframeSequence
+from loopgnn_ros.learn.baselines import METHOD_NAMES, create_method
+from loopgnn_ros.learn.baselines.base import EvalSettings, PairScores, SequenceData
+from loopgnn_ros.learn.baselines.gnn import select_for_verification
+from loopgnn_ros.learn.evaluate import METRIC_KEYS, EvaluationResult, evaluate, evaluate_sequence
+
+SIZE = 160
+
+
+def _texture(rng: np.random.Generator, width: int) -> np.ndarray:
+    img = np.full((SIZE, width, 3), 90, np.uint8)
+    for _ in range(width // 3):
+        x, y = int(rng.integers(0, width)), int(rng.integers(0, SIZE))
+        colour = tuple(int(c) for c in rng.integers(0, 256, 3))
+        if rng.random() < 0.5:
+            cv2.circle(img, (x, y), int(rng.integers(3, 12)), colour, -1)
+        else:
+            cv2.rectangle(
+                img, (x, y), (x + int(rng.integers(4, 20)), y + int(rng.integers(4, 20))), colour, -1
+            )
+    return img
+
+
+def make_loop_sequence(n_lap: int = 24, laps: int = 2, seed: int = 0) -> KeyframeSequence:
+    """A circuit driven ``laps`` times: lap 2 revisits lap 1 (1 m to the side), images from a texture strip."""
+    rng = np.random.default_rng(seed)
+    step = 24
+    strip = _texture(rng, step * n_lap + SIZE)
+    radius = n_lap * 0.5 / (2 * math.pi)
+    keyframes, images, gt = [], [], []
+    for i in range(n_lap * laps):
+        j, lap = i % n_lap, i // n_lap
+        theta = 2 * math.pi * j / n_lap
+        r = radius + 0.3 * lap
+        yaw = theta + math.pi / 2
+        rot = np.array([[math.cos(yaw), -math.sin(yaw), 0], [math.sin(yaw), math.cos(yaw), 0], [0, 0, 1]])
+        pose = make_pose([r * math.cos(theta), r * math.sin(theta), 0.0], rot)
+        x0 = j * step + 2 * lap
+        img = strip[:, x0 : x0 + SIZE].astype(np.int16) + rng.integers(-8, 9, (SIZE, SIZE, 3))
+        images.append(np.clip(img, 0, 255).astype(np.uint8))
+        keyframes.append(Keyframe(i, 1_000_000_000 * (i + 1), pose))
+        gt.append(pose)
+    return KeyframeSequence.from_images(
+        name=f"loop{seed}",
+        intrinsics=CameraIntrinsics(150.0, 150.0, SIZE / 2, SIZE / 2, SIZE, SIZE),
+        body_t_camera=BODY_T_OPTICAL,
+        keyframes=keyframes,
+        images=images,
+        gt_poses=np.stack(gt),
+    )
+
+
+def _settings(protocol: str = "online", **kw) -> EvalSettings:
+    kw.setdefault("vocabulary", VOCABULARY.get("path"))
+    return EvalSettings(
+        protocol=protocol,
+        retrieval=RetrievalConfig(retrieval_ratio=0.1, min_neighbours=3, max_neighbours=10, exclude_recent=4),
+        extractor="orb",
+        max_keypoints=300,
+        progress=False,
+        **kw,
+    )
+
+
+VOCABULARY: dict = {}
+
+
+@pytest.fixture(scope="module")
+def sequence(tmp_path_factory):
+    seq = make_loop_sequence()
+    orb = create_extractor("orb", max_keypoints=300)
+    feats = [orb.extract(seq.image(i)) for i in range(len(seq))]
+    vocab = VladVocabulary.fit(
+        [f.descriptors for f in feats],
+        n_clusters=8,
+        metric="euclidean",
+        extractor="orb",
+        max_descriptors=4000,
+    )
+    path = tmp_path_factory.mktemp("vocab") / "vlad_orb.npz"
+    vocab.save(path)
+    VOCABULARY["path"] = path
+    return seq
+
+
+def _check_metrics(row):
+    assert set(row) == set(METRIC_KEYS)
+    for key in ("ap", "mr", "ap_all", "mr_all"):
+        assert row[key] is None or 0.0 <= row[key] <= 1.0
+    assert row["pairs_scored"] >= row["pairs_verified"] >= 0
+    assert row["seconds"] >= 0
+
+
+@pytest.mark.parametrize("protocol", ["online", "paper"])
+def test_baselines_end_to_end(sequence, protocol, tmp_path):
+    methods = [create_method(n) for n in ("vlad", "bow", "xfeat-ransac")]
+    result = evaluate([sequence], methods, _settings(protocol, cache_dir=tmp_path))
+    data = result.to_json()
+    row = data["sequences"]["loop0"]
+    assert set(row) == {"vlad", "bow", "xfeat-ransac"}
+    for name in row:
+        _check_metrics(row[name])
+        assert row[name]["pairs_scored"] > 0
+        assert row[name]["ap_all"] <= row[name]["ap"] + 1e-12
+    assert row["vlad"]["pairs_verified"] == 0 and row["vlad"]["rpe_deg"] is None
+    ransac = row["xfeat-ransac"]
+    assert ransac["pairs_verified"] == ransac["pairs_scored"] == row["vlad"]["pairs_scored"]
+    # the revisits are near-identical images: verification finds them, and VLAD ranks them well
+    assert ransac["ap"] > 0.5 and row["vlad"]["ap"] > 0.3
+    assert ransac["rpe_deg"] is not None and 0.0 <= ransac["rpe_deg"] <= 180.0
+    assert 0.0 <= ransac["ate"] <= 2.0
+    assert data["mean"]["vlad"] == row["vlad"]
+    json.dumps(data, allow_nan=False)
+    # features were cached on disk and reused
+    assert list(tmp_path.rglob("features_orb_300_*.npz"))
+
+
+def test_online_retrieval_is_causal_and_paper_sees_all(sequence):
+    n = len(sequence)
+    rng = np.random.default_rng(0)
+    sim = rng.random((n, n)).astype(np.float32)
+    sim = (sim + sim.T) / 2
+    online = SequenceData(sequence, _settings("online"), np.zeros((n, n), bool)).neighbourhoods(sim)
+    paper = SequenceData(sequence, _settings("paper"), np.zeros((n, n), bool)).neighbourhoods(sim)
+    for q in range(n):
+        assert np.all(online[q] < q - 4)
+        assert np.all(np.abs(paper[q] - q) > 4)
+        # K = clip(round(0.1 * map size), 3, 10), limited by the eligible keyframes
+        assert len(paper[q]) == 5
+        assert len(online[q]) == min(max(round(0.1 * q), 3), 10, max(q - 4, 0))
+        if len(paper[q]):
+            # best first by similarity
+            assert np.all(np.diff(sim[q, paper[q]]) <= 0)
+    assert len(online[0]) == 0 and np.any(paper[0] > 0)
+    # end to end: pairs outside the recent window only, query > match
+    pairs = evaluate_sequence(sequence, [create_method("vlad")], _settings("online")).runs["vlad"].pairs
+    assert np.all(pairs.query - pairs.match > 4)
+
+
+def test_missing_checkpoint_skips_only_that_method(sequence, tmp_path):
+    settings = _settings(checkpoints=(("loopgnn", tmp_path / "nope.pt"),))
+    result = evaluate_sequence(sequence, [create_method("loopgnn"), create_method("vlad")], settings)
+    assert "vlad" in result.runs
+    assert "loopgnn" in result.skipped and "nope.pt" in result.skipped["loopgnn"]
+    assert EvaluationResult([result]).to_json()["skipped"]["loop0"]["loopgnn"]
+
+
+def test_pair_scores_average_over_cliques():
+    pairs = PairScores.from_records([(1, 5, 0.2), (5, 1, 0.6), (3, 0, 1.0), (2, 2, 0.5)])
+    assert pairs.keys() == [(3, 0), (5, 1)]
+    np.testing.assert_allclose(pairs.score, [1.0, 0.4])
+
+
+def test_select_for_verification():
+    scores = np.array([0.1, 0.95, 0.5, 0.92, 0.3, 0.2, 0.4, 0.6, 0.7, 0.0])
+    np.testing.assert_array_equal(select_for_verification(scores, 0.1, 0.99), [1])
+    np.testing.assert_array_equal(select_for_verification(scores, 0.1, 0.9), [1, 3])
+    np.testing.assert_array_equal(select_for_verification(scores, 0.3, 0.99), [1, 3, 8])
+
+
+def test_registry_knows_table_rows():
+    assert {"vlad", "bow", "xfeat-ransac", "loopgnn", "pair-netvlad", "loopgnn-ransac"} <= set(METHOD_NAMES)
+    with pytest.raises(ValueError, match="unknown method"):
+        create_method("dbow3")
+
+
+def test_eligibility_and_positives(sequence):
+    labels = np.zeros((len(sequence), len(sequence)), bool)
+    labels[30, 2] = labels[2, 30] = labels[6, 3] = labels[3, 6] = True
+    data = SequenceData(sequence, _settings(), labels)
+    assert data.positive_pairs() == {(30, 2)}  # (6, 3) lies in the recent window
