@@ -36,7 +36,7 @@ def _texture(rng: np.random.Generator, width: int) -> np.ndarray:
 
 
 def make_loop_sequence(n_lap: int = 24, laps: int = 2, seed: int = 0) -> KeyframeSequence:
-    """A circuit driven ``laps`` times: lap 2 revisits lap 1 (1 m to the side), images from a texture strip."""
+    """Return a circuit driven ``laps`` times (lap 2 revisits lap 1 0.3 m aside), images from one strip."""
     rng = np.random.default_rng(seed)
     step = 24
     strip = _texture(rng, step * n_lap + SIZE)
