@@ -1,0 +1,113 @@
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from loopgnn_ros.core.geometry import make_pose
+from loopgnn_ros.data import sequence as sequence_module
+from loopgnn_ros.data.cache import KeyframeCache, fingerprint
+from loopgnn_ros.data.folders import write_keyframe_folder, write_rgb
+from loopgnn_ros.data.sequence import load_sequence
+
+
+def _folder(tmp_path: Path, n: int = 5) -> Path:
+    rng = np.random.default_rng(1)
+    images = [rng.integers(0, 255, (544, 1024, 3), dtype=np.uint8) for _ in range(n)]
+    gt = np.stack([make_pose([float(i), 0.0, 0.0]) for i in range(n)])
+    return write_keyframe_folder(
+        tmp_path / "kf", "td2", stamps_ns=[10**18 + i for i in range(n)], images=images, gt_poses=gt
+    )
+
+
+def _count_reads(monkeypatch: pytest.MonkeyPatch) -> list[Path]:
+    calls: list[Path] = []
+    real = sequence_module.read_source
+
+    def spy(path: Path, **kwargs):
+        calls.append(path)
+        return real(path, **kwargs)
+
+    monkeypatch.setattr("loopgnn_ros.data.cache.read_source", spy)
+    return calls
+
+
+def test_miss_then_hit_then_invalidation(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    source = _folder(tmp_path)
+    cache_dir = tmp_path / "cache"
+    reads = _count_reads(monkeypatch)
+    direct = load_sequence(source)
+    first = load_sequence(source, cache_dir=cache_dir)
+    assert len(reads) == 1 and first.cache_path is not None and first.cache_path.parent == cache_dir
+    meta = json.loads((first.cache_path / "meta.json").read_text())
+    assert meta["fingerprint"] == fingerprint(source) and meta["count"] == 5
+    second = load_sequence(source, cache_dir=cache_dir)
+    assert len(reads) == 1  # hit: the source was not read again
+    assert second.cache_path == first.cache_path
+    for seq in (first, second):
+        assert np.array_equal(seq.stamps_ns, direct.stamps_ns)
+        assert np.allclose(seq.poses, direct.poses) and np.allclose(seq.gt_poses, direct.gt_poses)
+        assert seq.intrinsics == direct.intrinsics and seq.dataset == "td2" and seq.name == "kf"
+        assert np.array_equal(seq.image(4), direct.image(4))
+    # the source changes: the entry is stale and extracted again
+    gt_file = sorted(source.glob("*_gt_abs_pose.npy"))[2]
+    np.save(gt_file, make_pose([50.0, 0.0, 0.0]))
+    stat = gt_file.stat()
+    os.utime(gt_file, ns=(stat.st_atime_ns, stat.st_mtime_ns + 10**9))
+    third = load_sequence(source, cache_dir=cache_dir)
+    assert len(reads) == 2 and third.cache_path == first.cache_path
+    assert third.gt_poses is not None and third.gt_poses[2, 0, 3] == 50.0
+    assert load_sequence(source, cache_dir=cache_dir).gt_poses[2, 0, 3] == 50.0
+    assert len(reads) == 2
+    assert not list(cache_dir.glob(".*tmp*"))
+
+
+def test_parameters_select_entries_and_damage_is_repaired(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    source = _folder(tmp_path, 3)
+    cache = KeyframeCache(tmp_path / "cache")
+    a = cache.load_or_extract(source)
+    b = cache.load_or_extract(source, dataset="td2")
+    assert a.cache_path != b.cache_path
+    assert a.cache_path is not None
+    (a.cache_path / "images" / "000001.png").unlink()
+    reads = _count_reads(monkeypatch)
+    repaired = cache.load_or_extract(source)
+    assert len(reads) == 1 and (a.cache_path / "images" / "000001.png").is_file()
+    assert np.array_equal(repaired.image(1), load_sequence(source).image(1))
+    (a.cache_path / "meta.json").write_text("{not json")
+    assert cache.load(source, cache.parameters(source)) is None
+
+
+def test_image_folder_loop_matrix_is_cached_and_tracked(tmp_path: Path) -> None:
+    folder = tmp_path / "imgs"
+    folder.mkdir()
+    for i in range(4):
+        write_rgb(folder / f"{i}.png", np.full((20, 30, 3), 40 * i, dtype=np.uint8))
+    matrix = np.zeros((4, 4))
+    matrix[3, 0] = 1
+    np.save(tmp_path / "gt.npy", matrix)
+    cache_dir = tmp_path / "cache"
+    seq = load_sequence(folder, loop_gt=tmp_path / "gt.npy", cache_dir=cache_dir)
+    assert seq.loop_gt is not None and seq.loop_gt[0, 3] and seq.gt_poses is None
+    with np.load(seq.cache_path / "keyframes.npz", allow_pickle=False) as arrays:
+        assert "loop_gt" in arrays.files and "gt_poses" not in arrays.files
+    matrix[2, 1] = 1
+    np.save(tmp_path / "gt.npy", matrix)
+    again = load_sequence(folder, loop_gt=tmp_path / "gt.npy", cache_dir=cache_dir)
+    assert again.loop_gt is not None and again.loop_gt[1, 2]
+
+
+def test_bag_is_cached_streaming(tmp_path: Path, nclt_bag) -> None:
+    cache_dir = tmp_path / "cache"
+    cached = load_sequence(nclt_bag.path, cache_dir=cache_dir)
+    direct = load_sequence(nclt_bag.path)
+    assert cached.cache_path is not None and len(cached) == len(direct) == nclt_bag.keyframes
+    assert np.array_equal(cached.stamps_ns, direct.stamps_ns)
+    assert np.allclose(cached.gt_poses, direct.gt_poses)
+    assert np.allclose([k.covariance for k in cached.keyframes], [k.covariance for k in direct.keyframes])
+    assert np.array_equal(cached.image(len(cached) - 1), direct.image(len(direct) - 1))
+    hit = load_sequence(nclt_bag.path, cache_dir=cache_dir)
+    assert hit.cache_path == cached.cache_path
