@@ -12,13 +12,16 @@ along ``d1`` and from ``q2`` along ``d2`` is triangulated against the odometry b
 ``m -> m2`` (metric and accurate over a few keyframes):
 ``s * d1 + R_qm t_m_m2 = t_q_q2 + s2 * R_q_q2 d2``, solved for ``(s, s2)`` by least squares. When the rays
 meet at a clear angle, with positive depths and a small residual, the new loop is inserted as a metric
-``BetweenFactorPose3`` with translation ``s * d1``; otherwise it stays scale-free.
+``BetweenFactorPose3`` with translation ``s * d1`` and a translation covariance of ``s * sigma_direction``
+across the ray and ``s * sigma_direction / sin(angle)`` along it; otherwise it stays scale-free. The scale
+is the odometry's: triangulation fixes the loop's length, not a scale drift of the odometry itself.
 
 Outlier guard ``gnc``: after a new loop enters iSAM2, every factor is checked against its chi² inlier
-threshold (``gnc_inlier_probability``) at the new estimate. If any accepted factor lies outside (or a rejected
-loop inside), the whole batch graph (prior and odometry as known inliers) is solved with ``GncLMOptimizer``
-(truncated least squares, the same thresholds); loops whose GNC weight falls below 0.5 are removed from iSAM2
-and re-inserted if a later run accepts them. Robust kernels act on the loops inside iSAM2 only.
+threshold (``gnc_inlier_probability``; twice that for factors GNC already accepted) at the new estimate.
+If any accepted factor lies outside (or a rejected loop inside), the whole batch graph (prior and odometry
+as known inliers) is solved with ``GncLMOptimizer`` (truncated least squares, the same thresholds); loops
+whose GNC weight falls below 0.5 are removed from iSAM2 and re-inserted if a later run accepts them.
+Robust kernels act on the loops inside iSAM2 only.
 """
 
 from __future__ import annotations
@@ -58,6 +61,7 @@ FloatArray = npt.NDArray[np.float64]
 
 ROBUST_KERNELS: tuple[str, ...] = ("huber", "cauchy", "dcs", "none")
 OUTLIER_GUARDS: tuple[str, ...] = ("gnc", "none")
+_GNC_SLACK = 2.0  # factor on the inlier threshold for factors GNC has already accepted
 
 
 class InvalidInputError(ValueError):
@@ -144,6 +148,7 @@ class _Loop:
     scale: float | None
     active: bool = False
     isam_index: int | None = None
+    judged: bool = False  # a GNC run has classified it
 
 
 @dataclass
@@ -483,7 +488,8 @@ class PoseGraph:
     def _odometry_camera_delta(self, a: int, b: int) -> FloatArray:
         return invert(self._nodes[a].camera_odom) @ self._nodes[b].camera_odom
 
-    def _triangulated_scale(self, closure: LoopClosure) -> float | None:
+    def _triangulated_scale(self, closure: LoopClosure) -> tuple[float, float] | None:
+        """Return ``(distance, ray angle in radians)`` of the best-conditioned triangulation, or None."""
         cfg = self.config
         q, m = int(closure.query_id), int(closure.match_id)
         T1 = np.asarray(closure.T_query_match, dtype=np.float64)
@@ -517,7 +523,7 @@ class PoseGraph:
             angle = math.acos(float(np.clip(abs(ray2 @ (T1[:3, 3] / np.linalg.norm(T1[:3, 3]))), -1.0, 1.0)))
             if best is None or angle > best[1]:
                 best = (sol[0], angle)
-        return None if best is None else best[0]
+        return best
 
     def _insert_loop(self, closure: LoopClosure) -> None:
         cfg = self.config
@@ -527,13 +533,24 @@ class PoseGraph:
         metric = bool(closure.metric_scale)
         factor: Any
         gaussian: Any
+        trans_cov = np.eye(3) * cfg.loop_sigma_trans**2
         if not metric and cfg.scale_from_triangulation:
-            scale = self._triangulated_scale(closure)
-            if scale is not None:
-                T[:3, 3] = T[:3, 3] / np.linalg.norm(T[:3, 3]) * scale
+            triangulated = self._triangulated_scale(closure)
+            if triangulated is not None:
+                scale, angle = triangulated
+                d = T[:3, 3] / np.linalg.norm(T[:3, 3])
+                T[:3, 3] = d * scale
                 metric = True
+                # direction noise: lateral s*sigma, depth s*sigma/sin(angle); expressed in the match frame
+                lateral = scale * cfg.loop_sigma_direction
+                depth = lateral / max(math.sin(angle), 1e-3)
+                in_query = lateral**2 * (np.eye(3) - np.outer(d, d)) + depth**2 * np.outer(d, d)
+                trans_cov = trans_cov + T[:3, :3].T @ in_query @ T[:3, :3]
         if metric:
-            noise = gtsam.noiseModel.Diagonal.Sigmas([cfg.loop_sigma_rot] * 3 + [cfg.loop_sigma_trans] * 3)
+            cov = np.zeros((6, 6))
+            cov[:3, :3] = np.eye(3) * cfg.loop_sigma_rot**2
+            cov[3:, 3:] = trans_cov
+            noise = gtsam.noiseModel.Gaussian.Covariance(cov)
             factor = gtsam.BetweenFactorPose3(_key(q), _key(m), _pose3(T), self._robust(noise))
             gaussian = gtsam.BetweenFactorPose3(_key(q), _key(m), _pose3(T), noise)
         else:
@@ -585,18 +602,21 @@ class PoseGraph:
         return self._thresholds[dim]
 
     def _consistent(self) -> bool:
-        """Return True if the guard's decision is evidently right at the current estimate.
+        """Return True if the guard's decision is evidently right at the current estimate, so GNC is not run.
 
-        That is: every prior, odometry and accepted loop factor lies within its chi² inlier threshold and
-        every rejected loop outside it. Then GNC would keep the same loop set, so it is not run.
+        That is: every prior, odometry and new loop factor lies within its chi² inlier threshold, every loop
+        GNC accepted within twice that (GNC's own boundary has slack) and every rejected loop outside it.
         """
         values = self._values()
         for factor in self._base_factors:
-            if factor.error(values) > self._threshold(int(factor.dim())):
+            if factor.error(values) > _GNC_SLACK * self._threshold(int(factor.dim())):
                 return False
         for loop in self._loops:
-            inlier = loop.gaussian.error(values) <= self._threshold(int(loop.gaussian.dim()))
-            if inlier != loop.active:
+            error = loop.gaussian.error(values)
+            threshold = self._threshold(int(loop.gaussian.dim()))
+            if loop.active and error > (_GNC_SLACK if loop.judged else 1.0) * threshold:
+                return False
+            if not loop.active and error <= threshold:
                 return False
         return True
 
@@ -622,6 +642,8 @@ class PoseGraph:
             _LOG.warning("GNC failed (%s): keeping the current loop set", exc)
             return
         self.stats["gnc_runs"] += 1
+        for loop in self._loops:
+            loop.judged = True
         loop_weights = weights[len(self._base_factors) :]
         add = [lp for lp, w in zip(self._loops, loop_weights, strict=True) if w >= 0.5 and not lp.active]
         remove = [lp for lp, w in zip(self._loops, loop_weights, strict=True) if w < 0.5 and lp.active]

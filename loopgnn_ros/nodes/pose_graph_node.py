@@ -157,6 +157,9 @@ def _make_node_class() -> type:
             except (ValueError, InvalidInputError) as exc:
                 self._skip("invalid_keyframe", str(exc))
                 return
+            except RuntimeError as exc:  # gtsam (e.g. an indeterminant system): keep the node alive
+                self._skip("graph_error", f"keyframe {msg.id}: {exc}")
+                return
             if added:
                 self._publish()
 
@@ -169,6 +172,9 @@ def _make_node_class() -> type:
                 status = self.graph.add_loop(closure)
             except (ValueError, InvalidInputError) as exc:
                 self._skip("invalid_loop_closure", str(exc))
+                return
+            except RuntimeError as exc:
+                self._skip("graph_error", f"loop {msg.query_id} -> {msg.match_id}: {exc}")
                 return
             if status == "added":
                 self.get_logger().info(
