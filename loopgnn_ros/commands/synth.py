@@ -9,10 +9,12 @@ from pathlib import Path
 from loopgnn_ros.data.bags import BAG_FORMATS
 from loopgnn_ros.data.datasets import DATASET_NAMES
 
-__all__ = ["add_arguments", "run"]
+__all__ = ["DEFAULT_FRAMES", "add_arguments", "run"]
 
 _LOG = logging.getLogger(__name__)
-#: frame count when neither --frames nor the generator gives one
+#: frames when neither --frames nor the generator gives a default: td2 about three laps of its
+#: 160 m figure-8 at 4 m/s and 10 Hz; nclt about four laps of its 150 m route at 2 m/s and 5 Hz
+DEFAULT_FRAMES = {"td2": 1200, "nclt": 1500}
 _FALLBACK_FRAMES = 600
 
 
@@ -42,7 +44,7 @@ def _default_frames(generator: object, preset: str, split: str) -> int:
                 return value
             if isinstance(value, dict) and isinstance(value.get(split), int):
                 return int(value[split])
-    return _FALLBACK_FRAMES
+    return DEFAULT_FRAMES.get(preset, _FALLBACK_FRAMES)
 
 
 def run(args: argparse.Namespace) -> int:
