@@ -64,7 +64,7 @@ def test_loops_reduce_drift(world, metric: bool) -> None:
     odom_ate, opt_ate = ate(gt, odom), ate(gt, graph.estimate())
     assert odom_ate > 2.0  # the synthetic drift is real
     assert opt_ate < 0.25 * odom_ate
-    assert graph.stats["loops"] == 20
+    assert graph.stats["loops"] == 20 and graph.stats["loops_rejected"] == 0
     # the prior holds the first keyframe at its odometry pose
     np.testing.assert_allclose(graph.estimate()[0], odom[0], atol=1e-6)
 

@@ -87,10 +87,13 @@ class _Io:
             msg.pose.position.x = math.nan
         self.pub_kf.publish(msg)
 
-    def loop(self, closure: LoopClosure, ext: np.ndarray = BODY_T_OPTICAL) -> None:
+    def loop(self, closure: LoopClosure, ext: np.ndarray = BODY_T_OPTICAL, *, nan: bool = False) -> None:
         import msg_adapters as ma
 
-        self.pub_loop.publish(ma.loop_closure_to_msg(closure, frame_id="odom", body_t_camera=ext))
+        msg = ma.loop_closure_to_msg(closure, frame_id="odom", body_t_camera=ext)
+        if nan:
+            msg.relative_pose.orientation.w = math.nan
+        self.pub_loop.publish(msg)
 
     def path_size(self) -> int:
         return len(self.paths[-1].poses) if self.paths else 0
@@ -133,9 +136,11 @@ def test_node_optimises_over_dds(ros_context, spin_until, tmp_path: Path) -> Non
                 io.keyframe(kf)  # ... and then valid
             if kf.id in by_query:
                 io.loop(by_query[kf.id])
+        io.loop(closures[0], nan=True)
         assert spin_until(
             executor, lambda: node.graph.stats["loops"] == len(closures) and io.path_size() == len(kfs), 30.0
         )
+        assert spin_until(executor, lambda: node.skipped["invalid_loop_closure"] == 1, 10.0)
         assert node.skipped["invalid_keyframe"] == 1
         assert node.graph.pending_loops == 0
         positions = _positions(io.paths[-1])
