@@ -66,10 +66,10 @@ def make_loop_sequence(n_lap: int = 24, laps: int = 2, seed: int = 0) -> Keyfram
 
 def _settings(protocol: str = "online", **kw) -> EvalSettings:
     kw.setdefault("vocabulary", VOCABULARY.get("path"))
+    kw.setdefault("extractor", "orb")
     return EvalSettings(
         protocol=protocol,
         retrieval=RetrievalConfig(retrieval_ratio=0.1, min_neighbours=3, max_neighbours=10, exclude_recent=4),
-        extractor="orb",
         max_keypoints=300,
         progress=False,
         **kw,
@@ -183,3 +183,57 @@ def test_eligibility_and_positives(sequence):
     labels[30, 2] = labels[2, 30] = labels[6, 3] = labels[3, 6] = True
     data = SequenceData(sequence, _settings(), labels)
     assert data.positive_pairs() == {(30, 2)}  # (6, 3) lies in the recent window
+
+
+@pytest.fixture(scope="module")
+def feature_cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("features")
+
+
+@pytest.fixture(scope="module")
+def checkpoints(tmp_path_factory):
+    torch = pytest.importorskip("torch")
+    from loopgnn_ros.core.model.checkpoint import save_checkpoint
+    from loopgnn_ros.core.model.loopgnn import LoopGNN, ModelConfig
+
+    torch.manual_seed(0)
+    folder = tmp_path_factory.mktemp("ckpt")
+    paths = {}
+    for name, depth in (("loopgnn", 1), ("pair-netvlad", 0)):
+        config = ModelConfig(descriptor_dim=64, n_clusters=8, node_dim=32, edge_dim=8, depth=depth, heads=2)
+        paths[name] = folder / f"{name}.pt"
+        save_checkpoint(paths[name], LoopGNN(config).eval(), extractor="xfeat")
+    return tuple(paths.items())
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("protocol", ["online", "paper"])
+def test_gnn_rows_through_the_scorer_interface(sequence, checkpoints, feature_cache, protocol):
+    import torch
+
+    torch.set_num_threads(1)
+    settings = _settings(
+        protocol,
+        extractor="xfeat",
+        vocabulary=None,
+        checkpoints=checkpoints,
+        ransac_fraction=0.05,
+        cache_dir=feature_cache,
+    )
+    names = ("pair-netvlad", "loopgnn", "loopgnn-ransac", "vlad")
+    result = evaluate_sequence(sequence, [create_method(n) for n in names], settings)
+    assert not result.skipped
+    rows = {n: r.metrics for n, r in result.runs.items()}
+    for row in rows.values():
+        _check_metrics(row)
+    # the GNN rows score the same VLAD neighbourhoods as the vlad row
+    assert result.runs["loopgnn"].pairs.keys() == result.runs["vlad"].pairs.keys()
+    assert rows["loopgnn"]["pairs_verified"] == 0
+    # loopgnn-ransac verifies its top 5 % only (no untrained score passes 0.9 reliably, so allow a few)
+    n = rows["loopgnn"]["pairs_scored"]
+    assert math.ceil(0.05 * n) <= rows["loopgnn-ransac"]["pairs_verified"] < n
+    # its verified pairs reuse the loopgnn scores' order: top-scored pairs were verified
+    ransac = result.runs["loopgnn-ransac"].pairs
+    gnn = result.runs["loopgnn"].pairs
+    assert ransac.keys() == gnn.keys()
+    assert gnn.score[ransac.verified].min() >= gnn.score[~ransac.verified].max()
