@@ -1,9 +1,235 @@
-"""Entry point placeholder: replaced when its issue lands."""
+"""``replay``: publish a dataset bag's camera, odometry and ground-truth topics live, with /clock.
 
+ROS 2 bags are passed through as raw CDR bytes (rclpy's serialized publish); ROS 1 bags are converted
+to CDR on the byte level with a ROS 2 typestore's ``ros1_to_cdr``. Messages go out paced by their bag
+time divided by ``--rate``, each preceded by a ``/clock`` tick so that nodes can run with
+``use_sim_time``. Every publisher is RELIABLE (best effort drops large images).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
 import sys
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+__all__ = ["ReplayOptions", "build_parser", "detect_dataset", "main", "replay"]
+
+_LOG = logging.getLogger(__name__)
 
 
-def main() -> None:
-    """Exit with a clear message: this executable is not built yet."""
-    sys.stderr.write("loopgnn_ros: 'replay_node' is not built yet\n")
-    sys.exit(3)
+@dataclass(frozen=True)
+class ReplayOptions:
+    """What to replay and how fast.
+
+    Attributes:
+        bag: ROS 1 ``.bag`` file, ROS 2 bag folder, or a ROS 2 ``.mcap`` / ``.db3`` file inside one.
+        dataset: dataset config name or YAML path; None detects it from the bag's topics.
+        rate: playback speed factor (2.0 = twice real time).
+        start_s: skip this many seconds from the start of the bag.
+        duration_s: replay at most this many seconds (None = to the end).
+        wait_subscribers_s: wait at most this long for a subscriber of the image topic before starting.
+        progress: show a tqdm progress bar.
+    """
+
+    bag: Path
+    dataset: str | None = None
+    rate: float = 1.0
+    start_s: float = 0.0
+    duration_s: float | None = None
+    wait_subscribers_s: float = 10.0
+    progress: bool = True
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """Return the ``replay`` argument parser."""
+    parser = argparse.ArgumentParser(prog="replay", description=__doc__.splitlines()[0] if __doc__ else None)
+    parser.add_argument("bag", type=Path, help="ROS 1 .bag, ROS 2 bag folder, or .mcap/.db3 file")
+    parser.add_argument(
+        "--dataset", default=None, help="td2 | nclt | config YAML (default: detect from topics)"
+    )
+    parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1.0)")
+    parser.add_argument("--start", type=float, default=0.0, help="seconds to skip at the start")
+    parser.add_argument("--duration", type=float, default=None, help="seconds to replay (default: all)")
+    parser.add_argument(
+        "--wait-subscribers", type=float, default=10.0, help="seconds to wait for an image subscriber"
+    )
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return parser
+
+
+def _bag_paths(bag: Path) -> list[Path]:
+    if not bag.exists():
+        raise FileNotFoundError(f"no bag at {bag}")
+    if bag.is_file() and bag.suffix in (".mcap", ".db3") and (bag.parent / "metadata.yaml").is_file():
+        return [bag.parent]
+    return [bag]
+
+
+def detect_dataset(topics: Sequence[str]) -> str:
+    """Return the name of the dataset whose image topic is among ``topics``.
+
+    Raises:
+        ValueError: if no known dataset's image topic is in the bag.
+    """
+    from loopgnn_ros.data.datasets import DATASET_NAMES, load_dataset_config
+
+    for name in DATASET_NAMES:
+        if load_dataset_config(name).topics.image in topics:
+            return name
+    raise ValueError(f"cannot tell the dataset from the bag topics {sorted(topics)}: pass --dataset")
+
+
+def _message_class(msgtype: str) -> Any:
+    package, _, name = msgtype.partition("/msg/")
+    if not name:
+        raise ValueError(f"cannot publish {msgtype!r}: not a package/msg/Name message type")
+    try:
+        return getattr(importlib.import_module(f"{package}.msg"), name)
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"message type {msgtype} is not installed for rclpy: {exc}") from exc
+
+
+@dataclass(frozen=True)
+class _Stream:
+    topic: str
+    msgtype: str
+    publisher: Any
+
+
+def _read(
+    reader: Any, connections: list[Any], start_ns: int, end_ns: int | None
+) -> Iterator[tuple[Any, int, Any]]:
+    for conn, stamp, raw in reader.messages(connections=connections, start=start_ns, stop=end_ns):
+        yield conn, int(stamp), raw
+
+
+def replay(node: Any, options: ReplayOptions) -> int:
+    """Publish the bag through ``node``'s publishers; return the number of messages published.
+
+    Raises:
+        FileNotFoundError: if the bag does not exist.
+        ValueError: if the dataset cannot be told, or the bag has none of its topics.
+    """
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+    from rosgraph_msgs.msg import Clock
+    from tqdm import tqdm
+
+    from loopgnn_ros.data.datasets import load_dataset_config
+
+    if options.rate <= 0:
+        raise ValueError(f"--rate must be > 0, got {options.rate}")
+    qos = QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=100,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE,
+    )
+    ros2_store = get_typestore(Stores.ROS2_JAZZY)
+    with AnyReader(_bag_paths(options.bag), default_typestore=ros2_store) as reader:
+        bag_topics = {c.topic for c in reader.connections}
+        dataset = load_dataset_config(options.dataset or detect_dataset(sorted(bag_topics)))
+        wanted = [
+            dataset.topics.image,
+            dataset.topics.camera_info,
+            dataset.topics.odometry,
+            dataset.topics.ground_truth,
+        ]
+        compressed = [f"{dataset.topics.image}/compressed"]
+        connections = [c for c in reader.connections if c.topic in (*wanted, *compressed)]
+        if not connections:
+            raise ValueError(f"{options.bag} has none of the {dataset.name} topics {wanted}")
+        streams: dict[str, _Stream] = {}
+        for conn in connections:
+            if conn.topic not in streams:
+                cls = _message_class(conn.msgtype)
+                streams[conn.topic] = _Stream(
+                    conn.topic, conn.msgtype, node.create_publisher(cls, conn.topic, qos)
+                )
+        clock_pub = node.create_publisher(Clock, "/clock", 10)
+        image_topics = [t for t in (dataset.topics.image, *compressed) if t in streams]
+        _wait_for_subscribers(node, [streams[t].publisher for t in image_topics], options.wait_subscribers_s)
+
+        start_ns = int(reader.start_time + options.start_s * 1e9)
+        end_ns = None if options.duration_s is None else int(start_ns + options.duration_s * 1e9)
+        total_s = ((end_ns or reader.end_time) - start_ns) / 1e9
+        convert = not reader.is2
+        if convert:
+            for conn in connections:
+                if conn.msgtype not in ros2_store.fielddefs:
+                    raise ValueError(f"cannot convert ROS 1 type {conn.msgtype}: not a ROS 2 Jazzy type")
+        wall0 = time.monotonic()
+        published = 0
+        bar = tqdm(total=max(total_s, 0.0), unit="s", disable=not options.progress, desc="replay")
+        shown = 0.0
+        for conn, stamp, raw in _read(reader, connections, start_ns, end_ns):
+            bag_s = (stamp - start_ns) / 1e9
+            delay = wall0 + bag_s / options.rate - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            data = bytes(ros2_store.ros1_to_cdr(raw, conn.msgtype)) if convert else bytes(raw)
+            clock = Clock()
+            clock.clock.sec, clock.clock.nanosec = divmod(stamp, 1_000_000_000)
+            clock_pub.publish(clock)
+            streams[conn.topic].publisher.publish(data)
+            published += 1
+            bar.update(bag_s - shown)
+            shown = bag_s
+        bar.close()
+    time.sleep(0.5)  # let RELIABLE writers hand their last samples over before the node goes away
+    _LOG.info("replayed %d messages of %s in %.1f s", published, options.bag, time.monotonic() - wall0)
+    return published
+
+
+def _wait_for_subscribers(node: Any, publishers: list[Any], timeout_s: float) -> None:
+    deadline = time.monotonic() + max(timeout_s, 0.0)
+    while time.monotonic() < deadline:
+        if publishers and all(p.get_subscription_count() > 0 for p in publishers):
+            time.sleep(0.3)  # discovery is symmetric only after a moment
+            return
+        time.sleep(0.05)
+    if timeout_s > 0:
+        _LOG.warning("no subscriber on the image topic after %.1f s: replaying anyway", timeout_s)
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    """Run the ``replay`` console script."""
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.utilities import remove_ros_args
+
+    args_all = list(sys.argv if argv is None else argv)
+    args = build_parser().parse_args(remove_ros_args(args_all)[1:])
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    options = ReplayOptions(
+        bag=args.bag,
+        dataset=args.dataset,
+        rate=args.rate,
+        start_s=args.start,
+        duration_s=args.duration,
+        wait_subscribers_s=args.wait_subscribers,
+        progress=not args.no_progress,
+    )
+    rclpy.init(args=args_all)
+    node = rclpy.create_node("replay")
+    code = 0
+    try:
+        replay(node, options)
+    except KeyboardInterrupt:
+        code = 130
+    except ExternalShutdownException:
+        code = 1
+    except (FileNotFoundError, ValueError) as exc:
+        node.get_logger().error(str(exc))
+        code = 2
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    sys.exit(code)

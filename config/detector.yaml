@@ -1,0 +1,60 @@
+# Parameters of the `detector` node (loopgnn_ros/nodes/detector_node.py), one-to-one with the
+# dataclasses DetectorConfig (loopgnn_ros/core/detector.py, with RetrievalConfig and VerificationConfig
+# nested as retrieval.* and verification.*) and DetectorNodeConfig (the node's topics, camera and paths).
+# The values below are the defaults. Use: detector --ros-args --params-file config/detector.yaml
+detector:
+  ros__parameters:
+    extractor: xfeat  # local feature extractor (xfeat | orb | sift | aliked | disk)
+    max_keypoints: 2048  # keypoints per image [16, 16384]
+    image_width: 512  # width images are resized to before extraction (px) [32, 4096]
+    image_height: 512  # height images are resized to before extraction (px) [32, 4096]
+    retrieval:
+      retrieval_ratio: 0.01  # VLAD neighbourhood as a fraction of the map [0, 1]
+      min_neighbours: 5  # neighbourhood floor (keyframes) [1, 10000]
+      max_neighbours: 100  # neighbourhood cap (keyframes) [1, 10000]
+      exclude_recent: 20  # keyframes just before the query that are never candidates [0, 1e+06]
+      exclude_recent_s: 0.0  # seconds before the query whose keyframes are never candidates [0, 1e+09]
+    verification:
+      method: magsac  # robust estimator of the fundamental matrix (magsac | ransac)
+      threshold_px: 3.0  # RANSAC inlier threshold (px) [0.1, 100]
+      confidence: 0.999  # RANSAC confidence [0.5, 0.999999]
+      max_iterations: 10000  # RANSAC iterations [10, 1e+06]
+      min_matches: 16  # mutual matches needed to try a fundamental matrix [8, 100000]
+      cosine_threshold: 0.82  # mutual-match cosine threshold (float descriptors) [-1, 1]
+      ratio_threshold: 0.0  # Lowe ratio for euclidean descriptors (0 = off) [0, 1]
+      hamming_threshold: 64  # largest Hamming distance of an ORB match [0, 256]
+      min_inlier_ratio: 0.5  # inlier ratio a verified loop needs [0, 1]
+    scorer: loopgnn  # clique scorer (loopgnn | pair-netvlad | xfeat-ransac | vlad)
+    score_threshold: 0.5  # candidates scoring at least this are verified [0, 1]
+    max_verifications: 10  # most candidates verified per keyframe (0 = no limit) [0, 10000]
+    accept_unverified: false  # report scores without verification (evaluation only)
+    image_topic: image  # image topic (raw: sensor_msgs/Image; compressed: <topic>/compressed)
+    image_transport: raw  # image transport (raw | compressed)
+    camera_info_topic: camera_info  # sensor_msgs/CameraInfo topic (used when fx is 0)
+    odometry_topic: odometry  # nav_msgs/Odometry topic of the odometry front-end
+    fx: 0.0  # focal length x at the raw image size (0 = from CameraInfo) [0, 1e+09]
+    fy: 0.0  # focal length y at the raw image size (0 = from CameraInfo) [0, 1e+09]
+    cx: 0.0  # principal point x at the raw image size [0, 1e+09]
+    cy: 0.0  # principal point y at the raw image size [0, 1e+09]
+    width: 0  # raw image width the intrinsics refer to (0 = from the image) [0, 100000]
+    height: 0  # raw image height the intrinsics refer to (0 = from the image) [0, 100000]
+    valid_rows: 0  # rows at and below this raw row are blanked, e.g. a hood (0 = none) [0, 100000]
+    body_t_camera:
+      x: 0.0  # camera position x in the body frame (m) [-1e+09, 1e+09]
+      y: 0.0  # camera position y in the body frame (m) [-1e+09, 1e+09]
+      z: 0.0  # camera position z in the body frame (m) [-1e+09, 1e+09]
+      roll_deg: -90.0  # camera optical frame roll in the body frame (deg) [-360, 360]
+      pitch_deg: 0.0  # camera optical frame pitch in the body frame (deg) [-360, 360]
+      yaw_deg: -90.0  # camera optical frame yaw in the body frame (deg) [-360, 360]
+    vocabulary_path: ''  # VLAD vocabulary .npz (empty = the shipped one of the extractor)
+    weights_path: ''  # scorer checkpoint .pt (empty = the shipped one)
+    keyframe_distance_m: 0.5  # odometry path length between keyframes (m) [0.001, 1e+09]
+    pairing_tolerance_s: 0.05  # largest image/odometry stamp difference of a pair (s) [0, 10]
+    pairing_queue_size: 100  # messages kept per stream while pairing [1, 100000]
+    pairing_max_age_s: 1.0  # decide an image once it is this much older than the newest stamp (s) [0, 60]
+    queue_size: 8  # keyframes waiting for the detector; the oldest is dropped when full [1, 100000]
+    map_path: ''  # SQLite map file (empty = in memory); an existing map is reloaded
+    feature_cache_size: 16  # keyframes whose local features stay in RAM (LRU) [0, 100000]
+    device: cpu  # torch device of the extractor and scorer (cpu, cuda, cuda:0)
+    num_threads: 0  # torch and BLAS CPU threads (0 = library defaults) [0, 1024]
+    diagnostics_period_s: 1.0  # period of /diagnostics (s) [0.05, 3600]
