@@ -30,7 +30,7 @@ def panorama(seed: int = 0) -> np.ndarray:
 
 def view(pano: np.ndarray, column: float) -> np.ndarray:
     """Return the ``CROP x CROP`` view starting at ``column`` (wrapping around the panorama)."""
-    start = int(round(column)) % WIDTH
+    start = round(column) % WIDTH
     cols = (np.arange(CROP) + start) % WIDTH
     return np.ascontiguousarray(pano[:, cols])
 
