@@ -1,9 +1,11 @@
 """Incremental global-descriptor database with top-k% cosine retrieval and a recent-keyframe window.
 
-Brute force on a preallocated float32 matrix: one matrix-vector product and ``np.argpartition``
-per query. Measured on this project's 2-core CPU it meets the 10 ms target at 50k keyframes of
-dimension 4096 and beats ``faiss.IndexFlatIP`` for single queries (see ``loopgnn bench``), so no
-faiss dependency is taken here.
+Exact brute force on a preallocated float32 matrix: one matrix-vector product and ``np.argpartition``
+per query. Measured on the project's 2-core CPU, numpy matches ``faiss.IndexFlatIP`` for single
+queries (both are memory bound: 50k x 4096 float32 is 800 MB read per query), so no faiss dependency
+is taken. For very large maps ``coarse_dim`` enables a two-stage search: a seeded random orthonormal
+projection (Johnson-Lindenstrauss) scans a small matrix for a shortlist, which is re-ranked with the
+exact cosine, so the returned similarities are always exact.
 """
 
 from __future__ import annotations
@@ -59,9 +61,30 @@ def neighbour_count(n_keyframes: int, config: RetrievalConfig) -> int:
 class VladIndex:
     """Incremental database of L2-normalised global descriptors, queried by cosine similarity."""
 
-    def __init__(self, dim: int, config: RetrievalConfig = RetrievalConfig(), initial_capacity: int = 1024):
+    def __init__(
+        self,
+        dim: int,
+        config: RetrievalConfig = RetrievalConfig(),
+        initial_capacity: int = 1024,
+        *,
+        coarse_dim: int = 0,
+        shortlist: int = 2000,
+        seed: int = 0,
+    ):
+        """Create an empty index.
+
+        Args:
+            dim: descriptor dimension (4096 for 64 x 64 VLAD).
+            config: retrieval parameters.
+            initial_capacity: preallocated rows (the matrix doubles when full).
+            coarse_dim: 0 = exact brute force; else the projected dimension of a two-stage search.
+            shortlist: candidates kept by the coarse stage (at least 10 x K) before exact re-ranking.
+            seed: seed of the coarse projection.
+        """
         if dim <= 0:
             raise ValueError(f"descriptor dimension must be positive, got {dim}")
+        if coarse_dim < 0 or shortlist < 1:
+            raise ValueError(f"coarse_dim must be >= 0 and shortlist >= 1, got {coarse_dim}, {shortlist}")
         self.dim = int(dim)
         self.config = config
         capacity = max(int(initial_capacity), 1)
@@ -69,6 +92,13 @@ class VladIndex:
         self._ids = np.zeros(capacity, np.int64)
         self._stamps = np.zeros(capacity, np.int64)
         self._size = 0
+        self._shortlist = int(shortlist)
+        self._projection: F32 | None = None
+        self._coarse = np.zeros((capacity, 0), np.float32)
+        if 0 < coarse_dim < self.dim:
+            gaussian = np.random.default_rng(seed).standard_normal((self.dim, coarse_dim))
+            self._projection = np.linalg.qr(gaussian)[0].astype(np.float32)
+            self._coarse = np.zeros((capacity, coarse_dim), np.float32)
 
     def __len__(self) -> int:
         """Return the number of keyframes in the index."""
@@ -94,6 +124,9 @@ class VladIndex:
         stamps = np.zeros(capacity, np.int64)
         stamps[: self._size] = self._stamps[: self._size]
         self._matrix, self._ids, self._stamps = matrix, ids, stamps
+        coarse = np.zeros((capacity, self._coarse.shape[1]), np.float32)
+        coarse[: self._size] = self._coarse[: self._size]
+        self._coarse = coarse
 
     def add(self, keyframe_id: int, stamp_ns: int, descriptor: np.ndarray) -> None:
         """Append one keyframe's descriptor; ids must be strictly increasing."""
@@ -107,6 +140,8 @@ class VladIndex:
         if self._size == len(self._ids):
             self._grow()
         self._matrix[self._size] = vec
+        if self._projection is not None:
+            self._coarse[self._size] = vec @ self._projection
         self._ids[self._size] = keyframe_id
         self._stamps[self._size] = stamp_ns
         self._size += 1
@@ -137,11 +172,20 @@ class VladIndex:
         count = min(count, end)
         if count <= 0:
             return np.zeros(0, np.int64), np.zeros(0, np.float32)
-        sims = self._matrix[:end] @ vec
-        top = np.argpartition(-sims, count - 1)[:count] if count < end else np.arange(end)
+        rows, sims = self._candidates(vec, end, count)
+        top = np.argpartition(-sims, count - 1)[:count] if count < len(rows) else np.arange(len(rows))
         # best first; ties broken by the older keyframe
-        order = top[np.lexsort((top, -sims[top]))]
-        return self._ids[order].copy(), sims[order].astype(np.float32)
+        top = top[np.lexsort((rows[top], -sims[top]))]
+        return self._ids[rows[top]].copy(), sims[top].astype(np.float32)
+
+    def _candidates(self, vec: F32, end: int, count: int) -> tuple[I64, F32]:
+        """Return candidate rows among the first ``end`` and their exact cosine similarities."""
+        shortlist = max(self._shortlist, 10 * count)
+        if self._projection is None or end <= shortlist:
+            return np.arange(end, dtype=np.int64), self._matrix[:end] @ vec
+        coarse = self._coarse[:end] @ (vec @ self._projection)
+        rows = np.sort(np.argpartition(-coarse, shortlist - 1)[:shortlist]).astype(np.int64)
+        return rows, self._matrix[rows] @ vec
 
     def _rows(self, ids: Sequence[int]) -> I64:
         """Return the matrix rows of keyframe ids (ids are sorted, so a binary search finds them)."""

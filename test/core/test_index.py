@@ -97,3 +97,26 @@ def test_growth_keeps_content():
     np.testing.assert_array_equal(idx.descriptors(range(1000)), x)
     ids, _ = idx.query(x[500])
     assert ids[0] == 500 and len(ids) == 10
+
+
+def test_coarse_two_stage_finds_planted_neighbours_with_exact_sims():
+    rng = np.random.default_rng(4)
+    d, n = 512, 3000
+    x = _unit(rng, n, d)
+    # plant 8 near-duplicates of the query among random entries
+    query = x[0]
+    planted = np.arange(100, 2900, 350)
+    noisy = query[None] + 0.8 * _unit(rng, len(planted), d)
+    x[planted] = noisy / np.linalg.norm(noisy, axis=1, keepdims=True)
+    cfg = RetrievalConfig(exclude_recent=0, min_neighbours=8, max_neighbours=8)
+    exact, coarse = VladIndex(d, cfg), VladIndex(d, cfg, coarse_dim=64, shortlist=100)
+    for i in range(1, n):
+        exact.add(i, i, x[i])
+        coarse.add(i, i, x[i])
+    ids_e, sims_e = exact.query(query)
+    ids_c, sims_c = coarse.query(query)
+    np.testing.assert_array_equal(np.sort(ids_e), planted)
+    np.testing.assert_array_equal(ids_c, ids_e)
+    np.testing.assert_allclose(sims_c, sims_e, atol=1e-6)
+    with pytest.raises(ValueError):
+        VladIndex(d, cfg, coarse_dim=-1)
