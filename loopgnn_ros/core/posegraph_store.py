@@ -73,8 +73,9 @@ class PoseGraphStore:
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
         try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
             self._conn = sqlite3.connect(str(self.path))
-        except sqlite3.Error as exc:
+        except (OSError, sqlite3.Error) as exc:
             raise PoseGraphStoreError(f"cannot open pose-graph file {self.path}: {exc}") from exc
         try:
             self._conn.execute("PRAGMA journal_mode=WAL")

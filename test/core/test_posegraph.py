@@ -196,7 +196,7 @@ def test_triangulated_scale_in_graph(world) -> None:
 
 def test_persistence_rebuilds_same_graph(world, tmp_path: Path) -> None:
     gt, odom, stamps = world
-    path = tmp_path / "graph.db"
+    path = tmp_path / "new" / "dir" / "graph.db"
     closures = loops(gt, stamps, N, metric=False)
     closures.append(false_loop(closures, metric=False))
     closures.sort(key=lambda c: c.query_id)
