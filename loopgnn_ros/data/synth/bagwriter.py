@@ -17,8 +17,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy.spatial.transform import Rotation
 
+from loopgnn_ros.core.geometry import matrix_to_quaternion, quaternion_to_matrix
 from loopgnn_ros.core.keyframes import select_keyframes
 from loopgnn_ros.core.types import CameraIntrinsics, StampedPose
 from loopgnn_ros.data.bags import CAMERA_INFO_TYPE, ODOMETRY_TYPE, BagWriter, bag_format_for
@@ -76,12 +76,20 @@ class SynthBagReport:
 
 
 def _interpolate(a: npt.NDArray[np.float64], b: npt.NDArray[np.float64], f: float) -> npt.NDArray[np.float64]:
-    """Return the pose a fraction ``f`` of the way from ``a`` to ``b`` (lerp + slerp)."""
+    """Return the pose a fraction ``f`` of the way from ``a`` to ``b`` (lerp + quaternion slerp)."""
     out = np.eye(4)
     out[:3, 3] = (1.0 - f) * a[:3, 3] + f * b[:3, 3]
-    rot_a = Rotation.from_matrix(a[:3, :3])
-    delta = (rot_a.inv() * Rotation.from_matrix(b[:3, :3])).as_rotvec()
-    out[:3, :3] = (rot_a * Rotation.from_rotvec(f * delta)).as_matrix()
+    qa = matrix_to_quaternion(a[:3, :3])
+    qb = matrix_to_quaternion(b[:3, :3])
+    dot = float(np.dot(qa, qb))
+    if dot < 0.0:
+        qb, dot = -qb, -dot
+    if dot > 0.9995:
+        q = qa + f * (qb - qa)
+    else:
+        theta = np.arccos(dot)
+        q = (np.sin((1.0 - f) * theta) * qa + np.sin(f * theta) * qb) / np.sin(theta)
+    out[:3, :3] = quaternion_to_matrix(q)
     return out
 
 
