@@ -42,6 +42,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--frames", type=int, default=600, help="frames per synthetic sequence (default: 600)"
     )
+    parser.add_argument(
+        "--keyframe-distance",
+        type=float,
+        default=None,
+        help="synthetic keyframe spacing (default: dataset's)",
+    )
     parser.add_argument("--extractor", default="xfeat", help="local feature extractor (default: xfeat)")
     parser.add_argument("--max-keypoints", type=int, default=2048, help="keypoints per image (default: 2048)")
     parser.add_argument("--vocabulary", type=Path, default=None, help="VLAD vocabulary (default: shipped)")
@@ -94,14 +100,20 @@ def run(args: argparse.Namespace) -> int:
     for path in args.val:
         val.append(sequence_cache(path, extractor, dataset=args.dataset, cache_dir=cache_dir))
     if args.synthetic:
-        for seed in args.train_seeds:
-            train.append(
-                synthetic_cache(args.synthetic, seed, "train", args.frames, extractor, cache_dir=cache_dir)
-            )
-        for seed in args.val_seeds:
-            val.append(
-                synthetic_cache(args.synthetic, seed, "val", args.frames, extractor, cache_dir=cache_dir)
-            )
+        spacing = args.keyframe_distance
+        for split, seeds, target in (("train", args.train_seeds, train), ("val", args.val_seeds, val)):
+            for seed in seeds:
+                target.append(
+                    synthetic_cache(
+                        args.synthetic,
+                        seed,
+                        split,
+                        args.frames,
+                        extractor,
+                        cache_dir=cache_dir,
+                        keyframe_distance_m=spacing,
+                    )
+                )
     vocab_path = args.vocabulary or shipped_vocabulary_path(args.extractor)
     if vocab_path.is_file():
         vocabulary = VladVocabulary.load(vocab_path)

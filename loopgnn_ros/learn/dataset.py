@@ -192,19 +192,26 @@ def extract_cache(
 
 
 def _synthetic_keyframes(
-    dataset: str, seed: int, split: str, n_frames: int
-) -> Iterator[tuple[int, np.ndarray, np.ndarray | None]]:
+    dataset: str, seed: int, split: str, n_frames: int, keyframe_distance_m: float | None
+) -> tuple[int, Iterator[tuple[int, np.ndarray, np.ndarray | None]]]:
+    """Select keyframes on the odometry poses, then render only those; return (count, iterator)."""
     from loopgnn_ros.core.image import prepare_image
     from loopgnn_ros.core.keyframes import KeyframeSelector
 
     make_sequence = importlib.import_module("loopgnn_ros.data.synth").make_sequence
     sequence = make_sequence(dataset, seed=seed, n_frames=n_frames, split=split)
     config = sequence.dataset
-    selector = KeyframeSelector(config.keyframe_distance_m)
-    for frame in sequence.frames():
-        if selector.offer(frame.stamp_ns, frame.odom_pose):
+    selector = KeyframeSelector(keyframe_distance_m or config.keyframe_distance_m)
+    stamps, odom = sequence.stamps_ns, sequence.odom_poses
+    chosen = [i for i in range(n_frames) if selector.offer(int(stamps[i]), odom[i])]
+
+    def generate() -> Iterator[tuple[int, np.ndarray, np.ndarray | None]]:
+        for i in chosen:
+            frame = sequence.frame(i)
             image = prepare_image(frame.image, config.prepare_width, config.prepare_height, config.valid_rows)
             yield frame.stamp_ns, image, frame.gt_pose
+
+    return len(chosen), generate()
 
 
 def synthetic_cache(
@@ -216,20 +223,22 @@ def synthetic_cache(
     *,
     world: str | None = None,
     cache_dir: Path | None = None,
+    keyframe_distance_m: float | None = None,
 ) -> DescriptorCache:
     """Return the keyframe cache of a synthetic sequence, extracting it on first use.
 
-    Keyframes are selected on the odometry poses (as online) and labelled on the ground-truth poses.
+    Keyframes are selected on the odometry poses (as online) every ``keyframe_distance_m`` (default:
+    the dataset's) and labelled on the ground-truth poses. Each seed of a split is its own world.
     """
-    name = f"synth-{dataset}-{split}-{seed}-{n_frames}"
+    spacing = "" if keyframe_distance_m is None else f"-{keyframe_distance_m:g}m"
+    name = f"synth-{dataset}-{split}-{seed}-{n_frames}{spacing}"
     path = None if cache_dir is None else Path(cache_dir) / f"{name}-{extractor.name}.npz"
     if path is not None and path.is_file():
         _LOG.info("using cached keyframes %s", path)
         cache = DescriptorCache.load(path)
     else:
-        cache = extract_cache(
-            name, world or name, _synthetic_keyframes(dataset, seed, split, n_frames), extractor
-        )
+        total, keyframes = _synthetic_keyframes(dataset, seed, split, n_frames, keyframe_distance_m)
+        cache = extract_cache(name, world or name, keyframes, extractor, total=total)
         if path is not None:
             cache.save(path)
     if world is not None:

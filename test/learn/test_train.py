@@ -133,3 +133,18 @@ def test_training_is_reproducible() -> None:
         return pool_query_scores(model, pools[0])[1]
 
     np.testing.assert_array_equal(run(), run())
+
+
+def test_descriptor_cache_round_trip(tmp_path) -> None:
+    cache = ToyWorld().sequence("a", 1)
+    path = tmp_path / "a.npz"
+    cache.save(path)
+    loaded = DescriptorCache.load(path)
+    assert loaded.name == "a" and loaded.world == "toy" and len(loaded) == 5
+    np.testing.assert_array_equal(loaded.descriptor_set(3), cache.descriptor_set(3))
+    assert loaded.gt_poses is not None
+    np.testing.assert_array_equal(loaded.labels(), cache.labels())
+    truncated = tmp_path / "bad.npz"
+    truncated.write_bytes(path.read_bytes()[:100])
+    with pytest.raises(ValueError, match="re-extract"):
+        DescriptorCache.load(truncated)
