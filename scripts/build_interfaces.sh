@@ -55,6 +55,8 @@ export PATH="$VENV/bin:$PATH"
 export LD_LIBRARY_PATH="$VENV/lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
 
 mkdir -p "$BUILD"
+# The venv's share/ holds the wheels' package.xml files and the build dir a copy of ours: keep colcon out.
+touch "$VENV/COLCON_IGNORE" "$BUILD/COLCON_IGNORE"
 # Configure once; later builds re-run configure by themselves when CMakeLists.txt or package.xml change.
 if [[ ! -f "$BUILD/Makefile" ]] || ! grep -qx "CMAKE_INSTALL_PREFIX:PATH=$VENV" "$BUILD/CMakeCache.txt"; then
   cmake -S "$SRC" -B "$BUILD" -Wno-dev \
