@@ -96,9 +96,9 @@ PRESETS: dict[str, SynthPreset] = {
     "nclt": SynthPreset(
         trajectory="route",
         motion=MotionProfile(
-            mean_speed=2.0,
+            mean_speed=2.3,
             min_speed=0.8,
-            max_speed=2.8,
+            max_speed=3.0,
             lateral_acc=1.0,
             lap_length_m=150.0,
             lateral_offset_m=0.6,

@@ -34,7 +34,7 @@ class DriftModel:
     """
 
     scale_error: tuple[float, float] = (0.01, 0.03)
-    yaw_bias_deg_s: tuple[float, float] = (0.03, 0.08)
+    yaw_bias_deg_s: tuple[float, float] = (0.08, 0.18)
     yaw_bias_walk_deg_s: float = 0.03
     yaw_noise_deg: float = 0.05
     translation_noise: float = 0.01

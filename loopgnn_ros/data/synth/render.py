@@ -10,6 +10,7 @@ sky gradient.
 
 from __future__ import annotations
 
+import hashlib
 import logging
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -27,7 +28,7 @@ from loopgnn_ros.data.synth.textures import (
     make_texture,
     texture_size_px,
 )
-from loopgnn_ros.data.synth.world import Face, World
+from loopgnn_ros.data.synth.world import Face, GroundMap, World
 
 __all__ = ["RenderConfig", "Renderer"]
 
@@ -47,14 +48,12 @@ class RenderConfig:
         near, far: clip distances in metres (facades beyond ``far`` are culled).
         segment_m: facades are split into segments at most this wide (tighter boxes, better mip levels).
         ground_far: ground farther than this fades into the horizon colour.
-        texture_cache: number of face textures kept (least recently used are dropped).
     """
 
     near: float = 0.3
     far: float = 140.0
     segment_m: float = 5.0
     ground_far: float = 160.0
-    texture_cache: int = 512
 
 
 @dataclass
@@ -72,7 +71,11 @@ class _Quads:
     key: list[TexKey]
 
 
-def _split(faces: list[Face], segment_m: float) -> _Quads:
+def _key(face: Face, width: float, height: float) -> TexKey:
+    return (face.family, face.seed, round(width, 3), round(height, 3), round(face.shade, 3))
+
+
+def _split(faces: list[Face], segment_m: float, tex_sizes: dict[TexKey, int] | None = None) -> _Quads:
     p0, u, v, corners, normal, two, texel, face, key = [], [], [], [], [], [], [], [], []
     for f in faces:
         c = f.corners
@@ -80,9 +83,8 @@ def _split(faces: list[Face], segment_m: float) -> _Quads:
         width, height = float(np.linalg.norm(du_face)), float(np.linalg.norm(dv_face))
         n_vec = np.cross(dv_face, du_face)
         n_vec /= np.linalg.norm(n_vec)
-        fam = get_family(f.family)
-        tex_w = texture_size_px(fam, width)
-        k = (f.family, f.seed, round(width, 3), round(height, 3), round(f.shade, 3))
+        k = _key(f, width, height)
+        tex_w = tex_sizes[k] if tex_sizes and k in tex_sizes else texture_size_px(get_family(f.family), width)
         n = max(1, int(np.ceil(width / segment_m)))
         du = du_face / n
         for i in range(n):
@@ -120,6 +122,46 @@ def _split(faces: list[Face], segment_m: float) -> _Quads:
         face,
         key,
     )
+
+
+_SHARED: OrderedDict[TexKey, list[U8]] = OrderedDict()
+_SHARED_SIZE = 768
+
+
+def _shared_texture(key: TexKey, face: Face) -> list[U8]:
+    """Return the mip pyramid of a face's texture; cached across renderers (textures are deterministic)."""
+    levels = _SHARED.get(key)
+    if levels is not None:
+        _SHARED.move_to_end(key)
+        return levels
+    w_m, h_m = face.size_m
+    tex = make_texture(get_family(face.family), face.seed, w_m, h_m)
+    if face.shade != 1.0:
+        tex[..., :3] = np.clip(tex[..., :3].astype(np.float32) * face.shade, 0, 255).astype(np.uint8)
+    levels = _pyramid(tex)
+    for level in levels:
+        level.setflags(write=False)
+    _SHARED[key] = levels
+    while len(_SHARED) > _SHARED_SIZE:
+        _SHARED.popitem(last=False)
+    return levels
+
+
+_GROUND_CACHE: OrderedDict[tuple[int, tuple[int, ...], float, bytes], list[U8]] = OrderedDict()
+
+
+def _ground_pyramid(ground: GroundMap) -> list[U8]:
+    """Return the mip pyramid of a world's ground texture (the last two are cached across renderers)."""
+    key = (ground.seed, ground.dirt.shape, ground.resolution, hashlib.sha1(ground.dirt.tobytes()).digest())
+    levels = _GROUND_CACHE.get(key)
+    if levels is None:
+        levels = _pyramid(compose_ground(ground.dirt, ground.resolution, ground.seed), min_size=64)[:6]
+        for level in levels:
+            level.setflags(write=False)
+        _GROUND_CACHE[key] = levels
+        while len(_GROUND_CACHE) > 2:
+            _GROUND_CACHE.popitem(last=False)
+    return levels
 
 
 def _clip_near(poly: F64, near: float) -> F64:
@@ -162,33 +204,35 @@ class Renderer:
         self.K = intrinsics.matrix
         self.K_inv = np.linalg.inv(self.K)
         self._quads = _split(world.faces, self.config.segment_m)
-        self._textures: OrderedDict[TexKey, list[U8]] = OrderedDict()
+        self._textures: dict[TexKey, list[U8]] = {}
         self._xs = np.arange(intrinsics.width, dtype=np.float32)
         self._ys = np.arange(intrinsics.height, dtype=np.float32)
         self._ground: list[U8] | None = None
 
     # ---------------------------------------------------------------- textures
+    def set_texture(self, face: Face, texture: npt.ArrayLike) -> None:
+        """Use ``texture`` (``H x W x 4`` RGBA or ``H x W x 3`` RGB uint8) for ``face`` instead of its family's."""
+        tex = np.asarray(texture, np.uint8)
+        if tex.ndim != 3 or tex.shape[2] not in (3, 4):
+            raise ValueError(f"texture must be H x W x 3 or H x W x 4 uint8, got shape {tex.shape}")
+        if tex.shape[2] == 3:
+            tex = np.dstack([tex, np.full(tex.shape[:2], 255, np.uint8)])
+        width, height = face.size_m
+        key = _key(face, width, height)
+        self._textures[key] = _pyramid(np.ascontiguousarray(tex))
+        sizes = {k: v[0].shape[1] for k, v in self._textures.items()}
+        self._quads = _split(self.world.faces, self.config.segment_m, sizes)
+
     def _texture(self, key: TexKey, face: Face) -> list[U8]:
         levels = self._textures.get(key)
         if levels is not None:
-            self._textures.move_to_end(key)
             return levels
-        w_m, h_m = face.size_m
-        tex = make_texture(get_family(face.family), face.seed, w_m, h_m)
-        if face.shade != 1.0:
-            rgb = tex[..., :3].astype(np.float32) * face.shade
-            tex[..., :3] = np.clip(rgb, 0, 255).astype(np.uint8)
-        levels = _pyramid(tex)
-        self._textures[key] = levels
-        if len(self._textures) > self.config.texture_cache:
-            self._textures.popitem(last=False)
-        return levels
+        return _shared_texture(key, face)
 
     def _ground_levels(self) -> list[U8]:
         """Compose (once) the world's ground texture from hashed, rotated grass and dirt tiles."""
         if self._ground is None:
-            gm = self.world.ground
-            self._ground = _pyramid(compose_ground(gm.dirt, gm.resolution, gm.seed), min_size=64)[:6]
+            self._ground = _ground_pyramid(self.world.ground)
         return self._ground
 
     # ---------------------------------------------------------------- render

@@ -10,6 +10,7 @@ Textures are ``uint8`` RGBA ``H x W x 4``; alpha is 255 on opaque surfaces.
 
 from __future__ import annotations
 
+import functools
 import string
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -125,7 +126,7 @@ def fractal_noise(
         cx = max(1, round(c * aspect))
         gh, gw = height // c + 3, width // cx + 3
         grid = rng.standard_normal((gh, gw)).astype(np.float32)
-        up = cv2.resize(grid, (gw * cx, gh * c), interpolation=cv2.INTER_CUBIC)
+        up = cv2.resize(grid, (gw * cx, gh * c), interpolation=cv2.INTER_LINEAR)
         total += amp * up[c : c + height, cx : cx + width]
         amp *= 0.55
         c = max(1, c // 2)
@@ -534,6 +535,17 @@ def make_ground_tile(kind: str, seed: int, size: int = 256) -> U8:
     return np.clip(img, 0, 255).astype(np.uint8)
 
 
+@functools.lru_cache(maxsize=4)
+def _ground_tiles(kind: str, px: int) -> tuple[U8, ...]:
+    """Return the 8 shared ground tiles of ``kind`` at ``px x px`` (cached, read-only)."""
+    out = []
+    for t in range(8):
+        tile = cv2.resize(make_ground_tile(kind, 1000 + t), (px, px), interpolation=cv2.INTER_AREA)
+        tile.setflags(write=False)
+        out.append(tile)
+    return tuple(out)
+
+
 def compose_ground(dirt: F32, resolution: float, seed: int) -> U8:
     """Return the RGB ground texture (``GROUND_TEXEL_M`` per texel) over the area of the ``dirt`` raster.
 
@@ -541,13 +553,7 @@ def compose_ground(dirt: F32, resolution: float, seed: int) -> U8:
     ``seed`` and the cell, in one of 4 rotations, blended by the track weight ``dirt`` (1 = dirt).
     """
     px = round(GROUND_CELL_M / GROUND_TEXEL_M)
-    tiles = {
-        kind: [
-            cv2.resize(make_ground_tile(kind, 1000 + t), (px, px), interpolation=cv2.INTER_AREA)
-            for t in range(8)
-        ]
-        for kind in ("grass", "dirt")
-    }
+    tiles = {kind: _ground_tiles(kind, px) for kind in ("grass", "dirt")}
     extent = np.array(dirt.shape[::-1]) * resolution
     nx, ny = (int(np.ceil(e / GROUND_CELL_M)) for e in extent)
     scale = GROUND_TEXEL_M / resolution
@@ -560,20 +566,19 @@ def compose_ground(dirt: F32, resolution: float, seed: int) -> U8:
         weight, ((0, max(0, ny * px - weight.shape[0])), (0, max(0, nx * px - weight.shape[1]))), mode="edge"
     )
     rng = np.random.default_rng([seed & 0xFFFFFFFF, 5])
-    choice = rng.integers(0, 8, (ny, nx, 2))
-    rot = rng.integers(0, 4, (ny, nx, 2))
-    out = np.empty((ny * px, nx * px, 3), np.uint8)
-    for j in range(ny):
-        for i in range(nx):
-            sl = (slice(j * px, (j + 1) * px), slice(i * px, (i + 1) * px))
-            grass = np.rot90(tiles["grass"][choice[j, i, 0]], rot[j, i, 0])
-            dirt_tile = np.rot90(tiles["dirt"][choice[j, i, 1]], rot[j, i, 1])
-            wgt = weight[sl]
-            if not wgt.any():
-                out[sl] = grass
-            elif wgt.min() == 255:
-                out[sl] = dirt_tile
-            else:
-                a = wgt.astype(np.float32)[..., None] / 255.0
-                out[sl] = (grass + a * (dirt_tile.astype(np.float32) - grass)).astype(np.uint8)
+    variants = {kind: np.stack([np.rot90(t, r) for t in tiles[kind] for r in range(4)]) for kind in tiles}
+    layers = []
+    for kind in ("grass", "dirt"):
+        pick = rng.integers(0, len(variants[kind]), (ny, nx))
+        big = variants[kind][pick]  # [ny x nx x px x px x 3]
+        layers.append(big.transpose(0, 2, 1, 3, 4).reshape(ny * px, nx * px, 3))
+    out, dirt_layer = layers
+    weight = weight[: ny * px, : nx * px]
+    for r0 in range(0, ny * px, px):
+        wgt = weight[r0 : r0 + px]
+        if not wgt.any():
+            continue
+        a = wgt.astype(np.uint16)[..., None]
+        band = out[r0 : r0 + px].astype(np.uint16) * (255 - a) + dirt_layer[r0 : r0 + px] * a
+        out[r0 : r0 + px] = (band // 255).astype(np.uint8)
     return out

@@ -161,7 +161,7 @@ def _lap_drive(rng: np.random.Generator, kind: str, profile: MotionProfile, min_
 
 def _route_drive(rng: np.random.Generator, profile: MotionProfile, min_length: float) -> DrivePlan:
     nx, ny = 3, 3
-    spacing = profile.lap_length_m / 4.5
+    spacing = profile.lap_length_m / 5.0
     nodes = {
         (i, j): np.array([i * spacing, j * spacing]) + rng.uniform(-0.12, 0.12, 2) * spacing
         for i in range(nx)
@@ -179,29 +179,77 @@ def _route_drive(rng: np.random.Generator, profile: MotionProfile, min_length: f
                 edges[((i, j), q)] = _resample(poly)
     rot = rng.uniform(0, 2 * np.pi)
     edges = {k: _rotate(v, rot) for k, v in edges.items()}
-    visits: dict[frozenset[tuple[int, int]], int] = {frozenset(k): 0 for k in edges}
-    node, prev = (0, 0), None
+    walk = _grid_walk(set(nodes), np.random.default_rng(rng.integers(2**31)), min_length / spacing + 2)
     parts: list[F64] = []
-    total = 0.0
-    walk_rng = np.random.default_rng(rng.integers(2**31))
-    while total < min_length:
-        options = [
-            (node[0] + di, node[1] + dj)
-            for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1))
-            if (node[0] + di, node[1] + dj) in nodes and (node[0] + di, node[1] + dj) != prev
-        ]
-        counts = np.array([visits[frozenset((node, q))] for q in options], np.float64)
-        weights = np.exp(-1.5 * counts) * walk_rng.uniform(0.5, 1.0, len(options))
-        nxt = options[int(np.argmax(weights))]
-        key = (node, nxt) if (node, nxt) in edges else (nxt, node)
-        poly = edges[key] if key == (node, nxt) else edges[key][::-1]
-        parts.append(poly)
-        total += _length(poly)
-        visits[frozenset(key)] += 1
-        prev, node = node, nxt
+    for a, b in zip(walk[:-1], walk[1:], strict=True):
+        parts.append(edges[(a, b)] if (a, b) in edges else edges[(b, a)][::-1])
     drive = _resample(np.vstack(parts))
     drive = np.stack([gaussian_filter1d(drive[:, i], 30, mode="nearest") for i in range(2)], axis=1)
     return DrivePlan(network=tuple(edges.values()), drive=drive)
+
+
+Node = tuple[int, int]
+
+
+def _neighbours(nodes: set[Node], node: Node, prev: Node | None) -> list[Node]:
+    cand = [(node[0] + 1, node[1]), (node[0] - 1, node[1]), (node[0], node[1] + 1), (node[0], node[1] - 1)]
+    return [q for q in cand if q in nodes and q != prev]
+
+
+def _path_home(nodes: set[Node], node: Node, prev: Node | None, home: Node, avoid: Node) -> list[Node]:
+    """Return the shortest walk to ``home`` without U-turns, not arriving from ``avoid`` (breadth-first)."""
+    start = (node, prev)
+    parent: dict[tuple[Node, Node | None], tuple[Node, Node | None] | None] = {start: None}
+    queue = [start]
+    while queue:
+        state = queue.pop(0)
+        if state[0] == home and state != start and state[1] != avoid:
+            path = []
+            cur: tuple[Node, Node | None] | None = state
+            while cur is not None:
+                path.append(cur[0])
+                cur = parent[cur]
+            return path[::-1][1:]
+        for q in _neighbours(nodes, state[0], state[1]):
+            nxt = (q, state[0])
+            if nxt not in parent:
+                parent[nxt] = state
+                queue.append(nxt)
+    return []
+
+
+def _grid_walk(nodes: set[Node], rng: np.random.Generator, n_edges: float) -> list[Node]:
+    """Return a node walk with revisits in both directions.
+
+    Explore (preferring edges visited least), come back to the start and repeat the first edges in the
+    same direction, then go round to drive the first two edges the opposite way, then explore on.
+    """
+    visits: dict[frozenset[Node], int] = {}
+    walk: list[Node] = [(0, 0)]
+
+    def explore(steps: int) -> None:
+        for _ in range(steps):
+            prev = walk[-2] if len(walk) > 1 else None
+            options = _neighbours(nodes, walk[-1], prev)
+            counts = np.array([visits.get(frozenset((walk[-1], q)), 0) for q in options], np.float64)
+            nxt = options[int(np.argmax(np.exp(-1.5 * counts) * rng.uniform(0.5, 1.0, len(options))))]
+            visits[frozenset((walk[-1], nxt))] = visits.get(frozenset((walk[-1], nxt)), 0) + 1
+            walk.append(nxt)
+
+    def goto(target: Node, avoid: Node) -> bool:
+        path = _path_home(nodes, walk[-1], walk[-2], target, avoid)
+        walk.extend(path)
+        return bool(path)
+
+    explore(4)
+    first = walk[:4]
+    if goto(first[0], first[1]):
+        walk.extend(first[1:])  # same direction: loops
+        if goto(first[2], first[1]) or walk[-1] == first[2]:
+            walk.extend([first[1], first[0]])  # opposite direction: not loops
+    while len(walk) - 1 < n_edges:
+        explore(4)
+    return walk
 
 
 def plan_drive(kind: str, rng: np.random.Generator, profile: MotionProfile, min_length: float) -> DrivePlan:
