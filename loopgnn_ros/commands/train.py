@@ -68,6 +68,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--train-keypoints", type=int, default=1024, help="keypoints sampled per node in training"
     )
+    parser.add_argument(
+        "--freeze-netvlad",
+        action="store_true",
+        help="keep NetVLAD at its vocabulary initialisation and cache its output (much faster on CPU)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch default)")
     parser.add_argument("--device", default="cpu", help="torch device (default: cpu)")
@@ -161,6 +166,7 @@ def run(args: argparse.Namespace) -> int:
         patience=args.patience,
         seed=args.seed,
         train_keypoints=args.train_keypoints,
+        freeze_netvlad=args.freeze_netvlad,
         device=args.device,
     )
     result = train_model(model, train_pools, val_pools, config)

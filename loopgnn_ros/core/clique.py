@@ -117,6 +117,7 @@ def retrieval_cliques(
     inter_sequence: bool = True,
     labels: npt.ArrayLike | None = None,
     queries: Sequence[int] | None = None,
+    causal: bool = False,
 ) -> list[Clique]:
     """Build one clique per query by retrieval among all other keyframes (past and future).
 
@@ -131,6 +132,7 @@ def retrieval_cliques(
         inter_sequence: allow candidates from other sequences of the pool.
         labels: ``[N x N]`` ground-truth loop matrix to attach to the cliques.
         queries: keyframe indices to build cliques for (all if None).
+        causal: only earlier keyframes of the query's sequence are candidates (the online protocol).
     """
     sim = cosine_similarity(descriptors)
     n = sim.shape[0]
@@ -145,6 +147,8 @@ def retrieval_cliques(
         exclude = same & (np.abs(position - position[q]) <= exclude_recent)
         if not inter_sequence:
             exclude |= ~same
+        if causal:
+            exclude |= same & (position > position[q])
         k = neighbourhood_size(int((~exclude).sum()), ratio, min_neighbours, max_neighbours)
         ids, _ = top_k(sim[q], k, exclude)
         if ids.shape[0]:

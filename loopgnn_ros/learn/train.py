@@ -29,6 +29,7 @@ __all__ = [
     "TrainResult",
     "clique_loss",
     "evaluate_pools",
+    "netvlad_vectors",
     "pool_query_scores",
     "train_model",
 ]
@@ -48,6 +49,7 @@ class TrainConfig:
     patience: int = 3
     seed: int = 0
     train_keypoints: int = 1024
+    freeze_netvlad: bool = False
     device: str = "cpu"
 
 
@@ -116,21 +118,46 @@ def _descriptor_tensors(
     return torch.from_numpy(out), torch.from_numpy(mask)
 
 
+def netvlad_vectors(
+    model: LoopGNN, pool: CliquePool, device: str = "cpu", batch_size: int = 32
+) -> torch.Tensor:
+    """Return the ``[N x C*D]`` NetVLAD vectors of every pool keyframe (all its keypoints, no grad)."""
+    dev = torch.device(device)
+    n = int(pool.offsets[-1])
+    out = torch.zeros((n, model.encoder.netvlad.out_dim), device=dev)
+    with torch.inference_mode():
+        for start in range(0, n, batch_size):
+            nodes = range(start, min(n, start + batch_size))
+            desc, mask = _descriptor_tensors(
+                [pool.descriptor_set(i) for i in nodes], model.config.descriptor_dim, 0, None
+            )
+            out[start : start + len(nodes)] = model.encoder.netvlad(desc.to(dev), mask.to(dev))
+    return out
+
+
 def _batch_logits(
     model: LoopGNN,
     pool_cliques: Sequence[tuple[CliquePool, Clique]],
     max_keypoints: int,
     rng: np.random.Generator | None,
     device: torch.device,
+    *,
+    frozen: dict[int, torch.Tensor] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Embed every node of a batch of cliques and return logits, labels and node mask."""
+    """Embed every node of a batch of cliques and return logits, labels and node mask.
+
+    With ``frozen`` (pool id -> NetVLAD vectors) only the MLP after NetVLAD runs on the nodes.
+    """
     keys = sorted({(id(p), int(n)) for p, c in pool_cliques for n in c.nodes})
     pools = {id(p): p for p, _ in pool_cliques}
     index = {k: i for i, k in enumerate(keys)}
-    desc, dmask = _descriptor_tensors(
-        [pools[pid].descriptor_set(n) for pid, n in keys], model.config.descriptor_dim, max_keypoints, rng
-    )
-    emb = model.embed(desc.to(device), dmask.to(device))
+    if frozen is not None:
+        emb = model.encoder.mlp(torch.stack([frozen[pid][n] for pid, n in keys]))
+    else:
+        desc, dmask = _descriptor_tensors(
+            [pools[pid].descriptor_set(n) for pid, n in keys], model.config.descriptor_dim, max_keypoints, rng
+        )
+        emb = model.embed(desc.to(device), dmask.to(device))
     xs = [emb[[index[(id(p), int(n))] for n in c.nodes]] for p, c in pool_cliques]
     sims = [torch.from_numpy(c.similarity).to(device) for _, c in pool_cliques]
     x, sim, mask = pad_cliques(xs, sims)
@@ -143,24 +170,29 @@ def _batch_logits(
 
 
 def pool_query_scores(
-    model: LoopGNN, pool: CliquePool, device: str = "cpu", batch_size: int = 32
+    model: LoopGNN,
+    pool: CliquePool,
+    device: str = "cpu",
+    batch_size: int = 32,
+    vectors: torch.Tensor | None = None,
 ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float32], npt.NDArray[np.bool_]]:
     """Score every pool clique's query edges, averaging pairs that appear in several cliques.
+
+    Args:
+        model: the network.
+        pool: the keyframes and cliques to score.
+        device: torch device.
+        batch_size: cliques (and keyframes) per forward pass.
+        vectors: precomputed NetVLAD vectors of the pool (see :func:`netvlad_vectors`).
 
     Returns:
         ``[P x 2]`` pool keyframe pairs (i < j), ``[P]`` mean scores, ``[P]`` ground-truth labels.
     """
     dev = torch.device(device)
     model.eval()
-    n = int(pool.offsets[-1])
-    emb = torch.zeros((n, model.config.node_dim), device=dev)
+    vectors = netvlad_vectors(model, pool, device, batch_size) if vectors is None else vectors
     with torch.inference_mode():
-        for start in range(0, n, batch_size):
-            nodes = range(start, min(n, start + batch_size))
-            desc, mask = _descriptor_tensors(
-                [pool.descriptor_set(i) for i in nodes], model.config.descriptor_dim, 0, None
-            )
-            emb[start : start + len(nodes)] = model.embed(desc.to(dev), mask.to(dev))
+        emb = model.encoder.mlp(vectors.to(dev))
         sums: dict[tuple[int, int], list[float]] = {}
         for start in range(0, len(pool.cliques), batch_size):
             chunk = pool.cliques[start : start + batch_size]
@@ -181,11 +213,17 @@ def pool_query_scores(
     return pairs, mean, labels
 
 
-def evaluate_pools(model: LoopGNN, pools: Sequence[CliquePool], device: str = "cpu") -> tuple[float, float]:
+def evaluate_pools(
+    model: LoopGNN,
+    pools: Sequence[CliquePool],
+    device: str = "cpu",
+    frozen: dict[int, torch.Tensor] | None = None,
+) -> tuple[float, float]:
     """Return mean AP and MR over pools (sequences) with at least one positive pair."""
     aps, mrs = [], []
     for pool in pools:
-        _, scores, labels = pool_query_scores(model, pool, device)
+        vectors = None if frozen is None else frozen.get(id(pool))
+        _, scores, labels = pool_query_scores(model, pool, device, vectors=vectors)
         ap = average_precision(labels, scores)
         if ap is None:
             continue
@@ -216,7 +254,12 @@ def train_model(
     items = [(p, c) for p in train_pools for c in p.cliques if len(c) > 1]
     if not items:
         raise ValueError("no training cliques: the training sequences are too short or have no retrievals")
-    optimiser = torch.optim.Adam(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    frozen = None
+    if config.freeze_netvlad:
+        model.encoder.netvlad.requires_grad_(False)
+        frozen = {id(p): netvlad_vectors(model, p, config.device) for p in [*train_pools, *val_pools]}
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    optimiser = torch.optim.Adam(trainable, lr=config.lr, weight_decay=config.weight_decay)
     result = TrainResult(model=model)
     best_score, best_state, stale = -1.0, copy.deepcopy(model.state_dict()), 0
     for epoch in range(1, config.epochs + 1):
@@ -228,7 +271,9 @@ def train_model(
         )
         for b in bar:
             batch = [items[i] for i in order[b : b + config.batch_size]]
-            logits, labels, mask = _batch_logits(model, batch, config.train_keypoints, rng, device)
+            logits, labels, mask = _batch_logits(
+                model, batch, config.train_keypoints, rng, device, frozen=frozen
+            )
             loss = clique_loss(logits, labels.to(device), mask, config.query_weight)
             optimiser.zero_grad()
             loss.backward()
@@ -236,7 +281,7 @@ def train_model(
             total += float(loss.detach())
             steps += 1
             bar.set_postfix(loss=f"{total / steps:.4f}")
-        ap, mr = evaluate_pools(model, val_pools, config.device) if val_pools else (0.0, 0.0)
+        ap, mr = evaluate_pools(model, val_pools, config.device, frozen) if val_pools else (0.0, 0.0)
         result.history.append({"epoch": epoch, "loss": total / max(steps, 1), "val_ap": ap, "val_mr": mr})
         _LOG.info("epoch %d: loss %.4f  val AP %.4f  val MR %.4f", epoch, total / max(steps, 1), ap, mr)
         score = ap + mr if val_pools else -total / max(steps, 1)

@@ -59,3 +59,11 @@ def test_retrieval_cliques_respect_recent_window_and_sequences() -> None:
         desc, min_neighbours=3, exclude_recent=5, sequence_ids=seq, inter_sequence=False
     )
     assert all(np.all(seq[c.nodes] == seq[c.query]) for c in intra)
+
+
+def test_causal_cliques_only_look_back() -> None:
+    desc = np.random.default_rng(1).normal(size=(30, 8))
+    cliques = retrieval_cliques(desc, min_neighbours=4, exclude_recent=3, causal=True)
+    assert [c.query for c in cliques] == list(range(4, 30))
+    assert all(np.all(c.candidates < c.query - 3) for c in cliques)
+    assert len(cliques[0]) == 2 and len(cliques[-1]) == 5

@@ -148,3 +148,18 @@ def test_descriptor_cache_round_trip(tmp_path) -> None:
     truncated.write_bytes(path.read_bytes()[:100])
     with pytest.raises(ValueError, match="re-extract"):
         DescriptorCache.load(truncated)
+
+
+def test_frozen_netvlad_stays_at_initialisation() -> None:
+    world = ToyWorld(seed=2)
+    vocab = world.vocabulary()
+    pools = build_pools([world.sequence("a", 2)], vocab, min_neighbours=5, exclude_recent=2)
+    torch.manual_seed(0)
+    model = LoopGNN(SMALL)
+    model.encoder.netvlad.init_from_centers(vocab.centers)
+    before = {k: v.clone() for k, v in model.encoder.netvlad.state_dict().items()}
+    head_before = model.head.mlp[0].weight.clone()
+    train_model(model, pools, pools, TrainConfig(epochs=1, lr=1e-2, freeze_netvlad=True), progress=False)
+    for key, value in model.encoder.netvlad.state_dict().items():
+        torch.testing.assert_close(value, before[key], rtol=0, atol=0)
+    assert not torch.equal(model.head.mlp[0].weight, head_before)
