@@ -211,7 +211,7 @@ class Renderer:
 
     # ---------------------------------------------------------------- textures
     def set_texture(self, face: Face, texture: npt.ArrayLike) -> None:
-        """Use ``texture`` (``H x W x 4`` RGBA or ``H x W x 3`` RGB uint8) for ``face`` instead of its family's."""
+        """Use ``texture`` (uint8 ``H x W x 4`` RGBA or ``H x W x 3`` RGB) for ``face``, not its family's."""
         tex = np.asarray(texture, np.uint8)
         if tex.ndim != 3 or tex.shape[2] not in (3, 4):
             raise ValueError(f"texture must be H x W x 3 or H x W x 4 uint8, got shape {tex.shape}")

@@ -538,9 +538,10 @@ def make_ground_tile(kind: str, seed: int, size: int = 256) -> U8:
 @functools.lru_cache(maxsize=4)
 def _ground_tiles(kind: str, px: int) -> tuple[U8, ...]:
     """Return the 8 shared ground tiles of ``kind`` at ``px x px`` (cached, read-only)."""
-    out = []
+    out: list[U8] = []
     for t in range(8):
-        tile = cv2.resize(make_ground_tile(kind, 1000 + t), (px, px), interpolation=cv2.INTER_AREA)
+        small = cv2.resize(make_ground_tile(kind, 1000 + t), (px, px), interpolation=cv2.INTER_AREA)
+        tile = np.asarray(small, np.uint8)
         tile.setflags(write=False)
         out.append(tile)
     return tuple(out)

@@ -8,6 +8,7 @@ revisits are close but never identical), yaw wobble and the roll/pitch/heave of 
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 import numpy as np
@@ -181,8 +182,8 @@ def _route_drive(rng: np.random.Generator, profile: MotionProfile, min_length: f
     edges = {k: _rotate(v, rot) for k, v in edges.items()}
     walk = _grid_walk(set(nodes), np.random.default_rng(rng.integers(2**31)), min_length / spacing + 2)
     parts: list[F64] = []
-    for a, b in zip(walk[:-1], walk[1:], strict=True):
-        parts.append(edges[(a, b)] if (a, b) in edges else edges[(b, a)][::-1])
+    for n0, n1 in itertools.pairwise(walk):
+        parts.append(edges[(n0, n1)] if (n0, n1) in edges else edges[(n1, n0)][::-1])
     drive = _resample(np.vstack(parts))
     drive = np.stack([gaussian_filter1d(drive[:, i], 30, mode="nearest") for i in range(2)], axis=1)
     return DrivePlan(network=tuple(edges.values()), drive=drive)

@@ -142,7 +142,7 @@ def wall_face(
     shade: float = 1.0,
     object_id: int = -1,
 ) -> Face:
-    """Return a two-sided upright rectangle of ``size = (width, height)`` along ``yaw``, facing ``yaw - 90 deg``."""
+    """Return a two-sided upright rectangle of ``size = (width, height)`` along ``yaw``, facing right."""
     width, height = size
     r = np.array([np.cos(yaw), np.sin(yaw), 0.0])
     c = np.array([center[0], center[1], 0.0])

@@ -73,7 +73,8 @@ def test_twist_integrates_to_the_odometry_motion() -> None:
         rel = invert(odom[k]) @ odom[k + 1]
         assert np.allclose(rel[:3, 3], twist[k, :3] * dt, atol=1e-9)
     speed = np.linalg.norm(twist[:, :3], axis=1)
-    assert 1.0 < speed.min() and speed.max() < 6.5
+    assert speed.min() > 1.0
+    assert speed.max() < 6.5
     assert speed.max() - speed.min() > 0.3  # speed changes
 
 
@@ -84,7 +85,7 @@ def test_camera_pose_uses_the_dataset_extrinsic() -> None:
 
 def test_hood_is_drawn_only_in_the_hood_rows(td2_seq: SynthSequence) -> None:
     config = load_dataset_config("td2")
-    rgb, mask = _hood(config.width, config.height, config.valid_rows)
+    _, mask = _hood(config.width, config.height, config.valid_rows)
     rows = np.nonzero(mask.any(axis=1))[0]
     assert rows.min() >= config.valid_rows and rows.max() == config.height - 1
     image = td2_seq.frame(1).image
