@@ -28,6 +28,7 @@ detector:
     score_threshold: 0.5  # candidates scoring at least this are verified [0, 1]
     max_verifications: 10  # most candidates verified per keyframe (0 = no limit) [0, 10000]
     accept_unverified: false  # report scores without verification (evaluation only)
+    max_rotation_deg: 0.0  # reject loops whose estimated rotation exceeds this (deg; 0 = no limit) [0, 180]
     image_topic: image  # image topic (raw: sensor_msgs/Image; compressed: <topic>/compressed)
     image_transport: raw  # image transport (raw | compressed)
     camera_info_topic: camera_info  # sensor_msgs/CameraInfo topic (used when fx is 0)

@@ -17,6 +17,7 @@ import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.features import Extractor, extractor_metric
+from loopgnn_ros.core.geometry import rotation_angle_deg
 from loopgnn_ros.core.index import RetrievalConfig, VladIndex
 from loopgnn_ros.core.scoring import CliqueScorer
 from loopgnn_ros.core.store import MapMetadata, MapStore
@@ -54,6 +55,8 @@ class DetectorConfig:
         score_threshold: candidates scoring at least this are verified, best first ...
         max_verifications: ... at most this many per keyframe (0 = no limit).
         accept_unverified: report scores without verifying (vlad / pair-netvlad rows in evaluation).
+        max_rotation_deg: reject verified loops whose estimated relative rotation exceeds this (the
+            ground-truth loop definition allows 30°); 0 = no limit.
     """
 
     extractor: str = "xfeat"
@@ -66,6 +69,7 @@ class DetectorConfig:
     score_threshold: float = 0.5
     max_verifications: int = 10
     accept_unverified: bool = False
+    max_rotation_deg: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -304,10 +308,11 @@ class LoopDetector:
                 continue
             budget -= 1
             result = verify_pair(features, self.store.features(match_id), K, K, self.metric, cfg.verification)
-            candidates.append(
-                Candidate(match_id, sim, score, True, float(result.inlier_ratio), result.accepted)
-            )
-            if result.accepted and result.T_query_match is not None:
+            accepted = result.accepted and result.T_query_match is not None
+            if accepted and cfg.max_rotation_deg > 0 and result.T_query_match is not None:
+                accepted = rotation_angle_deg(result.T_query_match) <= cfg.max_rotation_deg
+            candidates.append(Candidate(match_id, sim, score, True, float(result.inlier_ratio), accepted))
+            if accepted and result.T_query_match is not None:
                 match = self.store.keyframe(match_id)
                 closures.append(
                     LoopClosure(
