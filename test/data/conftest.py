@@ -13,8 +13,8 @@ from loopgnn_ros.data.datasets import DatasetConfig
 from loopgnn_ros.data.synth.bagwriter import SynthBagReport, write_synth_bag
 from loopgnn_ros.data.synth.generator import make_sequence
 
-TD2_FRAMES = 40
-NCLT_FRAMES = 30
+TD2_FRAMES = 30
+NCLT_FRAMES = 24
 
 
 @dataclass
