@@ -1,0 +1,43 @@
+import cv2
+import numpy as np
+
+from loopgnn_ros.cli import main
+from loopgnn_ros.core.vlad import VladVocabulary
+
+
+def _write_images(folder, n=6):
+    rng = np.random.default_rng(0)
+    folder.mkdir()
+    for i in range(n):
+        img = cv2.resize(
+            rng.integers(0, 256, (40, 40, 3), dtype=np.uint8), (160, 160), interpolation=cv2.INTER_NEAREST
+        )
+        cv2.imwrite(str(folder / f"{i:03d}.png"), img)
+
+
+def test_fit_vocab_on_image_folder(tmp_path):
+    _write_images(tmp_path / "imgs")
+    out = tmp_path / "vocab.npz"
+    code = main(
+        [
+            "fit-vocab",
+            str(tmp_path / "imgs"),
+            "--extractor",
+            "orb",
+            "--clusters",
+            "4",
+            "--batch-size",
+            "4",
+            "--out",
+            str(out),
+        ]
+    )
+    assert code == 0
+    vocab = VladVocabulary.load(out)
+    assert vocab.extractor == "orb" and vocab.binary and vocab.metric == "euclidean"
+    assert vocab.centers.shape == (4, 256)
+
+
+def test_fit_vocab_without_inputs_fails(tmp_path):
+    assert main(["fit-vocab", "--out", str(tmp_path / "v.npz")]) == 2
+    assert not (tmp_path / "v.npz").exists()
