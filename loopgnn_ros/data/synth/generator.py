@@ -316,8 +316,8 @@ class _Camera:
     def capture(self, T_world_camera: F64, time_s: float, index: int) -> U8:
         image = self.renderer.render(T_world_camera, time_s)
         if self._hood is not None:
-            rgb, mask = self._hood
-            np.copyto(image, rgb, where=mask[..., None])
+            row0, rgb, mask = self._hood
+            np.copyto(image[row0:], rgb, where=mask[..., None])
         gain, gamma, cast = self.look(time_s)
         x = np.arange(256, dtype=np.float64) / 255.0
         lut = np.clip(255.0 * gain * cast[None, :] * (x[:, None] ** gamma), 0, 255).astype(np.uint8)
@@ -337,15 +337,15 @@ def _curve(seed: int, time_s: float, period: float) -> float:
     return float(smooth_noise(np.random.default_rng(seed), [time_s], period)[0])
 
 
-def _hood(width: int, height: int, valid_rows: int) -> tuple[U8, npt.NDArray[np.bool_]]:
-    """Return a static dark vehicle hood (RGB and mask) confined to rows ``>= valid_rows``."""
+def _hood(width: int, height: int, valid_rows: int) -> tuple[int, U8, npt.NDArray[np.bool_]]:
+    """Return a static dark vehicle hood ``(first row, RGB, mask)`` confined to rows ``>= valid_rows``."""
     ys, xs = np.mgrid[0:height, 0:width].astype(np.float32)
     u = (xs - width / 2) / (width / 2)
     edge = valid_rows + 0.35 * (height - valid_rows) * u**2
     mask = (ys >= edge) & (ys >= valid_rows)
     shade = 35 + 25 * np.exp(-(((ys - edge - 12) / 8) ** 2)) + 8 * (1 - np.abs(u))
     rgb = np.stack([shade * 0.9, shade, shade * 0.95], axis=-1).clip(0, 255).astype(np.uint8)
-    return rgb, mask
+    return valid_rows, rgb[valid_rows:], mask[valid_rows:]
 
 
 def make_sequence(
@@ -397,8 +397,12 @@ def benchmark_render(
 ) -> dict[str, float]:
     """Measure rendering speed on a test sequence at ``width x height`` (textures warmed up first).
 
+    Frames per second are given per wall-clock second and per CPU second of this process (the latter is
+    what an unloaded machine would give when the process has the cores to itself).
+
     Returns:
-        ``{"fps_render": scene only, "fps_frame": with hood, exposure and noise, "cold_s": first pass}``.
+        ``fps_render`` / ``fps_render_cpu`` (scene only), ``fps_frame`` / ``fps_frame_cpu`` (with hood,
+        exposure and noise) and ``cold_s`` (first pass: texture and ground generation).
     """
     seq = make_sequence(dataset, seed=seed, n_frames=n_frames)
     config = seq.dataset
@@ -406,16 +410,18 @@ def benchmark_render(
     rows = round(config.valid_rows * height / config.height)
     camera = _Camera(seq.world, intr, seq.preset, valid_rows=rows, rng=np.random.default_rng(seed))
     poses = [seq.camera_pose(i) for i in range(n_frames)]
+    times = [i / config.frame_rate_hz for i in range(n_frames)]
     t0 = time.perf_counter()
-    for i, pose in enumerate(poses):
-        camera.renderer.render(pose, i / config.frame_rate_hz)
-    cold = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    for i, pose in enumerate(poses):
-        camera.renderer.render(pose, i / config.frame_rate_hz)
-    render_s = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    for i, pose in enumerate(poses):
-        camera.capture(pose, i / config.frame_rate_hz, i)
-    frame_s = time.perf_counter() - t0
-    return {"fps_render": n_frames / render_s, "fps_frame": n_frames / frame_s, "cold_s": cold}
+    for pose, t in zip(poses, times, strict=True):
+        camera.renderer.render(pose, t)
+    out = {"cold_s": time.perf_counter() - t0}
+    for name, fn in (
+        ("render", lambda i: camera.renderer.render(poses[i], times[i])),
+        ("frame", lambda i: camera.capture(poses[i], times[i], i)),
+    ):
+        wall, cpu = time.perf_counter(), time.process_time()
+        for i in range(n_frames):
+            fn(i)
+        out[f"fps_{name}"] = n_frames / (time.perf_counter() - wall)
+        out[f"fps_{name}_cpu"] = n_frames / max(time.process_time() - cpu, 1e-9)
+    return out

@@ -13,7 +13,7 @@ from __future__ import annotations
 import hashlib
 import logging
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -69,6 +69,12 @@ class _Quads:
     texel_m: F64  # [Q] metres per texel of the face texture (level 0)
     face: list[Face]
     key: list[TexKey]
+
+    def shifted(self, offset: F64) -> _Quads:
+        """Return the same quads translated by ``offset`` (3-vector)."""
+        if not np.any(offset):
+            return self
+        return replace(self, p0=self.p0 + offset, corners=self.corners + offset)
 
 
 def _key(face: Face, width: float, height: float) -> TexKey:
@@ -208,6 +214,7 @@ class Renderer:
         self._xs = np.arange(intrinsics.width, dtype=np.float32)
         self._ys = np.arange(intrinsics.height, dtype=np.float32)
         self._ground: list[U8] | None = None
+        self._occluder_quads: dict[tuple[int, int], _Quads] = {}
 
     # ---------------------------------------------------------------- textures
     def set_texture(self, face: Face, texture: npt.ArrayLike) -> None:
@@ -249,9 +256,15 @@ class Renderer:
         zbuf = np.zeros((h, w), np.float32)
         self._draw_background(image, zbuf, T_wc)
         self._draw_quads(image, zbuf, self._quads, T_cw, T_wc[:3, 3])
-        dynamic = self.world.faces_at(time_s)
-        if dynamic:
-            self._draw_quads(image, zbuf, _split(dynamic, self.config.segment_m), T_cw, T_wc[:3, 3])
+        for i, occ in enumerate(self.world.occluders):
+            k, offset = occ.state_at(time_s)
+            quads = self._occluder_quads.get((i, k))
+            if quads is None:
+                quads = _split(occ.anchor_faces(k), self.config.segment_m)
+                self._occluder_quads[(i, k)] = quads
+            self._draw_quads(
+                image, zbuf, quads.shifted(np.array([offset[0], offset[1], 0.0])), T_cw, T_wc[:3, 3]
+            )
         return image, zbuf
 
     def _draw_background(self, image: U8, zbuf: F32, T_wc: F64) -> None:

@@ -532,6 +532,8 @@ def make_ground_tile(kind: str, seed: int, size: int = 256) -> U8:
             cv2.circle(
                 img, (int(x - r / 3), int(y - r / 3)), max(1, int(r / 3)), (min(255.0, g * 1.3),) * 3, -1
             )
+    target = np.array((68.0, 100.0, 45.0) if kind == "grass" else (125.0, 108.0, 85.0), np.float32)
+    img *= target / img.reshape(-1, 3).mean(axis=0)  # same mean everywhere: no visible cell grid
     return np.clip(img, 0, 255).astype(np.uint8)
 
 

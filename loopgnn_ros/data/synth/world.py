@@ -8,7 +8,7 @@ instance with unique details.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -97,19 +97,29 @@ class Occluder:
     phase_s: float
     walk_m: float
 
-    def faces_at(self, time_s: float) -> list[Face]:
-        """Return the occluder's faces at ``time_s``."""
+    def state_at(self, time_s: float) -> tuple[int, F64]:
+        """Return ``(anchor index, xy offset from the anchor)`` at ``time_s``."""
         k = int((time_s + self.phase_s) // self.period_s) % len(self.anchors)
-        center = self.anchors[k].copy()
+        if self.walk_m <= 0:
+            return k, np.zeros(2)
         yaw = float(self.yaws[k])
-        if self.walk_m > 0:
-            u = ((time_s + self.phase_s) / (2 * self.walk_m / 1.2)) % 2.0
-            tri = u if u < 1.0 else 2.0 - u
-            center += (tri - 0.5) * self.walk_m * np.array([np.cos(yaw), np.sin(yaw)])
+        u = ((time_s + self.phase_s) / (2 * self.walk_m / 1.2)) % 2.0
+        tri = u if u < 1.0 else 2.0 - u
+        return k, (tri - 0.5) * self.walk_m * np.array([np.cos(yaw), np.sin(yaw)])
+
+    def anchor_faces(self, k: int) -> list[Face]:
+        """Return the occluder's faces standing at anchor ``k`` (before any walking offset)."""
         w, d, h = self.size
+        center, yaw = self.anchors[k], float(self.yaws[k])
         if d <= 0:
             return [wall_face(center, yaw, (w, h), self.family, self.seed * 7 + k)]
         return box_faces(center, yaw, (w, d, h), self.family, self.seed * 7 + k, with_top=True)
+
+    def faces_at(self, time_s: float) -> list[Face]:
+        """Return the occluder's faces at ``time_s``."""
+        k, offset = self.state_at(time_s)
+        shift = np.array([offset[0], offset[1], 0.0])
+        return [replace(f, corners=f.corners + shift) for f in self.anchor_faces(k)]
 
 
 @dataclass

@@ -85,8 +85,9 @@ def test_camera_pose_uses_the_dataset_extrinsic() -> None:
 
 def test_hood_is_drawn_only_in_the_hood_rows(td2_seq: SynthSequence) -> None:
     config = load_dataset_config("td2")
-    _, mask = _hood(config.width, config.height, config.valid_rows)
-    rows = np.nonzero(mask.any(axis=1))[0]
+    row0, _, mask = _hood(config.width, config.height, config.valid_rows)
+    assert row0 == config.valid_rows
+    rows = row0 + np.nonzero(mask.any(axis=1))[0]
     assert rows.min() >= config.valid_rows and rows.max() == config.height - 1
     image = td2_seq.frame(1).image
     hood = image[config.valid_rows + 30 :, 300:700]
