@@ -29,6 +29,7 @@ detector:
     max_verifications: 10  # most candidates verified per keyframe (0 = no limit) [0, 10000]
     accept_unverified: false  # report scores without verification (evaluation only)
     max_rotation_deg: 0.0  # reject loops whose estimated rotation exceeds this (deg; 0 = no limit) [0, 180]
+    max_closures: 0  # accepted loops kept per keyframe, most inliers first (0 = all) [0, 10000]
     image_topic: image  # image topic (raw: sensor_msgs/Image; compressed: <topic>/compressed)
     image_transport: raw  # image transport (raw | compressed)
     camera_info_topic: camera_info  # sensor_msgs/CameraInfo topic (used when fx is 0)

@@ -52,6 +52,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--output", type=Path, default=Path("demo_output"), help="output folder")
     parser.add_argument("--cache", type=Path, default=None, help="bag cache (default ~/.cache/loopgnn_ros)")
     parser.add_argument("--laps", type=float, default=DEMO_LAPS, help="laps of the synthetic course")
+    parser.add_argument("--lap-length", type=float, default=None, help="lap length in m (default: td2's)")
+    parser.add_argument("--frame-rate", type=float, default=2.0, help="camera rate of the synthetic bag (Hz)")
     parser.add_argument("--seed", type=int, default=DEMO_SEED, help="seed of the synthetic world")
     parser.add_argument("--rate", type=float, default=1.0, help="replay speed factor")
     parser.add_argument("--scorer", default="loopgnn", help="loopgnn | pair-netvlad | xfeat-ransac | vlad")
@@ -725,9 +727,14 @@ def default_cache() -> Path:
         return Path("demo_output") / "cache"
 
 
+#: demo settings: the loop definition's rotation limit, the nearest verified view only, a strict
+#: inlier ratio, and fewer keypoints / verifications to fit the time budget on a shared CPU
 DEMO_DETECTOR: dict[str, bool | int | float | str] = {
     "verification.min_inlier_ratio": 0.8,
     "max_rotation_deg": 30.0,
+    "max_closures": 1,
+    "max_verifications": 5,
+    "max_keypoints": 1024,
     "queue_size": 64,
 }
 
@@ -738,7 +745,9 @@ def run(args: argparse.Namespace) -> int:
     out: Path = args.output
     out.mkdir(parents=True, exist_ok=True)
     cache = args.cache or default_cache()
-    bag = synth_bag(cache, seed=args.seed, laps=args.laps)
+    bag = synth_bag(
+        cache, seed=args.seed, laps=args.laps, frame_rate_hz=args.frame_rate, lap_length_m=args.lap_length
+    )
     with_graph = pose_graph_available()
     if not with_graph:
         print("pose_graph is not built yet: the demo runs the detector alone (optimised = odometry)")
@@ -754,7 +763,10 @@ def run(args: argparse.Namespace) -> int:
         session.wait_for_nodes(with_graph, watch)
         remaining = args.timeout - (time.monotonic() - started)
         session.replay(bag, rate=args.rate, timeout=max(remaining, 10.0))
-        session.wait_idle(timeout=max(args.timeout - (time.monotonic() - started), 10.0))
+        try:
+            session.wait_idle(timeout=max(args.timeout - (time.monotonic() - started), 10.0))
+        except TimeoutError as exc:
+            print(f"warning: {exc}; scoring what arrived so far (the machine is too slow for --rate)")
         if with_graph:
             session.wait_for_path()
         live = session.snapshot()

@@ -11,7 +11,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -57,6 +57,8 @@ class DetectorConfig:
         accept_unverified: report scores without verifying (vlad / pair-netvlad rows in evaluation).
         max_rotation_deg: reject verified loops whose estimated relative rotation exceeds this (the
             ground-truth loop definition allows 30°); 0 = no limit.
+        max_closures: keep at most this many accepted loops per keyframe, those with the most RANSAC
+            inliers (the nearest views); 0 = keep all.
     """
 
     extractor: str = "xfeat"
@@ -70,6 +72,7 @@ class DetectorConfig:
     max_verifications: int = 10
     accept_unverified: bool = False
     max_rotation_deg: float = 0.0
+    max_closures: int = 0
 
 
 @dataclass(frozen=True)
@@ -328,4 +331,10 @@ class LoopDetector:
                         inliers=int(result.inliers),
                     )
                 )
+        if cfg.max_closures > 0 and len(closures) > cfg.max_closures:
+            closures = sorted(closures, key=lambda c: -c.inliers)[: cfg.max_closures]
+            kept = {c.match_id for c in closures}
+            candidates = [
+                c if c.match_id in kept or not c.accepted else replace(c, accepted=False) for c in candidates
+            ]
         return candidates, closures

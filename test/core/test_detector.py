@@ -135,3 +135,34 @@ def test_restart_on_saved_map_finds_old_keyframes(
 def test_rejects_mismatched_vocabulary(vocabulary: VladVocabulary) -> None:
     with pytest.raises(ValueError, match="fitted on"):
         LoopDetector(DetectorConfig(extractor="orb"), INTRINSICS, None, vocabulary, VerifyAllScorer())
+
+
+def test_closure_limits(observations: tuple[list, list], vocabulary: VladVocabulary) -> None:
+    poses, feats = observations
+    config = DetectorConfig(
+        scorer="xfeat-ransac",
+        max_verifications=3,
+        max_closures=1,
+        max_rotation_deg=30.0,
+        retrieval=RetrievalConfig(exclude_recent=10),
+    )
+    detector = LoopDetector(config, INTRINSICS, None, vocabulary, VerifyAllScorer())
+    results = _run(detector, poses, feats)
+    assert any(r.closures for r in results)
+    for r in results:
+        assert len(r.closures) <= 1
+        accepted = [c for c in r.candidates if c.accepted]
+        assert [c.match_id for c in accepted] == [c.match_id for c in r.closures]
+        if r.closures:  # the kept one has the most inliers of the verified, accepted views
+            assert r.closures[0].inliers >= max(c.inliers for c in r.closures)
+    strict = LoopDetector(
+        DetectorConfig(
+            scorer="xfeat-ransac", max_rotation_deg=1.0, retrieval=RetrievalConfig(exclude_recent=10)
+        ),
+        INTRINSICS,
+        None,
+        vocabulary,
+        VerifyAllScorer(),
+    )
+    # 78.5 keyframes a lap: every loop partner is at least 0.37 m (2.1 degrees of heading) away
+    assert not any(r.closures for r in _run(strict, poses, feats))
