@@ -1,0 +1,86 @@
+"""``loopgnn bench``: per-stage latency at growing map sizes, memory, disk, and the live keyframe rate."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+from pathlib import Path
+
+__all__ = ["QUICK_SIZES", "add_arguments", "run"]
+
+_LOG = logging.getLogger(__name__)
+
+#: map sizes of ``--quick`` (CI), with few frames and a short live run
+QUICK_SIZES = (200, 1000)
+_QUICK_BASE, _QUICK_QUERIES, _QUICK_LIVE_FRAMES, _QUICK_LIVE_RUNS = 12, 6, 10, 2
+
+
+def _sizes(text: str) -> tuple[int, ...]:
+    try:
+        sizes = tuple(int(part) for part in text.split(",") if part.strip())
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"--sizes must be comma-separated integers, got {text!r}") from exc
+    if not sizes or min(sizes) < 1:
+        raise argparse.ArgumentTypeError(f"--sizes must be positive, got {text!r}")
+    return sizes
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the bench options to ``parser``."""
+    parser.add_argument("--quick", action="store_true", help="small sizes and a short live run (CI)")
+    parser.add_argument("--json", type=Path, default=None, metavar="OUT", help="write all figures as JSON")
+    parser.add_argument(
+        "--sizes", type=_sizes, default=None, help="map sizes in keyframes (default 1000,10000,50000)"
+    )
+    parser.add_argument("--extractor", default="xfeat", help="local feature extractor (default xfeat)")
+    parser.add_argument("--scorer", default="loopgnn", help="clique scorer (default loopgnn)")
+    parser.add_argument("--base-frames", type=int, default=None, help="distinct rendered map frames")
+    parser.add_argument("--queries", type=int, default=None, help="query keyframes per map size")
+    parser.add_argument("--threads", type=int, default=1, help="torch/BLAS threads (0 = library default)")
+    parser.add_argument(
+        "--live", action=argparse.BooleanOptionalAction, default=True, help="run the live replay benchmark"
+    )
+    parser.add_argument("--live-frames", type=int, default=None, help="frames of the live replay bag")
+    parser.add_argument("--workdir", type=Path, default=None, help="where map files go (default: a temp dir)")
+    parser.add_argument("--keep-maps", action="store_true", help="keep the map files in --workdir")
+    parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark, print the tables with the targets, optionally write JSON; return the exit code."""
+    from loopgnn_ros.learn.bench import BenchConfig, format_report, run_bench
+    from loopgnn_ros.learn.bench_live import LiveConfig
+
+    sizes = args.sizes or (QUICK_SIZES if args.quick else (1000, 10000, 50000))
+    base_frames = args.base_frames or (_QUICK_BASE if args.quick else 120)
+    queries = args.queries or (_QUICK_QUERIES if args.quick else 30)
+    try:
+        config = BenchConfig(
+            sizes=tuple(sizes),
+            extractor=args.extractor,
+            scorer=args.scorer,
+            base_frames=base_frames,
+            queries=queries,
+            num_threads=args.threads,
+            workdir=args.workdir,
+            keep_maps=args.keep_maps,
+            progress=not args.no_progress,
+            exact_retrieval_queries=20 if args.quick else 50,
+        )
+    except ValueError as exc:
+        _LOG.error("%s", exc)
+        return 2
+    live = None
+    if args.live:
+        frames = args.live_frames or (_QUICK_LIVE_FRAMES if args.quick else 30)
+        live = LiveConfig(frames=frames, max_runs=_QUICK_LIVE_RUNS if args.quick else 5)
+    results = run_bench(config, live)
+    report = format_report(results)
+    for line in report.splitlines():
+        _LOG.info("%s", line)
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(results, indent=2, sort_keys=False) + "\n")
+        _LOG.info("wrote %s", args.json)
+    return 0

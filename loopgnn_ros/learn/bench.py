@@ -1,0 +1,676 @@
+"""Benchmark the loop detector: per-stage latency at growing map sizes, memory and disk per keyframe.
+
+How the maps are built (fast, yet with real descriptors): a synthetic TD2-style drive is rendered
+(``make_sequence``) and XFeat features of ``base_frames`` distinct frames of its first laps are
+extracted. Each map entry is one base frame's feature set augmented at random: a random 40-80% of its
+keypoints kept, keypoints jittered by 0.5 px, descriptors perturbed by Gaussian noise and
+re-normalised. Its real VLAD descriptor and node embedding are computed, and the entries are written
+in bulk through :class:`~loopgnn_ros.core.store.MapStore` (beyond the first ``pool_size`` entries an
+entry perturbs a pooled entry's VLAD descriptor and reuses its embedding and features, so 50k maps
+build in minutes); the detector then loads the map into its
+index the way the node reloads a map file. Query keyframes are later frames of the same drive (a
+revisit of the mapped places), processed through the real :class:`LoopDetector` from the prepared
+image, so every stage (extract, VLAD, embedding, retrieval, clique + GNN, verification) is timed by
+the detector itself (``DetectionResult.timings_ms``); ``total_cpu`` is the CPU time of the thread
+that ran the keyframe (with one thread, the cost without the other processes' contention). To keep
+disk use bounded, maps larger than ``full_features_max`` store only ``light_keypoints`` keypoints per
+entry (their retrieval, embedding and GNN costs are unchanged; their verification figures are flagged
+as not representative).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+import dataclasses
+import logging
+import math
+import os
+import platform
+import shutil
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from loopgnn_ros.core.detector import STAGES, DetectorConfig, LoopDetector, vocabulary_sha
+from loopgnn_ros.core.index import VladIndex
+from loopgnn_ros.core.scoring import CliqueScorer
+from loopgnn_ros.core.store import MapMetadata, MapStore
+from loopgnn_ros.core.types import CameraIntrinsics, Features, Keyframe
+from loopgnn_ros.core.vlad import VladVocabulary
+from loopgnn_ros.learn.bench_live import LiveConfig, run_live
+
+__all__ = [
+    "BENCH_SCHEMA_VERSION",
+    "TARGETS",
+    "BenchConfig",
+    "SourceFrames",
+    "Target",
+    "augment_features",
+    "build_map",
+    "evaluate_targets",
+    "format_report",
+    "latency_stats",
+    "render_source",
+    "rss_bytes",
+    "run_bench",
+]
+
+_LOG = logging.getLogger(__name__)
+
+#: version of the JSON layout written by ``loopgnn bench --json``
+BENCH_SCHEMA_VERSION = 1
+_START_NS = 1_000_000_000_000_000_000
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """What to benchmark and how.
+
+    Attributes:
+        sizes: map sizes (keyframes) at which latency is measured.
+        extractor: local feature extractor.
+        max_keypoints: keypoints per image.
+        scorer: clique scorer (``loopgnn`` uses the shipped checkpoint, else a randomly initialised
+            network of the same architecture: the same cost, meaningless scores).
+        base_frames: distinct rendered frames the map entries are derived from.
+        queries: query keyframes processed per map size.
+        seed: seed of the synthetic drive and the augmentation.
+        render_scale: raw render size as a fraction of TD2's 1024x544 (the pipeline always extracts
+            from the prepared 512x512 image; this only speeds up rendering).
+        keep_fraction: range of the fraction of keypoints an entry keeps.
+        keypoint_jitter_px: standard deviation of the keypoint jitter.
+        descriptor_noise: standard deviation of the descriptor noise (before re-normalising).
+        full_features_max: maps up to this size store full feature sets; larger ones light ones.
+        light_keypoints: keypoints stored per entry of a light map.
+        pool_size: entries with their own augmented features; later ones perturb a pooled entry.
+        vlad_noise: per-dimension noise on a pooled VLAD descriptor (0.0075: cosine about 0.9).
+        exact_retrieval_queries: extra retrieval-only queries timed per size (exact and two-stage).
+        coarse_dim: projected dimension of the two-stage retrieval compared with the exact one.
+        shortlist: shortlist of the two-stage retrieval.
+        num_threads: torch and BLAS threads (0 = library defaults).
+        workdir: where map files go (a temporary folder when None); removed unless ``keep_maps``.
+        keep_maps: keep the map files.
+        progress: show progress bars.
+    """
+
+    sizes: tuple[int, ...] = (1000, 10000, 50000)
+    extractor: str = "xfeat"
+    max_keypoints: int = 2048
+    scorer: str = "loopgnn"
+    base_frames: int = 120
+    queries: int = 30
+    seed: int = 0
+    render_scale: float = 0.5
+    keep_fraction: tuple[float, float] = (0.4, 0.8)
+    keypoint_jitter_px: float = 0.5
+    descriptor_noise: float = 0.05
+    full_features_max: int = 10000
+    light_keypoints: int = 128
+    pool_size: int = 4000
+    vlad_noise: float = 0.0075
+    exact_retrieval_queries: int = 50
+    coarse_dim: int = 256
+    shortlist: int = 1000
+    num_threads: int = 1
+    workdir: Path | None = None
+    keep_maps: bool = False
+    progress: bool = True
+
+    def __post_init__(self) -> None:
+        if not self.sizes or min(self.sizes) < 1:
+            raise ValueError(f"sizes must be positive map sizes, got {self.sizes}")
+        if self.base_frames < 2 or self.queries < 1:
+            raise ValueError("need at least 2 base frames and 1 query")
+        lo, hi = self.keep_fraction
+        if not 0.0 < lo <= hi <= 1.0:
+            raise ValueError(f"keep_fraction must satisfy 0 < low <= high <= 1, got {self.keep_fraction}")
+        if not 0.1 <= self.render_scale <= 1.0:
+            raise ValueError(f"render_scale must be in [0.1, 1], got {self.render_scale}")
+
+
+@dataclass(frozen=True)
+class Target:
+    """A performance target: ``figure`` (a dotted path in the results) must be ``<= limit``."""
+
+    name: str
+    figure: str
+    limit: float
+    unit: str
+
+
+#: the issue's targets on the project's 2-core CPU
+TARGETS = (
+    Target("p95 per keyframe excl. extraction @10k", "latency.10000.total_excl_extract.p95", 30.0, "ms"),
+    Target("retrieval p95 @50k", "latency.50000.retrieval.p95", 10.0, "ms"),
+    Target("end-to-end p95 with extraction", "latency.largest_full.total.p95", 120.0, "ms"),
+    Target("RAM growth per keyframe", "memory.largest.ram_per_keyframe_kb", 64.0, "KB"),
+)
+
+
+@dataclass
+class SourceFrames:
+    """Rendered base and query frames with their features."""
+
+    intrinsics: CameraIntrinsics
+    base_features: list[Features]
+    base_poses: list[npt.NDArray[np.float64]]
+    query_images: list[npt.NDArray[np.uint8]]
+    query_poses: list[npt.NDArray[np.float64]]
+    extract_ms: list[float] = field(default_factory=list)
+    render_s: float = 0.0
+    live_frames: list[Any] = field(default_factory=list)
+    dataset: Any = None
+
+
+def rss_bytes(*, trim: bool = True) -> int:
+    """Return this process's resident set size in bytes (``VmRSS`` of ``/proc/self/status``).
+
+    With ``trim`` freed heap memory is first handed back to the OS (glibc ``malloc_trim``), so the
+    figure counts what is retained rather than what the allocator keeps cached.
+    """
+    if trim:
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL("libc.so.6").malloc_trim(0)
+    return _status_kb("VmRSS") * 1024
+
+
+def _status_kb(key: str) -> int:
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith(f"{key}:"):
+                return int(line.split()[1])
+    except OSError:
+        pass
+    import resource
+
+    return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) if key == "VmHWM" else 0
+
+
+def _scaled_dataset(scale: float) -> Any:
+    from loopgnn_ros.data.datasets import load_dataset_config
+
+    config = load_dataset_config("td2")
+    width, height = round(config.width * scale), round(config.height * scale)
+    return dataclasses.replace(
+        config,
+        width=width,
+        height=height,
+        valid_rows=round(config.valid_rows * height / config.height),
+        intrinsics=config.intrinsics.scaled(width, height),
+    )
+
+
+def render_source(config: BenchConfig, extractor: Any, *, live_frames: int = 0) -> SourceFrames:
+    """Render the base and query frames of a synthetic drive and extract the base frames' features.
+
+    Base frames are spread over the first 2/3 of the drive, queries over its last third (a revisit),
+    and ``live_frames`` consecutive frames (for the live replay bag) are kept from its start.
+    """
+    from tqdm import tqdm
+
+    from loopgnn_ros.core.image import prepare_image
+    from loopgnn_ros.data.synth import make_sequence
+
+    dataset = _scaled_dataset(config.render_scale)
+    # about three laps of the 160 m figure-8 at 0.3 m per frame
+    n_frames = max(1600, 3 * (config.base_frames + config.queries))
+    sequence = make_sequence(dataset, seed=config.seed, n_frames=n_frames, split="test")
+    split = (2 * n_frames) // 3
+    base_idx = np.linspace(0, split - 1, config.base_frames).round().astype(int)
+    query_idx = np.linspace(split, n_frames - 1, config.queries).round().astype(int)
+    prepared = dataset.intrinsics.scaled(dataset.prepare_width, dataset.prepare_height)
+
+    def prepare(image: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
+        return prepare_image(image, dataset.prepare_width, dataset.prepare_height, dataset.valid_rows)
+
+    started = time.perf_counter()
+    source = SourceFrames(prepared, [], [], [], [], dataset=dataset)
+    for i in tqdm(base_idx, desc="bench: base frames", unit="frame", disable=not config.progress):
+        frame = sequence.frame(int(i))
+        tic = time.perf_counter()
+        source.base_features.append(extractor.extract(prepare(frame.image)))
+        source.extract_ms.append((time.perf_counter() - tic) * 1e3)
+        source.base_poses.append(frame.odom_pose)
+    for i in tqdm(query_idx, desc="bench: query frames", unit="frame", disable=not config.progress):
+        frame = sequence.frame(int(i))
+        source.query_images.append(prepare(frame.image))
+        source.query_poses.append(frame.odom_pose)
+    source.live_frames = [sequence.frame(i) for i in range(min(live_frames, n_frames))]
+    source.render_s = time.perf_counter() - started
+    return source
+
+
+def augment_features(
+    features: Features,
+    rng: np.random.Generator,
+    *,
+    keep_fraction: tuple[float, float] = (0.4, 0.8),
+    keypoint_jitter_px: float = 0.5,
+    descriptor_noise: float = 0.05,
+    max_keypoints: int | None = None,
+) -> Features:
+    """Return a perturbed copy of a feature set: a random keypoint subset, jittered, noisy descriptors."""
+    n = len(features)
+    keep = max(1, round(n * rng.uniform(*keep_fraction))) if n else 0
+    if max_keypoints is not None:
+        keep = min(keep, max_keypoints)
+    rows = np.sort(rng.permutation(n)[:keep]) if n else np.zeros(0, np.int64)
+    jitter = keypoint_jitter_px * rng.standard_normal((keep, 2), dtype=np.float32)
+    keypoints = features.keypoints[rows] + jitter
+    width, height = features.image_size
+    keypoints = np.clip(keypoints, 0.0, [width - 1.0, height - 1.0]).astype(np.float32)
+    descriptors: npt.NDArray[Any] = features.descriptors[rows]
+    if descriptors.dtype != np.uint8:
+        noisy = descriptors + descriptor_noise * rng.standard_normal(descriptors.shape, dtype=np.float32)
+        norms = np.sqrt(np.einsum("ij,ij->i", noisy, noisy))[:, None]
+        descriptors = (noisy / np.maximum(norms, 1e-12)).astype(np.float32)
+    return Features(keypoints, descriptors, features.scores[rows].astype(np.float32), features.image_size)
+
+
+def _embed_batch(scorer: CliqueScorer, sets: Sequence[Features]) -> list[npt.NDArray[np.float32] | None]:
+    if not scorer.needs_embedding:
+        return [None] * len(sets)
+    batch = getattr(scorer, "embed_descriptors", None)
+    if batch is not None:
+        out = batch([np.asarray(f.descriptors) for f in sets])
+        return [np.asarray(row, dtype=np.float32) for row in out]
+    return [scorer.embed(f) for f in sets]
+
+
+def _perturbed_vlad(
+    vlad: npt.NDArray[np.float32], rng: np.random.Generator, sigma: float
+) -> npt.NDArray[np.float32]:
+    noisy = vlad + sigma * rng.standard_normal(vlad.shape[0], dtype=np.float32)
+    return (noisy / max(float(np.linalg.norm(noisy)), 1e-12)).astype(np.float32)
+
+
+def build_map(  # noqa: PLR0917 - the map's inputs
+    path: Path | None,
+    n_keyframes: int,
+    source: SourceFrames,
+    vocabulary: VladVocabulary,
+    scorer: CliqueScorer,
+    config: BenchConfig,
+    *,
+    batch: int = 32,
+) -> MapStore:
+    """Write ``n_keyframes`` augmented entries into a new map store and return it (open).
+
+    The first ``pool_size`` entries are augmented feature sets with their own VLAD and embedding;
+    later ones pick a pooled entry, perturb its VLAD descriptor (``vlad_noise``, re-normalised) and
+    reuse its embedding and stored features, which keeps very large maps quick to build.
+    """
+    from tqdm import tqdm
+
+    rng = np.random.default_rng(config.seed + n_keyframes)
+    meta = MapMetadata(config.extractor, vocabulary_sha(vocabulary), int(vocabulary.centers.shape[1]))
+    store = MapStore(path, meta, cache_size=0)
+    light = n_keyframes > config.full_features_max
+    n_base = len(source.base_features)
+    pool: list[tuple[int, Features, npt.NDArray[np.float32], npt.NDArray[np.float32] | None]] = []
+    bar = tqdm(total=n_keyframes, desc=f"bench: map {n_keyframes}", unit="kf", disable=not config.progress)
+    for start in range(0, n_keyframes, batch):
+        ids = range(start, min(start + batch, n_keyframes))
+        rows: list[tuple[int, Features, npt.NDArray[np.float32], npt.NDArray[np.float32] | None]] = []
+        if start < config.pool_size:
+            bases = [int(rng.integers(n_base)) for _ in ids]
+            full = [
+                augment_features(
+                    source.base_features[b],
+                    rng,
+                    keep_fraction=config.keep_fraction,
+                    keypoint_jitter_px=config.keypoint_jitter_px,
+                    descriptor_noise=config.descriptor_noise,
+                )
+                for b in bases
+            ]
+            embeddings = _embed_batch(scorer, full)
+            for b, feats, emb in zip(bases, full, embeddings, strict=True):
+                vlad = vocabulary.encode(feats.descriptors).astype(np.float32)
+                keep = slice(0, config.light_keypoints if light else len(feats))
+                stored = Features(
+                    feats.keypoints[keep], feats.descriptors[keep], feats.scores[keep], feats.image_size
+                )
+                rows.append((b, stored, vlad, emb))
+            pool.extend(rows)
+        else:
+            for _ in ids:
+                b, feats, vlad, emb = pool[int(rng.integers(len(pool)))]
+                rows.append((b, feats, _perturbed_vlad(vlad, rng, config.vlad_noise), emb))
+        for kf_id, (b, feats, vlad, emb) in zip(ids, rows, strict=True):
+            keyframe = Keyframe(kf_id, _START_NS + kf_id * 100_000_000, source.base_poses[b])
+            store.add(keyframe, feats, vlad, emb)
+        bar.update(len(ids))
+    bar.close()
+    store.flush()
+    return store
+
+
+def latency_stats(values: Sequence[float]) -> dict[str, float]:
+    """Return ``{"p50", "p95", "max", "mean", "n"}`` of a sample (zeros when empty)."""
+    if not values:
+        return {"p50": 0.0, "p95": 0.0, "max": 0.0, "mean": 0.0, "n": 0}
+    arr = np.asarray(values, dtype=np.float64)
+    return {
+        "p50": round(float(np.percentile(arr, 50)), 3),
+        "p95": round(float(np.percentile(arr, 95)), 3),
+        "max": round(float(arr.max()), 3),
+        "mean": round(float(arr.mean()), 3),
+        "n": len(values),
+    }
+
+
+def _map_file_bytes(path: Path | None) -> int:
+    if path is None:
+        return 0
+    total = 0
+    for suffix in ("", "-wal", "-shm"):
+        candidate = Path(f"{path}{suffix}")
+        if candidate.exists():
+            total += candidate.stat().st_size
+    return total
+
+
+def _retrieval_comparison(
+    store: MapStore,
+    detector: LoopDetector,
+    queries: npt.NDArray[np.float32],
+    config: BenchConfig,
+) -> dict[str, Any]:
+    """Time retrieval alone, exact (the detector's index) and two-stage (a coarse projection)."""
+    exact = []
+    for vec in queries:
+        tic = time.perf_counter()
+        detector.index.query(vec)
+        exact.append((time.perf_counter() - tic) * 1e3)
+    two_stage_index = VladIndex(
+        detector.index.dim,
+        detector.config.retrieval,
+        initial_capacity=len(store),
+        coarse_dim=config.coarse_dim,
+        shortlist=config.shortlist,
+    )
+    for kf_id, stamp, vlad in store.vlad_descriptors():
+        two_stage_index.add(kf_id, stamp, vlad)
+    coarse, recall = [], []
+    for vec in queries:
+        tic = time.perf_counter()
+        ids, _ = two_stage_index.query(vec)
+        coarse.append((time.perf_counter() - tic) * 1e3)
+        truth, _ = detector.index.query(vec)
+        recall.append(len(set(ids.tolist()) & set(truth.tolist())) / max(len(truth), 1))
+    del two_stage_index
+    return {
+        "exact": latency_stats(exact),
+        "two_stage": latency_stats(coarse),
+        "two_stage_coarse_dim": config.coarse_dim,
+        "two_stage_shortlist": config.shortlist,
+        "two_stage_recall_of_exact": round(float(np.mean(recall)), 4) if recall else 0.0,
+    }
+
+
+def _bench_size(  # noqa: PLR0917 - internal
+    n_keyframes: int,
+    source: SourceFrames,
+    make_detector: Callable[[MapStore], LoopDetector],
+    vocabulary: VladVocabulary,
+    scorer: CliqueScorer,
+    config: BenchConfig,
+    workdir: Path,
+) -> dict[str, Any]:
+    path = workdir / f"map_{n_keyframes}.db"
+    tic = time.perf_counter()
+    store = build_map(path, n_keyframes, source, vocabulary, scorer, config)
+    build_s = time.perf_counter() - tic
+    disk_map = _map_file_bytes(path)
+    store.close()
+
+    rss_before = rss_bytes()
+    store = MapStore(path, cache_size=16)
+    detector = make_detector(store)
+    rss_loaded = rss_bytes()
+    samples: dict[str, list[float]] = {stage: [] for stage in (*STAGES, "total_excl_extract", "total_cpu")}
+    verified, closures, candidates = [], [], []
+    query_vlads = []
+    for q, (image, pose) in enumerate(zip(source.query_images, source.query_poses, strict=True)):
+        keyframe = Keyframe(detector.next_id, _START_NS + (n_keyframes + 100 + q) * 100_000_000, pose)
+        cpu = time.thread_time()
+        result = detector.process(keyframe, image)
+        samples["total_cpu"].append((time.thread_time() - cpu) * 1e3)
+        for stage in STAGES:
+            samples[stage].append(result.timings_ms.get(stage, 0.0))
+        samples["total_excl_extract"].append(result.timings_ms["total"] - result.timings_ms["extract"])
+        verified.append(sum(c.verified for c in result.candidates))
+        candidates.append(len(result.candidates))
+        closures.append(len(result.closures))
+        query_vlads.append(detector.index.descriptors([keyframe.id])[0])
+    rss_after = rss_bytes()
+    store.flush()
+    disk_after = _map_file_bytes(path)
+    n_total = len(store)
+    queries = np.asarray(query_vlads, dtype=np.float32)
+    reps = max(1, math.ceil(config.exact_retrieval_queries / len(queries)))
+    retrieval = _retrieval_comparison(store, detector, np.tile(queries, (reps, 1)), config)
+    store.close()
+    del detector
+    if not config.keep_maps:
+        for suffix in ("", "-wal", "-shm"):
+            Path(f"{path}{suffix}").unlink(missing_ok=True)
+    full = n_keyframes <= config.full_features_max
+    return {
+        "keyframes": n_keyframes,
+        "features_stored": "full" if full else f"light ({config.light_keypoints} keypoints per entry)",
+        "build_s": round(build_s, 2),
+        "latency_ms": {stage: latency_stats(values) for stage, values in samples.items()},
+        "retrieval_only_ms": retrieval,
+        "pairs_verified_per_keyframe": round(float(np.mean(verified)), 3),
+        "candidates_per_keyframe": round(float(np.mean(candidates)), 3),
+        "closures_per_keyframe": round(float(np.mean(closures)), 3),
+        "memory": {
+            "rss_before_load_mb": round(rss_before / 2**20, 1),
+            "rss_loaded_mb": round(rss_loaded / 2**20, 1),
+            "rss_after_queries_mb": round(rss_after / 2**20, 1),
+            "ram_per_keyframe_kb": round((rss_loaded - rss_before) / n_keyframes / 1024, 2),
+        },
+        "disk": {
+            "map_bytes": disk_map,
+            "map_per_keyframe_kb": round(disk_map / n_keyframes / 1024, 2),
+            "real_keyframe_kb": round((disk_after - disk_map) / max(n_total - n_keyframes, 1) / 1024, 2),
+        },
+    }
+
+
+def _make_scorer(name: str) -> tuple[CliqueScorer, str]:
+    """Return the scorer and where its weights came from."""
+    from loopgnn_ros.core.scoring import create_scorer
+
+    if name not in ("loopgnn", "pair-netvlad"):
+        return create_scorer(name), "none"
+    from loopgnn_ros.core.model.scorer import shipped_checkpoint_path
+
+    path = shipped_checkpoint_path(name)
+    if path.is_file():
+        return create_scorer(name, path), str(path)
+    import torch
+
+    from loopgnn_ros.core.model.checkpoint import CheckpointInfo
+    from loopgnn_ros.core.model.loopgnn import LoopGNN, ModelConfig
+    from loopgnn_ros.core.model.scorer import GnnScorer
+
+    torch.manual_seed(0)
+    model_config = ModelConfig(depth=6 if name == "loopgnn" else 0)
+    _LOG.warning("no shipped %s checkpoint: timing a randomly initialised network of the same size", name)
+    return GnnScorer(LoopGNN(model_config), CheckpointInfo(model_config)), "random-init (no checkpoint)"
+
+
+def _limit_threads(num_threads: int) -> None:
+    if num_threads <= 0:
+        return
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    torch.set_num_threads(num_threads)
+    threadpool_limits(num_threads)
+
+
+def _dig(results: dict[str, Any], figure: str) -> float | None:
+    parts = figure.split(".")
+    if parts[0] == "latency":
+        sizes = results.get("sizes", {})
+        key = parts[1]
+        if key == "largest_full":
+            full = [int(k) for k, v in sizes.items() if v["features_stored"] == "full"]
+            key = str(max(full)) if full else ""
+        entry = sizes.get(key)
+        if entry is None:
+            return None
+        return float(entry["latency_ms"][parts[2]][parts[3]])
+    if parts[0] == "memory":
+        sizes = results.get("sizes", {})
+        if not sizes:
+            return None
+        largest = sizes[str(max(int(k) for k in sizes))]
+        return float(largest["memory"][parts[2]])
+    return None
+
+
+def evaluate_targets(results: dict[str, Any]) -> list[dict[str, Any]]:
+    """Return each target with its measured value and ``pass`` / ``miss`` / ``not measured``."""
+    out = []
+    for target in TARGETS:
+        value = _dig(results, target.figure)
+        status = "not measured" if value is None else ("pass" if value <= target.limit else "miss")
+        out.append(
+            {
+                "name": target.name,
+                "figure": target.figure,
+                "limit": target.limit,
+                "unit": target.unit,
+                "value": value,
+                "status": status,
+            }
+        )
+    return out
+
+
+def format_report(results: dict[str, Any]) -> str:
+    """Return the human-readable tables of a benchmark result."""
+    lines = [
+        f"loopgnn bench ({results['config']['extractor']}, scorer {results['scorer']}, "
+        f"weights {results['scorer_weights']}, load average {results['environment']['load_average']})",
+        "",
+        f"{'map':>7} {'stage':<20} {'p50 ms':>9} {'p95 ms':>9} {'max ms':>9}",
+    ]
+    for size, entry in results["sizes"].items():
+        for stage, stats in entry["latency_ms"].items():
+            lines.append(
+                f"{size:>7} {stage:<20} {stats['p50']:>9.2f} {stats['p95']:>9.2f} {stats['max']:>9.2f}"
+            )
+        for kind in ("exact", "two_stage"):
+            stats = entry["retrieval_only_ms"][kind]
+            lines.append(
+                f"{size:>7} {'retrieval ' + kind:<20} {stats['p50']:>9.2f} {stats['p95']:>9.2f} "
+                f"{stats['max']:>9.2f}"
+            )
+        lines.append(
+            f"{size:>7} verified/kf {entry['pairs_verified_per_keyframe']:.2f}, "
+            f"closures/kf {entry['closures_per_keyframe']:.2f}, "
+            f"RAM {entry['memory']['ram_per_keyframe_kb']:.1f} KB/kf, "
+            f"disk {entry['disk']['map_per_keyframe_kb']:.1f} KB/kf "
+            f"(map entries, {entry['features_stored']}), "
+            f"{entry['disk']['real_keyframe_kb']:.1f} KB/kf (real keyframes), "
+            f"two-stage recall {entry['retrieval_only_ms']['two_stage_recall_of_exact']:.3f}"
+        )
+        lines.append("")
+    live = results.get("live")
+    if live:
+        lines.append("live replay (detector node over DDS):")
+        for run in live.get("runs", []):
+            lines.append(
+                f"  offered {run['offered_kf_per_s']:.2f} kf/s: processed {run['processed']}/"
+                f"{run['offered']}, dropped {run['dropped']}, max queue {run['max_queue_depth']}"
+            )
+        lines.append(f"  highest keyframe rate without drops: {live.get('sustained_kf_per_s')} kf/s")
+        lines.append("")
+    lines.append("targets:")
+    for t in results["targets"]:
+        value = "-" if t["value"] is None else f"{t['value']:.2f}"
+        lines.append(f"  {t['name']:<42} {value:>9} {t['unit']:<3} <= {t['limit']:g}  {t['status']}")
+    return "\n".join(lines)
+
+
+def run_bench(config: BenchConfig, live: LiveConfig | None = None) -> dict[str, Any]:
+    """Run the benchmark (and the live run when ``live`` is given); return the results as JSON data."""
+    from loopgnn_ros.core.features import create_extractor
+    from loopgnn_ros.core.vlad import shipped_vocabulary_path
+
+    _limit_threads(config.num_threads)
+    started = time.perf_counter()
+    vocabulary = VladVocabulary.load(shipped_vocabulary_path(config.extractor))
+    extractor = create_extractor(config.extractor, max_keypoints=config.max_keypoints)
+    scorer, weights = _make_scorer(config.scorer)
+    source = render_source(config, extractor, live_frames=live.frames if live else 0)
+    detector_config = DetectorConfig(
+        extractor=config.extractor, max_keypoints=config.max_keypoints, scorer=scorer.name
+    )
+
+    def make_detector(store: MapStore) -> LoopDetector:
+        return LoopDetector(detector_config, source.intrinsics, extractor, vocabulary, scorer, store)
+
+    own_workdir = config.workdir is None
+    workdir = Path(tempfile.mkdtemp(prefix="loopgnn_bench_")) if own_workdir else Path(config.workdir)  # type: ignore[arg-type]
+    workdir.mkdir(parents=True, exist_ok=True)
+    results: dict[str, Any] = {
+        "schema_version": BENCH_SCHEMA_VERSION,
+        "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(config).items()},
+        "scorer": scorer.name,
+        "scorer_weights": weights,
+        "detector_config": {
+            "retrieval": dataclasses.asdict(detector_config.retrieval),
+            "verification_method": detector_config.verification.method,
+            "score_threshold": detector_config.score_threshold,
+            "max_verifications": detector_config.max_verifications,
+        },
+        "method": __doc__.split("\n\n", 1)[1].replace("\n", " ").strip() if __doc__ else "",
+        "environment": {
+            "cpus": os.cpu_count(),
+            "load_average": [round(x, 2) for x in os.getloadavg()],
+            "python": platform.python_version(),
+            "machine": platform.machine(),
+        },
+        "source": {
+            "base_frames": len(source.base_features),
+            "queries": len(source.query_images),
+            "keypoints_per_base_frame": round(float(np.mean([len(f) for f in source.base_features])), 1),
+            "render_and_extract_s": round(source.render_s, 2),
+            "extract_ms": latency_stats(source.extract_ms),
+        },
+        "sizes": {},
+    }
+    try:
+        for n in sorted(set(config.sizes)):
+            _LOG.info("bench: map of %d keyframes", n)
+            results["sizes"][str(n)] = _bench_size(
+                n, source, make_detector, vocabulary, scorer, config, workdir
+            )
+        if live is not None:
+            smallest = results["sizes"][str(min(config.sizes))]["latency_ms"]["total"]["p50"]
+            capacity = 1000.0 / max(float(smallest), 1.0)
+            results["live"] = run_live(
+                source.live_frames, source.dataset, scorer, capacity, live, workdir / "live"
+            )
+    finally:
+        if own_workdir and not config.keep_maps:
+            shutil.rmtree(workdir, ignore_errors=True)
+    results["environment"]["load_average_end"] = [round(x, 2) for x in os.getloadavg()]
+    results["peak_rss_mb"] = round(_status_kb("VmHWM") / 1024, 1)
+    results["elapsed_s"] = round(time.perf_counter() - started, 1)
+    results["targets"] = evaluate_targets(results)
+    return results
