@@ -9,7 +9,6 @@ Examples::
 from __future__ import annotations
 
 import argparse
-import importlib
 import logging
 from collections.abc import Iterator
 from pathlib import Path
@@ -59,7 +58,8 @@ def _synthetic_images(dataset: str, seeds: list[int], n_frames: int, stride: int
     from loopgnn_ros.core.image import prepare_image
     from loopgnn_ros.data.datasets import load_dataset_config
 
-    make_sequence = importlib.import_module("loopgnn_ros.data.synth").make_sequence
+    from loopgnn_ros.data.synth import make_sequence
+
     config = load_dataset_config(dataset)
     for seed in seeds:
         sequence = make_sequence(config, seed=seed, n_frames=n_frames, split="train")
