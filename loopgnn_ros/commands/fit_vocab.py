@@ -57,7 +57,6 @@ def _synthetic_images(dataset: str, seeds: list[int], n_frames: int, stride: int
     """Yield prepared images of synthetic train-split sequences."""
     from loopgnn_ros.core.image import prepare_image
     from loopgnn_ros.data.datasets import load_dataset_config
-
     from loopgnn_ros.data.synth import make_sequence
 
     config = load_dataset_config(dataset)
