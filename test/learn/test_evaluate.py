@@ -16,7 +16,13 @@ from loopgnn_ros.data.sequence import KeyframeSequence
 from loopgnn_ros.learn.baselines import METHOD_NAMES, create_method
 from loopgnn_ros.learn.baselines.base import EvalSettings, PairScores, SequenceData
 from loopgnn_ros.learn.baselines.gnn import select_for_verification
-from loopgnn_ros.learn.evaluate import METRIC_KEYS, EvaluationResult, evaluate, evaluate_sequence
+from loopgnn_ros.learn.evaluate import (
+    METRIC_KEYS,
+    EvaluationResult,
+    evaluate,
+    evaluate_sequence,
+    sequence_labels,
+)
 
 SIZE = 160
 
@@ -35,11 +41,16 @@ def _texture(rng: np.random.Generator, width: int) -> np.ndarray:
     return img
 
 
-def make_loop_sequence(n_lap: int = 24, laps: int = 2, seed: int = 0) -> KeyframeSequence:
+def make_loop_sequence(
+    n_lap: int = 24, laps: int = 2, seed: int = 0, alias: bool = False
+) -> KeyframeSequence:
     """Return a circuit driven ``laps`` times (lap 2 revisits lap 1 0.3 m aside), images from one strip."""
     rng = np.random.default_rng(seed)
     step = 24
     strip = _texture(rng, step * n_lap + SIZE)
+    if alias:  # the place half a lap on looks exactly like the start (facing the other way): an alias
+        width = 5 * step + SIZE
+        strip[:, n_lap // 2 * step : n_lap // 2 * step + width] = strip[:, :width]
     radius = n_lap * 0.5 / (2 * math.pi)
     keyframes, images, gt = [], [], []
     for i in range(n_lap * laps):
@@ -55,7 +66,7 @@ def make_loop_sequence(n_lap: int = 24, laps: int = 2, seed: int = 0) -> Keyfram
         keyframes.append(Keyframe(i, 1_000_000_000 * (i + 1), pose))
         gt.append(pose)
     return KeyframeSequence.from_images(
-        name=f"loop{seed}",
+        name=f"loop{seed}" + ("_alias" if alias else ""),
         intrinsics=CameraIntrinsics(150.0, 150.0, SIZE / 2, SIZE / 2, SIZE, SIZE),
         body_t_camera=BODY_T_OPTICAL,
         keyframes=keyframes,
@@ -237,3 +248,124 @@ def test_gnn_rows_through_the_scorer_interface(sequence, checkpoints, feature_ca
     gnn = result.runs["loopgnn"].pairs
     assert ransac.keys() == gnn.keys()
     assert gnn.score[ransac.verified].min() >= gnn.score[~ransac.verified].max()
+
+
+def _run_cli(args):
+    from loopgnn_ros.cli import main
+
+    return main(["evaluate", *map(str, args)])
+
+
+def _check_json(path, sequences, methods):
+    data = json.loads(path.read_text())
+    assert set(data) >= {"sequences", "mean"}
+    assert set(data["sequences"]) == set(sequences)
+    for name in sequences:
+        assert set(data["sequences"][name]) == set(methods)
+        for row in data["sequences"][name].values():
+            _check_metrics(row)
+    assert set(data["mean"]) == set(methods)
+    return data
+
+
+@pytest.mark.slow
+def test_cli_on_image_folder_with_loop_matrix(sequence, tmp_path, capsys):
+    folder = tmp_path / "images"
+    folder.mkdir()
+    for i in range(len(sequence)):
+        cv2.imwrite(str(folder / f"{i:04d}.png"), cv2.cvtColor(sequence.image(i), cv2.COLOR_RGB2BGR))
+    np.save(tmp_path / "loops.npy", sequence_labels(sequence))
+    out = tmp_path / "result.json"
+    code = _run_cli(
+        [
+            folder,
+            "--loop-gt",
+            tmp_path / "loops.npy",
+            "--methods",
+            "vlad,xfeat-ransac",
+            "--extractor",
+            "orb",
+            "--max-keypoints",
+            300,
+            "--vocabulary",
+            VOCABULARY["path"],
+            "--retrieval-ratio",
+            0.1,
+            "--min-neighbours",
+            3,
+            "--neighbours",
+            10,
+            "--exclude-recent",
+            4,
+            "--protocol",
+            "paper",
+            "--json",
+            out,
+            "--plots",
+            tmp_path / "plots",
+            "--no-progress",
+        ]
+    )
+    assert code == 0
+    data = _check_json(out, ["images"], ["vlad", "xfeat-ransac"])
+    ransac = data["sequences"]["images"]["xfeat-ransac"]
+    assert ransac["pairs_verified"] > 0
+    assert ransac["rpe_deg"] is None and ransac["ate"] is None  # no poses in an image folder
+    assert data["sequences"]["images"]["vlad"]["ap"] > 0.3
+    assert (tmp_path / "plots" / "pr_images.png").stat().st_size > 1000
+    printed = capsys.readouterr().out
+    assert "AP [%]" in printed and "xfeat-ransac" in printed
+
+
+def test_cli_rejects_unknown_method(tmp_path, capsys):
+    assert _run_cli([tmp_path, "--methods", "vlad,nonsense"]) == 2
+    assert "unknown method" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_cli_on_synthetic_td2_bag(tmp_path):
+    from loopgnn_ros.data.synth.bagwriter import write_synth_bag
+    from loopgnn_ros.data.synth.generator import make_sequence
+
+    bag = tmp_path / "synth.bag"
+    write_synth_bag(make_sequence("td2", seed=3, n_frames=40, split="test"), bag, progress=False)
+    out = tmp_path / "result.json"
+    args = [
+        bag,
+        "--methods",
+        "vlad,bow,xfeat-ransac",
+        "--extractor",
+        "orb",
+        "--max-keypoints",
+        200,
+        "--exclude-recent",
+        3,
+        "--json",
+        out,
+        "--cache",
+        tmp_path / "cache",
+        "--no-progress",
+    ]
+    assert _run_cli(args) == 0
+    data = _check_json(out, ["synth"], ["vlad", "bow", "xfeat-ransac"])
+    rows = data["sequences"]["synth"]
+    assert rows["xfeat-ransac"]["pairs_verified"] == rows["xfeat-ransac"]["pairs_scored"] > 0
+    assert rows["vlad"]["pairs_scored"] == rows["xfeat-ransac"]["pairs_scored"]
+    # features went into the keyframe cache entry and a second run reuses them
+    assert list((tmp_path / "cache").rglob("features_orb_200_*.npz"))
+
+
+def test_vlad_is_fooled_by_aliasing(sequence):
+    from loopgnn_ros.core.metrics import precision_at_top
+
+    aliased = make_loop_sequence(alias=True)
+    settings = _settings("paper", vocabulary=VOCABULARY.get("path"))
+    run = evaluate_sequence(aliased, [create_method("vlad")], settings).runs["vlad"]
+    labels = run.labels
+    # the aliased place pairs (half a lap apart, facing away) are retrieved, are not loops ...
+    q, m = run.pairs.query, run.pairs.match
+    alias_pairs = ~labels & (np.abs((q % 24) - (m % 24)) == 12)
+    assert alias_pairs.sum() >= 3
+    # ... and VLAD ranks them among its best: precision of its top 10 % is below 1
+    assert precision_at_top(labels, run.pairs.score, 0.10) < 1.0
+    assert run.pairs.score[alias_pairs].mean() > np.median(run.pairs.score[labels])
