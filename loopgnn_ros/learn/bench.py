@@ -60,6 +60,7 @@ __all__ = [
     "render_source",
     "rss_bytes",
     "run_bench",
+    "scaled_dataset",
 ]
 
 _LOG = logging.getLogger(__name__)
@@ -193,7 +194,8 @@ def _status_kb(key: str) -> int:
     return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) if key == "VmHWM" else 0
 
 
-def _scaled_dataset(scale: float) -> Any:
+def scaled_dataset(scale: float) -> Any:
+    """Return the TD2 dataset config with its raw image size (and intrinsics, hood rows) scaled."""
     from loopgnn_ros.data.datasets import load_dataset_config
 
     config = load_dataset_config("td2")
@@ -218,7 +220,7 @@ def render_source(config: BenchConfig, extractor: Any, *, live_frames: int = 0) 
     from loopgnn_ros.core.image import prepare_image
     from loopgnn_ros.data.synth import make_sequence
 
-    dataset = _scaled_dataset(config.render_scale)
+    dataset = scaled_dataset(config.render_scale)
     # about three laps of the 160 m figure-8 at 0.3 m per frame
     n_frames = max(1600, 3 * (config.base_frames + config.queries))
     sequence = make_sequence(dataset, seed=config.seed, n_frames=n_frames, split="test")

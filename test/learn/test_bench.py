@@ -1,0 +1,141 @@
+"""Tests of ``loopgnn bench``: map-entry augmentation, statistics, targets, the --quick JSON, the live run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from loopgnn_ros.core.detector import STAGES
+from loopgnn_ros.core.types import Features
+from loopgnn_ros.learn.bench import (
+    BENCH_SCHEMA_VERSION,
+    TARGETS,
+    augment_features,
+    evaluate_targets,
+    latency_stats,
+    rss_bytes,
+)
+
+
+def _features(n: int = 500, seed: int = 0) -> Features:
+    rng = np.random.default_rng(seed)
+    desc = rng.standard_normal((n, 64)).astype(np.float32)
+    desc /= np.linalg.norm(desc, axis=1, keepdims=True)
+    kps = rng.uniform(0, 511, (n, 2)).astype(np.float32)
+    return Features(kps, desc, rng.random(n).astype(np.float32), (512, 512))
+
+
+def test_augmentation_keeps_a_jittered_subset() -> None:
+    feats = _features()
+    out = augment_features(feats, np.random.default_rng(1), keep_fraction=(0.4, 0.6))
+    assert 0.4 * len(feats) - 1 <= len(out) <= 0.6 * len(feats) + 1
+    assert out.descriptors.dtype == np.float32 and out.keypoints.dtype == np.float32
+    np.testing.assert_allclose(np.linalg.norm(out.descriptors, axis=1), 1.0, atol=1e-5)
+    # every kept keypoint is an original one moved by the jitter only, in the original order
+    dist = np.linalg.norm(out.keypoints[:, None, :] - feats.keypoints[None, :, :], axis=2)
+    nearest = dist.argmin(axis=1)
+    assert dist.min(axis=1).max() < 3.0
+    assert np.all(np.diff(nearest) > 0)
+    cos = np.einsum("ij,ij->i", out.descriptors, feats.descriptors[nearest])
+    assert cos.min() > 0.8 and cos.max() < 1.0  # perturbed, still the same descriptors
+    capped = augment_features(feats, np.random.default_rng(2), max_keypoints=16)
+    assert len(capped) == 16
+
+
+def test_latency_stats_known_answer() -> None:
+    stats = latency_stats([float(v) for v in range(1, 101)])
+    assert stats == {"p50": 50.5, "p95": 95.05, "max": 100.0, "mean": 50.5, "n": 100}
+    assert latency_stats([])["n"] == 0
+
+
+def test_rss_is_measured() -> None:
+    before = rss_bytes()
+    block = np.ones(64 * 2**20 // 8)  # 64 MB touched
+    after = rss_bytes()
+    assert before > 0 and after - before > 48 * 2**20
+    del block
+
+
+def _results(total_excl: float, retrieval: float, total: float, ram: float) -> dict[str, Any]:
+    def stage(p95: float) -> dict[str, float]:
+        return {"p50": p95 / 2, "p95": p95, "max": p95 * 2}
+
+    def size(stored: str) -> dict[str, Any]:
+        return {
+            "features_stored": stored,
+            "latency_ms": {
+                "total_excl_extract": stage(total_excl),
+                "retrieval": stage(retrieval),
+                "total": stage(total),
+            },
+            "memory": {"ram_per_keyframe_kb": ram},
+        }
+
+    return {"sizes": {"1000": size("full"), "10000": size("full"), "50000": size("light")}}
+
+
+def test_targets_pass_and_miss() -> None:
+    passing = evaluate_targets(_results(20.0, 5.0, 100.0, 20.0))
+    assert [t["status"] for t in passing] == ["pass"] * len(TARGETS)
+    missing = evaluate_targets(_results(31.0, 11.0, 121.0, 65.0))
+    assert [t["status"] for t in missing] == ["miss"] * len(TARGETS)
+    assert missing[2]["value"] == 121.0  # end to end taken at the largest map with full features
+    small = evaluate_targets({"sizes": {"200": _results(1, 1, 1, 1)["sizes"]["1000"]}})
+    assert [t["status"] for t in small] == ["not measured", "not measured", "pass", "pass"]
+
+
+@pytest.mark.slow
+def test_quick_bench_writes_the_json_schema(tmp_path: Path) -> None:
+    from loopgnn_ros.cli import main
+
+    out = tmp_path / "bench.json"
+    argv = ["bench", "--quick", "--no-live", "--sizes", "60,150", "--base-frames", "4", "--queries", "3"]
+    assert main([*argv, "--json", str(out), "--no-progress", "--workdir", str(tmp_path / "work")]) == 0
+    results = json.loads(out.read_text())
+    assert results["schema_version"] == BENCH_SCHEMA_VERSION
+    assert set(results["sizes"]) == {"60", "150"}
+    assert results["source"]["base_frames"] == 4 and results["source"]["keypoints_per_base_frame"] > 100
+    for size, entry in results["sizes"].items():
+        latency = entry["latency_ms"]
+        assert set(latency) == {*STAGES, "total_excl_extract", "total_cpu"}
+        for stats in latency.values():
+            assert stats["n"] == 3 and 0.0 <= stats["p50"] <= stats["p95"] <= stats["max"]
+        assert latency["extract"]["p50"] > 0.0 and latency["retrieval"]["max"] > 0.0
+        assert latency["total"]["p50"] >= latency["total_excl_extract"]["p50"]
+        assert entry["candidates_per_keyframe"] >= 5  # retrieval returned real neighbourhoods
+        assert entry["pairs_verified_per_keyframe"] >= 0.0
+        assert entry["memory"]["rss_loaded_mb"] > 0
+        assert 50 < entry["disk"]["map_per_keyframe_kb"] < 1000  # features on disk: ~0.3 MB per entry
+        assert entry["disk"]["map_bytes"] > int(size) * 50_000
+        assert set(entry["retrieval_only_ms"]) >= {"exact", "two_stage", "two_stage_recall_of_exact"}
+    assert [t["name"] for t in results["targets"]] == [t.name for t in TARGETS]
+    assert {t["status"] for t in results["targets"]} <= {"pass", "miss", "not measured"}
+    assert not list((tmp_path / "work").glob("*.db"))  # maps removed unless --keep-maps
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_live_run_reports_processed_keyframes(ros_domain: int, tmp_path: Path) -> None:
+    import torch
+
+    from loopgnn_ros.core.scoring import VerifyAllScorer
+    from loopgnn_ros.data.synth import make_sequence
+    from loopgnn_ros.learn.bench import scaled_dataset
+    from loopgnn_ros.learn.bench_live import LiveConfig, run_live
+
+    torch.set_num_threads(1)
+    dataset = scaled_dataset(0.5)
+    sequence = make_sequence(dataset, seed=1, n_frames=5)
+    frames = [sequence.frame(i) for i in range(5)]
+    live = run_live(
+        frames, dataset, VerifyAllScorer(), 1.0, LiveConfig(frames=5, rates=(1.0,), max_runs=1), tmp_path
+    )
+    (run,) = live["runs"]
+    assert run["offered"] >= 4  # every paired frame became a keyframe
+    assert run["processed"] + run["dropped"] == run["offered"] - run["skipped"]
+    assert run["processed"] >= 1 and run["latency_total_ms_p50"] > 0.0
+    assert live["sustained_kf_per_s"] in (0.0, 1.0)
