@@ -11,7 +11,7 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cached_property
 
 import cv2
@@ -376,7 +376,7 @@ def make_sequence(
         raise ValueError(f"n_frames must be positive, got {n_frames}")
     preset = PRESETS.get(config.name, PRESETS["td2"])
     if config.name not in PRESETS or config.valid_rows >= config.height:
-        preset = SynthPreset(**{**preset.__dict__, "hood": config.valid_rows < config.height})
+        preset = replace(preset, hood=config.valid_rows < config.height)
     traj = trajectory or preset.trajectory
     if traj not in TRAJECTORIES:
         raise ValueError(f"trajectory must be one of {TRAJECTORIES}, not {traj!r}")

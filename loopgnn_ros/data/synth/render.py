@@ -131,7 +131,7 @@ def _split(faces: list[Face], segment_m: float, tex_sizes: dict[TexKey, int] | N
 
 
 _SHARED: OrderedDict[TexKey, list[U8]] = OrderedDict()
-_SHARED_SIZE = 768
+_SHARED_SIZE = 400
 
 
 def _shared_texture(key: TexKey, face: Face) -> list[U8]:
@@ -157,7 +157,7 @@ _GROUND_CACHE: OrderedDict[tuple[int, tuple[int, ...], float, bytes], list[U8]] 
 
 
 def _ground_pyramid(ground: GroundMap) -> list[U8]:
-    """Return the mip pyramid of a world's ground texture (the last two are cached across renderers)."""
+    """Return the mip pyramid of a world's ground texture (the last one is cached across renderers)."""
     key = (ground.seed, ground.dirt.shape, ground.resolution, hashlib.sha1(ground.dirt.tobytes()).digest())
     levels = _GROUND_CACHE.get(key)
     if levels is None:
@@ -165,7 +165,7 @@ def _ground_pyramid(ground: GroundMap) -> list[U8]:
         for level in levels:
             level.setflags(write=False)
         _GROUND_CACHE[key] = levels
-        while len(_GROUND_CACHE) > 2:
+        while len(_GROUND_CACHE) > 1:
             _GROUND_CACHE.popitem(last=False)
     return levels
 

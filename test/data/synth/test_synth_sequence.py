@@ -202,3 +202,35 @@ def test_bad_arguments_are_rejected() -> None:
         make_sequence("td2", seed=0, n_frames=0)
     with pytest.raises(IndexError):
         make_sequence("td2", seed=0, n_frames=5).render(5)
+
+
+def test_occluders_move_between_laps_and_show_up_in_images() -> None:
+    seq = make_sequence("td2", seed=0, n_frames=10)
+    world = seq.world
+    assert len(world.occluders) >= 4
+    occ = world.occluders[0]
+    k0, off0 = occ.state_at(0.0)
+    k1, off1 = occ.state_at(occ.period_s)
+    assert k0 != k1 or not np.allclose(off0, off1)
+    before = np.vstack([f.corners for f in world.faces_at(0.0)])
+    later = np.vstack([f.corners for f in world.faces_at(45.0)])
+    assert before.shape == later.shape
+    assert np.linalg.norm(before - later, axis=1).max() > 1.0
+    # a camera looking at an occluder's first anchor sees it at the anchor's time only
+    from loopgnn_ros.core.geometry import BODY_T_OPTICAL
+    from loopgnn_ros.data.synth.render import Renderer
+
+    renderer = Renderer(world, seq.dataset.intrinsics.scaled(256, 136))
+    target = occ.anchors[k0] + off0
+    yaw = occ.yaws[k0] + np.pi / 2  # look at the front from 3 m away
+    pose = np.eye(4)
+    pose[:3, :3] = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    pose[:3, 3] = [*(target - 3.0 * np.array([np.cos(yaw), np.sin(yaw)])), 0.0]
+    cam = pose @ BODY_T_OPTICAL
+    cam[2, 3] = 1.2
+    t_other = next(t for t in np.arange(0, 200, 1.0) if occ.state_at(float(t))[0] != k0)
+    with_occ = renderer.render(cam, 0.0).astype(int)
+    without = renderer.render(cam, float(t_other)).astype(int)
+    diff = np.abs(with_occ - without).sum(axis=2)
+    assert diff[30:110, 113:143].mean() > 30  # the occluder in the middle of the view
+    assert diff[:, :60].mean() < 5  # the rest of the scene is unchanged
