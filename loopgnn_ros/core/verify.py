@@ -86,10 +86,17 @@ class Verification:
     reason: str
 
 
-def _mutual(best_ab: np.ndarray, best_ba: np.ndarray) -> npt.NDArray[np.int64]:
-    """Return the indices ``i`` of a whose best match in b has ``i`` as its best match."""
-    idx = np.arange(len(best_ab))
-    return idx[best_ba[best_ab] == idx]
+def _mutual_best(scores: np.ndarray) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """Return the mutual maxima ``(i, j)`` of a score matrix: row i's best is j and column j's best is i.
+
+    One product and a column-wise ``max`` (vectorised, unlike a strided column ``argmax``); exact ties
+    in a column keep the first row, as ``argmax`` would.
+    """
+    best_ab = np.argmax(scores, axis=1)
+    rows = np.arange(scores.shape[0])
+    ia = rows[scores[rows, best_ab] >= scores.max(axis=0)[best_ab]]
+    jb, first = np.unique(best_ab[ia], return_index=True)
+    return ia[first].astype(np.int64), jb.astype(np.int64)
 
 
 def _empty_matches() -> npt.NDArray[np.int64]:
@@ -123,22 +130,21 @@ def mutual_matches(
         fa = fa / np.maximum(np.linalg.norm(fa, axis=1, keepdims=True), 1e-12)
         fb = fb / np.maximum(np.linalg.norm(fb, axis=1, keepdims=True), 1e-12)
         sims = fa @ fb.T
-        best_ab = np.argmax(sims, axis=1)
-        # a second product is faster than a column-wise (strided) argmax
-        ia = _mutual(best_ab, np.argmax(fb @ fa.T, axis=1))
-        ia = ia[sims[ia, best_ab[ia]] > config.cosine_threshold]
+        ia, jb = _mutual_best(sims)
+        keep = sims[ia, jb] > config.cosine_threshold
+        ia, jb = ia[keep], jb[keep]
     elif metric == "euclidean":
         d2 = (fa * fa).sum(1)[:, None] - 2.0 * (fa @ fb.T) + (fb * fb).sum(1)[None, :]
         np.maximum(d2, 0.0, out=d2)
-        best_ab = np.argmin(d2, axis=1)
-        ia = _mutual(best_ab, np.argmin(np.ascontiguousarray(d2.T), axis=1))
+        ia, jb = _mutual_best(-d2)
         if config.ratio_threshold > 0.0 and d2.shape[1] >= 2:
             two = np.partition(d2[ia], 1, axis=1)[:, :2]
             keep = np.sqrt(two[:, 0]) < config.ratio_threshold * np.sqrt(two[:, 1])
-            ia = ia[keep]
+            ia, jb = ia[keep], jb[keep]
     else:
         raise ValueError(f"unknown descriptor metric {metric!r}: expected cosine, euclidean or hamming")
-    return np.stack([ia, best_ab[ia]], axis=1).astype(np.int64)
+    order = np.argsort(ia, kind="stable")
+    return np.stack([ia[order], jb[order]], axis=1).astype(np.int64)
 
 
 def _normalized(points: np.ndarray, K: np.ndarray) -> npt.NDArray[np.float64]:

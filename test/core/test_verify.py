@@ -110,6 +110,8 @@ def test_mutual_matches_cosine_threshold_and_mutuality():
     c = np.array([[1.0, 0.0], [0.95, 0.31]], np.float32)
     d = np.array([[1.0, 0.0]], np.float32)
     assert mutual_matches(c, d, "cosine").tolist() == [[0, 0]]
+    # exact tie: two identical rows, one column: the first row wins, as argmax would
+    assert mutual_matches(np.vstack([d, d]), d, "cosine").tolist() == [[0, 0]]
 
 
 def test_mutual_matches_euclidean_ratio_and_hamming():
