@@ -369,3 +369,27 @@ def test_vlad_is_fooled_by_aliasing(sequence):
     # ... and VLAD ranks them among its best: precision of its top 10 % is below 1
     assert precision_at_top(labels, run.pairs.score, 0.10) < 1.0
     assert run.pairs.score[alias_pairs].mean() > np.median(run.pairs.score[labels])
+
+
+@pytest.mark.slow
+def test_efficiency_curve_and_experiment_rows(sequence, checkpoints, feature_cache):
+    import torch
+
+    from loopgnn_ros.learn.experiments import efficiency_curve, experiment_methods
+
+    torch.set_num_threads(1)
+    settings = _settings(
+        "paper", extractor="xfeat", vocabulary=None, checkpoints=checkpoints, cache_dir=feature_cache
+    )
+    result = evaluate_sequence(sequence, experiment_methods("efficiency"), settings, keep_data=True)
+    curve = efficiency_curve(result.data, points=5)
+    points = curve["loopgnn-ransac"]
+    verified = [p["pairs_verified"] for p in points]
+    assert verified == sorted(verified) and verified[0] == 10
+    # verifying every pair in GNN order ends where verify-all does
+    assert verified[-1] == curve["xfeat-ransac"]["pairs_verified"]
+    assert points[-1]["ap"] == pytest.approx(curve["xfeat-ransac"]["ap"])
+    # the extractor ablation names its rows per extractor and skips those without a checkpoint
+    extractor_rows = evaluate_sequence(sequence, experiment_methods("extractor")[:4], settings)
+    assert set(extractor_rows.runs) == {"pair-netvlad[xfeat]", "loopgnn[xfeat]"}
+    assert "no pair-netvlad checkpoint for orb" in extractor_rows.skipped["pair-netvlad[orb]"]

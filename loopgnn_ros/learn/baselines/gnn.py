@@ -37,7 +37,7 @@ def checkpoint_path(data: SequenceData, model: str, extractor: str) -> Path:
     Shipped checkpoints are ``<model>.pt`` for xfeat and ``<model>_<extractor>.pt`` for the others.
     """
     given = data.settings.checkpoint(model)
-    if given is not None:
+    if given is not None and extractor == data.settings.extractor:
         return given
     try:
         from loopgnn_ros.core.model.scorer import shipped_checkpoint_path
@@ -65,6 +65,12 @@ def load_gnn_scorer(data: SequenceData, model: str, extractor: str) -> Any:
     from loopgnn_ros.core.model.scorer import load_scorer
 
     scorer = load_scorer(path, device=data.settings.device)
+    trained_on = getattr(getattr(scorer, "info", None), "extractor", extractor)
+    if trained_on != extractor:
+        raise MethodUnavailableError(
+            f"checkpoint {path} was trained on {trained_on} features, not {extractor}: "
+            f"pass a {model} checkpoint trained on {extractor}"
+        )
     data.memo[key] = scorer
     return scorer
 
