@@ -7,6 +7,10 @@ import dataclasses
 import logging
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from loopgnn_ros.learn.baselines.base import EvalSettings
 
 __all__ = ["add_arguments", "run"]
 
@@ -103,7 +107,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
 
-def _settings(args: argparse.Namespace) -> object:
+def _settings(args: argparse.Namespace) -> EvalSettings:
     from loopgnn_ros.core.index import RetrievalConfig
     from loopgnn_ros.learn.baselines.base import EvalSettings
 
@@ -150,7 +154,6 @@ def run(args: argparse.Namespace) -> int:
     from loopgnn_ros.data.sequence import load_sequence
     from loopgnn_ros.learn import report
     from loopgnn_ros.learn.baselines import Method, create_method
-    from loopgnn_ros.learn.baselines.base import EvalSettings
     from loopgnn_ros.learn.evaluate import EvaluationResult, SequenceResult, evaluate_sequence
     from loopgnn_ros.learn.experiments import efficiency_curve, experiment_methods
 
@@ -163,7 +166,6 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         sys.stderr.write(f"loopgnn evaluate: {exc}\n")
         return 2
-    assert isinstance(base, EvalSettings)
     results: list[SequenceResult] = []
     extra: dict[str, dict[str, object]] = {}
     seen: set[str] = set()
