@@ -29,7 +29,7 @@ class EdgeEmbedding(nn.Module):
 
 
 class GATLayer(nn.Module):
-    """One additive-attention GAT layer with residual connection and layer norm."""
+    """One additive-attention GAT layer (edge features in attention and messages), residual and layer norm."""
 
     def __init__(self, dim: int = 256, edge_dim: int = 16, heads: int = 4, dropout: float = 0.2) -> None:
         super().__init__()
@@ -40,6 +40,7 @@ class GATLayer(nn.Module):
         self.att_dst = nn.Parameter(torch.randn(heads, dim // heads) * 0.1)
         self.att_src = nn.Parameter(torch.randn(heads, dim // heads) * 0.1)
         self.att_edge = nn.Linear(edge_dim, heads, bias=False)
+        self.edge_value = nn.Linear(edge_dim, dim, bias=False)
         self.dropout = nn.Dropout(dropout)
         self.norm = nn.LayerNorm(dim)
 
@@ -52,7 +53,12 @@ class GATLayer(nn.Module):
         logits = dst.unsqueeze(2) + src.unsqueeze(1) + self.att_edge(edges)  # B x M(i) x M(j) x h
         logits = F.leaky_relu(logits, 0.2).masked_fill(~mask[:, None, :, None], float("-inf"))
         attention = self.dropout(torch.softmax(logits, dim=2))
-        messages = torch.einsum("bijh,bjhd->bihd", attention, h).reshape(b, m, -1)
+        # message j -> i is W x_j + U e_ij, so a node learns its similarity profile over the clique;
+        # sum_j a_ij U e_ij = U (sum_j a_ij e_ij) keeps memory at B x M x h x E
+        messages = torch.einsum("bijh,bjhd->bihd", attention, h)
+        edge_sum = torch.einsum("bijh,bije->bihe", attention, edges)
+        u = self.edge_value.weight.view(self.heads, -1, edges.shape[-1])  # h x d x E
+        messages = (messages + torch.einsum("bihe,hde->bihd", edge_sum, u)).reshape(b, m, -1)
         return self.norm(x + self.dropout(F.elu(messages)))
 
 

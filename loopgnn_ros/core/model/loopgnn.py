@@ -89,6 +89,7 @@ class LoopGNN(nn.Module):
         c = config
         self.encoder = NodeEncoder(c.n_clusters, c.descriptor_dim, c.node_dim, c.alpha, c.dropout)
         self.edge_embedding = EdgeEmbedding(c.edge_dim)
+        self.query_token = nn.Parameter(torch.zeros(c.node_dim))
         self.gnn = GATStack(c.depth, c.node_dim, c.edge_dim, c.heads, c.dropout)
         self.head = EdgeHead(c.node_dim, c.edge_dim, c.head_hidden, c.dropout)
 
@@ -105,7 +106,10 @@ class LoopGNN(nn.Module):
             mask: valid nodes ``[B x M]`` (bool).
         """
         edges = self.edge_embedding(similarity)
-        return self.head(self.gnn(x, edges, mask), edges)
+        marker = torch.zeros_like(x[..., :1])
+        marker[:, 0] = 1.0
+        nodes = self.gnn(x + marker * self.query_token, edges, mask) if self.gnn.layers else x
+        return self.head(nodes, edges)
 
     def query_scores(self, x: torch.Tensor, similarity: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Return query-edge scores ``[B x M-1]`` in ``[0, 1]`` (padded candidates score 0)."""
