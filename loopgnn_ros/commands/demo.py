@@ -238,7 +238,10 @@ class LiveSession:
 
         def spin() -> None:
             while not self._stop.is_set() and self._context.ok():
-                executor.spin_once(timeout_sec=0.1)
+                try:
+                    executor.spin_once(timeout_sec=0.1)
+                except Exception:  # a bad message must not end the collection
+                    _LOG.exception("collector callback failed")
 
         self._thread = threading.Thread(target=spin, name="demo-collector", daemon=True)
         self._thread.start()

@@ -108,12 +108,13 @@ def vocabulary_sha(vocabulary: VladVocabulary) -> str:
 def closure_covariance(inliers: int) -> npt.NDArray[np.float64]:
     """Return a 6x6 covariance (x y z roll pitch yaw) of a verified loop that shrinks with inliers.
 
-    The translation block is the variance of the unit translation direction. With 100 inliers the
-    standard deviations are 0.1 (direction) and 0.05 rad (rotation); they scale with ``1/sqrt(n)``.
+    The translation block is the variance of the unit translation direction (poorly constrained over
+    short baselines, hence loose). With 100 inliers the standard deviations are 0.3 (direction) and
+    0.1 rad (rotation); they scale with ``1/sqrt(n)``.
     """
     n = max(int(inliers), 1)
-    sigma_dir = 1.0 / np.sqrt(n)
-    sigma_rot = 0.5 / np.sqrt(n)
+    sigma_dir = 3.0 / np.sqrt(n)
+    sigma_rot = 1.0 / np.sqrt(n)
     return np.diag([sigma_dir**2] * 3 + [sigma_rot**2] * 3).astype(np.float64)
 
 

@@ -267,6 +267,7 @@ def _make_node_class() -> type:
     from loopgnn_interfaces.msg import Keyframe as KeyframeMsg
     from loopgnn_interfaces.msg import LoopClosure as LoopClosureMsg
     from nav_msgs.msg import Odometry
+    from rclpy.clock import Clock, ClockType
     from rclpy.node import Node
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import CameraInfo, CompressedImage, Image
@@ -332,7 +333,9 @@ def _make_node_class() -> type:
             self.create_subscription(Odometry, nc.odometry_topic, self._on_odometry, reliable)
             self.create_subscription(CameraInfo, nc.camera_info_topic, self._on_camera_info, reliable)
             self.create_service(Trigger, "~/save_map", self._on_save_map)
-            self.create_timer(nc.diagnostics_period_s, self._publish_diagnostics)
+            # wall-clock period: with use_sim_time a ROS-time timer stops when the bag (and /clock) ends
+            steady = Clock(clock_type=ClockType.STEADY_TIME)
+            self.create_timer(nc.diagnostics_period_s, self._publish_diagnostics, clock=steady)
             self._running = True
             self._worker = threading.Thread(target=self._work_loop, name="detector-worker", daemon=True)
             self._worker.start()
