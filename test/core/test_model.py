@@ -30,6 +30,14 @@ def _threads() -> None:
     torch.manual_seed(0)
 
 
+def _model() -> LoopGNN:
+    """Return a random LoopGNN whose message passing is switched on (gates start at zero)."""
+    model = LoopGNN(SMALL).eval()
+    for layer in model.gnn.layers:
+        torch.nn.init.constant_(layer.gate, 0.7)
+    return model
+
+
 def _descriptors(b: int, n: int, d: int) -> torch.Tensor:
     return torch.nn.functional.normalize(torch.randn(b, n, d), dim=-1)
 
@@ -43,7 +51,7 @@ def _clique(m: int, h: int) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 def test_shapes() -> None:
-    model = LoopGNN(SMALL).eval()
+    model = _model()
     emb = model.embed(_descriptors(3, 50, 16), torch.ones(3, 50, dtype=torch.bool))
     assert emb.shape == (3, 32)
     x, s, mask = pad_cliques([emb[:2], emb], [torch.eye(2), torch.eye(3)])
@@ -59,7 +67,7 @@ def test_shapes() -> None:
 
 
 def test_padded_keypoints_do_not_change_embedding() -> None:
-    model = LoopGNN(SMALL).eval()
+    model = _model()
     desc = _descriptors(1, 40, 16)
     plain = model.embed(desc, torch.ones(1, 40, dtype=torch.bool))
     padded = torch.cat([desc, 100.0 * torch.randn(1, 25, 16)], dim=1)
@@ -92,7 +100,7 @@ def test_netvlad_init_from_vocabulary_centres() -> None:
 
 
 def test_query_scores_follow_candidate_permutation() -> None:
-    model = LoopGNN(SMALL).eval()
+    model = _model()
     x, s = _clique(7, 32)
     perm = torch.cat([torch.zeros(1, dtype=torch.long), 1 + torch.randperm(6)])
     ones = torch.ones(1, 7, dtype=torch.bool)
@@ -102,14 +110,14 @@ def test_query_scores_follow_candidate_permutation() -> None:
 
 
 def test_edge_logits_are_symmetric() -> None:
-    model = LoopGNN(SMALL).eval()
+    model = _model()
     x, s = _clique(5, 32)
     logits = model.edge_logits(x[None], s[None], torch.ones(1, 5, dtype=torch.bool))[0]
     torch.testing.assert_close(logits, logits.T)
 
 
 def test_batched_equals_unbatched() -> None:
-    model = LoopGNN(SMALL).eval()
+    model = _model()
     cliques = [_clique(m, 32) for m in (3, 8, 5)]
     x, s, mask = pad_cliques([c[0] for c in cliques], [c[1] for c in cliques])
     batched = model.query_scores(x, s, mask)
@@ -130,7 +138,7 @@ def test_pair_netvlad_has_no_message_passing() -> None:
 
 
 def test_checkpoint_round_trip(tmp_path: Path) -> None:
-    model = LoopGNN(SMALL).eval()
+    model = _model()
     path = tmp_path / "model.pt"
     save_checkpoint(path, model, extractor="xfeat", vocabulary="vlad_xfeat.npz", meta={"epochs": 3})
     loaded, info = load_checkpoint(path)
@@ -205,3 +213,16 @@ def test_shipped_checkpoint_path() -> None:
     assert shipped_checkpoint_path("pair-netvlad").parent.name == "weights"
     with pytest.raises(ValueError, match="unknown checkpoint"):
         shipped_checkpoint_path("calc")
+
+
+def test_message_passing_uses_the_clique() -> None:
+    model = _model()
+    x, s = _clique(5, 32)
+    ones = torch.ones(1, 5, dtype=torch.bool)
+    full = model.query_scores(x[None], s[None], ones)[0]
+    x2 = x.clone()
+    x2[4] = torch.randn(32)  # change a third node: the (0, 1) score moves only through message passing
+    other = model.query_scores(x2[None], s[None], ones)[0]
+    assert not torch.allclose(full[0], other[0])
+    fresh = LoopGNN(SMALL).eval()  # gates at zero: a fresh stack is the identity
+    torch.testing.assert_close(fresh.gnn(x[None], fresh.edge_embedding(s[None]), ones), x[None])

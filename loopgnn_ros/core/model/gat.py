@@ -29,7 +29,11 @@ class EdgeEmbedding(nn.Module):
 
 
 class GATLayer(nn.Module):
-    """One additive-attention GAT layer (edge features in attention and messages), residual and layer norm."""
+    """One additive-attention GAT layer (edge features in attention and messages).
+
+    Pre-norm with a zero-initialised residual gate (ReZero): a fresh stack is the identity, so training
+    starts from the Pair-NetVLAD solution and message passing adds consensus on top.
+    """
 
     def __init__(self, dim: int = 256, edge_dim: int = 16, heads: int = 4, dropout: float = 0.2) -> None:
         super().__init__()
@@ -43,11 +47,12 @@ class GATLayer(nn.Module):
         self.edge_value = nn.Linear(edge_dim, dim, bias=False)
         self.dropout = nn.Dropout(dropout)
         self.norm = nn.LayerNorm(dim)
+        self.gate = nn.Parameter(torch.zeros(1))
 
     def forward(self, x: torch.Tensor, edges: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """Update node features ``x [B x M x H]`` given ``edges [B x M x M x E]`` and ``mask [B x M]``."""
         b, m, _ = x.shape
-        h = self.proj(x).view(b, m, self.heads, -1)  # B x M x h x d
+        h = self.proj(self.norm(x)).view(b, m, self.heads, -1)  # B x M x h x d
         dst = (h * self.att_dst).sum(-1)  # B x M x h
         src = (h * self.att_src).sum(-1)
         logits = dst.unsqueeze(2) + src.unsqueeze(1) + self.att_edge(edges)  # B x M(i) x M(j) x h
@@ -59,7 +64,7 @@ class GATLayer(nn.Module):
         edge_sum = torch.einsum("bijh,bije->bihe", attention, edges)
         u = self.edge_value.weight.view(self.heads, -1, edges.shape[-1])  # h x d x E
         messages = (messages + torch.einsum("bihe,hde->bihd", edge_sum, u)).reshape(b, m, -1)
-        return self.norm(x + self.dropout(F.elu(messages)))
+        return x + self.gate * self.dropout(F.elu(messages))
 
 
 class GATStack(nn.Module):
