@@ -733,7 +733,7 @@ def default_cache() -> Path:
 #: demo settings: the loop definition's rotation limit, the nearest verified view only, a strict
 #: inlier ratio, and fewer keypoints / verifications to fit the time budget on a shared CPU
 DEMO_DETECTOR: dict[str, bool | int | float | str] = {
-    "verification.min_inlier_ratio": 0.8,
+    "verification.min_inlier_ratio": 0.88,
     "max_rotation_deg": 30.0,
     "max_closures": 1,
     "max_verifications": 5,

@@ -63,22 +63,7 @@ def pano() -> np.ndarray:
     return panorama(seed=3)
 
 
-@pytest.fixture(scope="module")
-def vocabulary_path(tmp_path_factory: pytest.TempPathFactory, pano: np.ndarray) -> Path:
-    import torch
-
-    from loopgnn_ros.core.features import create_extractor
-    from loopgnn_ros.core.vlad import VladVocabulary
-
-    torch.set_num_threads(1)
-    extractor = create_extractor("xfeat", max_keypoints=512)
-    descs = [extractor.extract(view(pano, c)).descriptors for c in range(0, WIDTH, 1024)]
-    path = tmp_path_factory.mktemp("vocab") / "vlad_xfeat.npz"
-    VladVocabulary.fit(descs, n_clusters=8, metric="cosine", extractor="xfeat").save(path)
-    return path
-
-
-def _detector_params(vocabulary: Path, map_path: Path) -> list[Any]:
+def _detector_params(map_path: Path) -> list[Any]:
     from rclpy.parameter import Parameter
 
     values: dict[str, Any] = {
@@ -86,7 +71,6 @@ def _detector_params(vocabulary: Path, map_path: Path) -> list[Any]:
         "max_keypoints": 512,
         "max_verifications": 3,
         "retrieval.exclude_recent": 8,
-        "vocabulary_path": str(vocabulary),
         "map_path": str(map_path),
         "image_topic": "/cam/image",
         "camera_info_topic": "/cam/camera_info",
@@ -117,7 +101,7 @@ def _camera_info(stamp_ns: int) -> Any:
 @pytest.mark.ros
 @pytest.mark.slow
 def test_node_publishes_keyframes_and_loops(
-    ros_context: Any, spin_until: Any, tmp_path: Path, pano: np.ndarray, vocabulary_path: Path
+    ros_context: Any, spin_until: Any, tmp_path: Path, pano: np.ndarray
 ) -> None:
     import rclpy
     from diagnostic_msgs.msg import DiagnosticArray
@@ -133,7 +117,9 @@ def test_node_publishes_keyframes_and_loops(
     from loopgnn_ros.nodes.detector_node import create_node
 
     map_path = tmp_path / "map.db"
-    node = create_node(context=ros_context, parameter_overrides=_detector_params(vocabulary_path, map_path))
+    node = create_node(
+        context=ros_context, parameter_overrides=_detector_params(map_path)
+    )  # shipped vocabulary
     peer = rclpy.create_node("detector_test_peer", context=ros_context)
     qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
     pub_img = peer.create_publisher(Image, "/cam/image", qos)
