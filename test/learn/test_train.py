@@ -163,3 +163,29 @@ def test_frozen_netvlad_stays_at_initialisation() -> None:
     for key, value in model.encoder.netvlad.state_dict().items():
         torch.testing.assert_close(value, before[key], rtol=0, atol=0)
     assert not torch.equal(model.head.mlp[0].weight, head_before)
+
+
+@pytest.mark.slow
+def test_train_command_writes_a_loadable_checkpoint(tmp_path) -> None:
+    import argparse
+
+    from loopgnn_ros.commands import train as command
+    from loopgnn_ros.core.model import load_scorer
+
+    world = ToyWorld(seed=3)
+    vocab_path = tmp_path / "vocab.npz"
+    world.vocabulary().save(vocab_path)
+    cache_dir = tmp_path / "cache"
+    for split, seed in (("train", 0), ("val", 5)):
+        world.sequence(f"toy-{split}", 2).save(cache_dir / f"synth-td2-{split}-{seed}-40-xfeat.npz")
+    parser = argparse.ArgumentParser()
+    command.add_arguments(parser)
+    out = tmp_path / "model.pt"
+    argv = "--synthetic td2 --train-seeds 0 --val-seeds 5 --frames 40 --exclude-recent 2 --epochs 1 --depth 1"
+    argv += f" --freeze-netvlad --vocabulary {vocab_path} --cache-dir {cache_dir} --out {out}"
+    args = parser.parse_args(argv.split())
+    assert command.run(args) == 0
+    scorer = load_scorer(out)
+    assert scorer.name == "loopgnn" and scorer.info.vocabulary == "vocab.npz"
+    assert scorer.info.meta["train_sequences"] == ["toy-train"] and len(scorer.info.meta["history"]) == 1
+    assert scorer.embed_descriptors([world.view(0)[0]]).shape == (1, 256)
