@@ -1,0 +1,1 @@
+"""The live demo: node processes, DDS collection, scoring against ground truth, outputs."""
