@@ -1,0 +1,90 @@
+"""Outlier guard of the pose graph: chi² consistency check and GNC (truncated least squares) on the batch."""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import gtsam
+import numpy as np
+from scipy.stats import chi2
+
+from loopgnn_ros.core.types import LoopClosure
+
+__all__ = ["GNC_SLACK", "GuardedLoop", "classify_loops", "guard_consistent", "inlier_threshold"]
+
+GNC_SLACK = 2.0  # factor on the inlier threshold for factors GNC has already accepted
+
+
+@dataclass
+class GuardedLoop:
+    """A loop closure in the graph with its factors and the guard's state."""
+
+    closure: LoopClosure
+    factor: Any  # with the robust kernel: what iSAM2 optimises
+    gaussian: Any  # the same measurement without kernel: what the guard tests
+    metric: bool
+    scale: float | None
+    active: bool = False
+    isam_index: int | None = None
+    judged: bool = False  # a GNC run has classified it
+
+
+@functools.lru_cache(maxsize=64)
+def inlier_threshold(probability: float, dim: int) -> float:
+    """Return the inlier cost threshold ``0.5 * chi2.ppf(p, dim)`` on ``0.5 * |whitened residual|²``."""
+    return 0.5 * float(chi2.ppf(probability, dim))
+
+
+def guard_consistent(
+    base_factors: Sequence[Any], loops: Sequence[GuardedLoop], values: gtsam.Values, probability: float
+) -> bool:
+    """Return True if the guard's decision is evidently right at ``values``, so GNC need not run.
+
+    That is: every prior, odometry and new loop factor lies within its chi² inlier threshold, every loop
+    GNC accepted within twice that (GNC's own boundary has slack) and every rejected loop outside it.
+    """
+    for factor in base_factors:
+        if factor.error(values) > GNC_SLACK * inlier_threshold(probability, int(factor.dim())):
+            return False
+    for loop in loops:
+        error = loop.gaussian.error(values)
+        threshold = inlier_threshold(probability, int(loop.gaussian.dim()))
+        if loop.active and error > (GNC_SLACK if loop.judged else 1.0) * threshold:
+            return False
+        if not loop.active and error <= threshold:
+            return False
+    return True
+
+
+def classify_loops(
+    base_factors: Sequence[Any], loops: Sequence[GuardedLoop], values: gtsam.Values, probability: float
+) -> tuple[list[GuardedLoop], list[GuardedLoop]]:
+    """Run GNC on the batch graph (prior and odometry as known inliers) and mark every loop judged.
+
+    Returns:
+        The loops to accept (inactive now, GNC weight >= 0.5) and to reject (active now, weight < 0.5).
+
+    Raises:
+        RuntimeError: if GNC cannot run (the loops are then left as they are).
+    """
+    graph = gtsam.NonlinearFactorGraph()
+    for factor in base_factors:
+        graph.add(factor)
+    for loop in loops:
+        graph.add(loop.gaussian)
+    params = gtsam.GncLMParams()
+    params.setLossType(gtsam.GncLossType.TLS)
+    params.setKnownInliers(list(range(len(base_factors))))
+    optimizer = gtsam.GncLMOptimizer(graph, values, params)
+    optimizer.setInlierCostThresholdsAtProbability(probability)
+    optimizer.optimize()
+    weights = np.asarray(optimizer.getWeights(), dtype=np.float64)
+    for loop in loops:
+        loop.judged = True
+    loop_weights = weights[len(base_factors) :]
+    add = [lp for lp, w in zip(loops, loop_weights, strict=True) if w >= 0.5 and not lp.active]
+    remove = [lp for lp, w in zip(loops, loop_weights, strict=True) if w < 0.5 and lp.active]
+    return add, remove
