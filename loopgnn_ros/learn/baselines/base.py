@@ -9,10 +9,8 @@ sequence in :class:`SequenceData` and shared by all methods.
 from __future__ import annotations
 
 import hashlib
-import itertools
 import logging
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -20,8 +18,17 @@ import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.index import RetrievalConfig, neighbour_count
-from loopgnn_ros.core.types import CameraIntrinsics, Features, Keyframe
-from loopgnn_ros.core.verify import VerificationConfig
+from loopgnn_ros.core.types import Features
+from loopgnn_ros.learn.baselines.feature_cache import load_features, safe_name, save_features
+from loopgnn_ros.learn.baselines.runners import cliques_to_pairs, run_detector, verified_score
+from loopgnn_ros.learn.baselines.types import (
+    PROTOCOLS,
+    EvalSettings,
+    MethodUnavailableError,
+    PairScores,
+    SequenceLike,
+    Verified,
+)
 
 __all__ = [
     "PROTOCOLS",
@@ -39,145 +46,6 @@ __all__ = [
 ]
 
 _LOG = logging.getLogger(__name__)
-
-PROTOCOLS = ("online", "paper")
-
-
-class MethodUnavailableError(RuntimeError):
-    """A method cannot run (missing checkpoint, vocabulary or optional extractor); others still can."""
-
-
-class SequenceLike(Protocol):
-    """What the evaluator needs of a sequence (``loopgnn_ros.data.sequence.KeyframeSequence``)."""
-
-    name: str
-    intrinsics: CameraIntrinsics
-    body_t_camera: np.ndarray
-    keyframes: list[Keyframe]
-    gt_poses: np.ndarray | None
-    loop_gt: np.ndarray | None
-
-    def image(self, i: int) -> np.ndarray:
-        """Return the prepared image of keyframe ``i``."""
-        ...
-
-    def __len__(self) -> int:
-        """Return the number of keyframes."""
-        ...
-
-
-@dataclass(frozen=True)
-class EvalSettings:
-    """Settings of one evaluation run, shared by all methods.
-
-    Attributes:
-        protocol: ``online`` (each keyframe queries its past, through ``LoopDetector``) or ``paper``
-            (each keyframe queries all others of its sequence; edge scores averaged over cliques).
-        retrieval: VLAD neighbourhood (ratio, floor, cap, recent window).
-        verification: matching and RANSAC settings.
-        extractor: local features of the VLAD / GNN / RANSAC methods (``bow`` always uses ORB).
-        max_keypoints: keypoints per image.
-        vocabulary: VLAD vocabulary path; None = the shipped one of ``extractor``.
-        bow_vocabulary: BoW tree path; None = the shipped one, else fitted on the evaluated frames.
-        checkpoints: method name -> checkpoint path (None = shipped).
-        ransac_fraction: loopgnn-ransac verifies this fraction of the scored pairs, best first ...
-        ransac_threshold: ... plus every pair scoring above this.
-        allow_fit: fit missing VLAD / BoW vocabularies on the evaluated frames (with a warning).
-        device: torch device of learned scorers and extractors.
-        progress: show tqdm progress bars.
-        cache_dir: where per-sequence feature caches (``.npz``) go; None = memory only.
-    """
-
-    protocol: str = "online"
-    retrieval: RetrievalConfig = field(default_factory=RetrievalConfig)
-    verification: VerificationConfig = field(default_factory=VerificationConfig)
-    extractor: str = "xfeat"
-    max_keypoints: int = 2048
-    vocabulary: Path | None = None
-    bow_vocabulary: Path | None = None
-    checkpoints: tuple[tuple[str, Path], ...] = ()
-    ransac_fraction: float = 0.005
-    ransac_threshold: float = 0.9
-    allow_fit: bool = True
-    device: str = "cpu"
-    progress: bool = True
-    cache_dir: Path | None = None
-
-    def __post_init__(self) -> None:
-        if self.protocol not in PROTOCOLS:
-            raise ValueError(f"protocol must be one of {PROTOCOLS}, not {self.protocol!r}")
-        if not 0.0 <= self.ransac_fraction <= 1.0:
-            raise ValueError(f"ransac_fraction must be in [0, 1], got {self.ransac_fraction}")
-
-    def checkpoint(self, name: str) -> Path | None:
-        """Return the checkpoint path given for method ``name``, or None."""
-        return dict(self.checkpoints).get(name)
-
-
-@dataclass
-class PairScores:
-    """Scored unordered pairs of one sequence, ``query > match``.
-
-    Attributes:
-        query, match: ``[P]`` int64 keyframe indices.
-        score: ``[P]`` float64 scores (higher = more likely a loop).
-        verified: ``[P]`` bool, geometric verification was run.
-        poses: pair index -> estimated ``T_query_match`` (accepted verifications only).
-        seconds: wall time of scoring and verification (shared feature extraction excluded).
-    """
-
-    query: npt.NDArray[np.int64]
-    match: npt.NDArray[np.int64]
-    score: npt.NDArray[np.float64]
-    verified: npt.NDArray[np.bool_]
-    poses: dict[int, npt.NDArray[np.float64]] = field(default_factory=dict)
-    seconds: float = 0.0
-
-    def __len__(self) -> int:
-        """Return the number of scored pairs."""
-        return int(self.query.shape[0])
-
-    @classmethod
-    def from_records(
-        cls,
-        records: Iterable[tuple[int, int, float]],
-        *,
-        verified: dict[tuple[int, int], bool] | None = None,
-        poses: dict[tuple[int, int], np.ndarray] | None = None,
-    ) -> PairScores:
-        """Build from ``(a, b, score)`` records; a pair scored several times gets its mean score."""
-        sums: dict[tuple[int, int], list[float]] = {}
-        for a, b, s in records:
-            if a == b:
-                continue
-            key = (max(a, b), min(a, b))
-            entry = sums.setdefault(key, [0.0, 0.0])
-            entry[0] += float(s)
-            entry[1] += 1.0
-        keys = sorted(sums)
-        verified = verified or {}
-        poses = poses or {}
-        index = {k: i for i, k in enumerate(keys)}
-        return cls(
-            query=np.array([k[0] for k in keys], dtype=np.int64),
-            match=np.array([k[1] for k in keys], dtype=np.int64),
-            score=np.array([sums[k][0] / sums[k][1] for k in keys], dtype=np.float64),
-            verified=np.array([verified.get(k, False) for k in keys], dtype=bool),
-            poses={index[k]: np.asarray(T, dtype=np.float64) for k, T in poses.items() if k in index},
-        )
-
-    def keys(self) -> list[tuple[int, int]]:
-        """Return the ``(query, match)`` pairs."""
-        return list(zip(self.query.tolist(), self.match.tolist(), strict=True))
-
-
-@dataclass(frozen=True)
-class Verified:
-    """A cached verification outcome of one pair."""
-
-    accepted: bool
-    inlier_ratio: float
-    T_query_match: npt.NDArray[np.float64] | None
 
 
 class Method(Protocol):
@@ -272,11 +140,11 @@ class SequenceData:
         if extractor in self._features:
             return self._features[extractor]
         cache = self._cache_path(extractor)
-        feats = _load_features(cache, self.stamps) if cache is not None else None
+        feats = load_features(cache, self.stamps) if cache is not None else None
         if feats is None:
             feats = self._extract(extractor)
             if cache is not None:
-                _save_features(cache, self.stamps, feats)
+                save_features(cache, self.stamps, feats)
         self._features[extractor] = feats
         return feats
 
@@ -288,7 +156,7 @@ class SequenceData:
             return Path(entry) / name
         if self.settings.cache_dir is None:
             return None
-        return Path(self.settings.cache_dir) / _safe(self.name) / name
+        return Path(self.settings.cache_dir) / safe_name(self.name) / name
 
     def _extract(self, extractor_name: str) -> list[Features]:
         import time
@@ -421,131 +289,3 @@ class SequenceData:
     def progress(self, items: Sequence[Any] | range, desc: str) -> Iterable[Any]:
         """Wrap ``items`` in a progress bar when enabled."""
         return _progress(items, len(items), f"{self.name}: {desc}", self.settings.progress)
-
-
-def verified_score(outcome: Verified) -> float:
-    """Return the score of a verified pair: its inlier ratio if accepted, else 0."""
-    return outcome.inlier_ratio if outcome.accepted else 0.0
-
-
-def _safe(name: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name) or "sequence"
-
-
-def _save_features(path: Path, stamps: np.ndarray, feats: Sequence[Features]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    counts = np.array([len(f) for f in feats], dtype=np.int64)
-    dim = feats[0].descriptors.shape[1] if feats else 0
-    dtype = feats[0].descriptors.dtype if feats else np.float32
-    tmp = path.with_suffix(".tmp.npz")
-    np.savez(
-        tmp,
-        stamps=stamps,
-        counts=counts,
-        keypoints=np.concatenate([f.keypoints for f in feats]) if feats else np.zeros((0, 2), np.float32),
-        descriptors=np.concatenate([f.descriptors for f in feats]) if feats else np.zeros((0, dim), dtype),
-        scores=np.concatenate([f.scores for f in feats]) if feats else np.zeros(0, np.float32),
-        sizes=np.array([f.image_size for f in feats], dtype=np.int64).reshape(-1, 2),
-    )
-    tmp.replace(path)
-
-
-def _load_features(path: Path, stamps: np.ndarray) -> list[Features] | None:
-    if not path.is_file():
-        return None
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            if not np.array_equal(data["stamps"], stamps):
-                return None
-            offsets = np.r_[0, np.cumsum(data["counts"])]
-            kp, desc, sc, sizes = data["keypoints"], data["descriptors"], data["scores"], data["sizes"]
-            return [
-                Features(
-                    keypoints=kp[a:b],
-                    descriptors=desc[a:b],
-                    scores=sc[a:b],
-                    image_size=(int(sizes[i, 0]), int(sizes[i, 1])),
-                )
-                for i, (a, b) in enumerate(itertools.pairwise(offsets))
-            ]
-    except (KeyError, ValueError, OSError) as exc:
-        _LOG.warning("ignoring unreadable feature cache %s (%s)", path, exc)
-        return None
-
-
-def cliques_to_pairs(
-    data: SequenceData,
-    neighbourhoods: Sequence[npt.NDArray[np.int64]],
-    score_clique: Callable[[int, npt.NDArray[np.int64]], np.ndarray],
-    desc: str,
-) -> PairScores:
-    """Score every query's clique and average each pair's scores over the cliques it appears in."""
-    records: list[tuple[int, int, float]] = []
-    for q in data.progress(range(len(neighbourhoods)), desc):
-        cands = neighbourhoods[q]
-        if cands.size == 0:
-            continue
-        scores = np.asarray(score_clique(q, cands), dtype=np.float64).reshape(-1)
-        records.extend((q, int(c), float(s)) for c, s in zip(cands, scores, strict=True))
-    return PairScores.from_records(records)
-
-
-def run_detector(
-    data: SequenceData,
-    scorer: Any,
-    *,
-    extractor: str,
-    verify_all: bool,
-    retrieval: RetrievalConfig | None = None,
-    desc: str,
-) -> PairScores:
-    """Feed every keyframe's precomputed features to a ``LoopDetector`` (the node's code path).
-
-    With ``verify_all`` every retrieved candidate is verified and scored by its inlier ratio (0 when
-    rejected); otherwise candidates keep the scorer's score unverified.
-    """
-    import time
-
-    from loopgnn_ros.core.detector import DetectorConfig, LoopDetector
-
-    config = DetectorConfig(
-        extractor=extractor,
-        max_keypoints=data.settings.max_keypoints,
-        image_width=data.sequence.intrinsics.width,
-        image_height=data.sequence.intrinsics.height,
-        retrieval=retrieval or data.settings.retrieval,
-        verification=data.settings.verification,
-        scorer=str(getattr(scorer, "name", "vlad")),
-        score_threshold=0.0 if verify_all else 2.0,
-        max_verifications=0,
-        accept_unverified=not verify_all,
-    )
-    feats = data.features(extractor)
-    vocab = data.vocabulary(extractor)
-    tic = time.perf_counter()
-    detector = LoopDetector(config, data.sequence.intrinsics, None, vocab, scorer)
-    records: list[tuple[int, int, float]] = []
-    verified: dict[tuple[int, int], bool] = {}
-    poses: dict[tuple[int, int], np.ndarray] = {}
-    for i in data.progress(range(len(data)), desc):
-        keyframe = data.sequence.keyframes[i]
-        if keyframe.id != i:
-            keyframe = Keyframe(i, keyframe.stamp_ns, keyframe.pose, keyframe.covariance)
-        result = detector.process_features(keyframe, feats[i])
-        by_match = {c.match_id: c for c in result.closures}
-        for cand in result.candidates:
-            key = (i, int(cand.match_id))
-            if verify_all:
-                closure = by_match.get(cand.match_id)
-                T = None if closure is None else np.asarray(closure.T_query_match, dtype=np.float64)
-                outcome = Verified(bool(cand.accepted), float(cand.inlier_ratio), T)
-                data.remember_verification(extractor, i, int(cand.match_id), outcome)
-                records.append((*key, verified_score(outcome)))
-                verified[key] = cand.verified
-                if outcome.accepted and T is not None:
-                    poses[key] = T
-            else:
-                records.append((*key, float(cand.score)))
-    pairs = PairScores.from_records(records, verified=verified, poses=poses)
-    pairs.seconds = time.perf_counter() - tic
-    return pairs
