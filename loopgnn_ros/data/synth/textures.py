@@ -10,7 +10,6 @@ Textures are ``uint8`` RGBA ``H x W x 4``; alpha is 255 on opaque surfaces.
 
 from __future__ import annotations
 
-import functools
 import string
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -18,6 +17,13 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 import numpy.typing as npt
+
+from loopgnn_ros.data.synth.ground import GROUND_CELL_M, GROUND_TEXEL_M, compose_ground, make_ground_tile
+from loopgnn_ros.data.synth.texture_ops import blocks as _blocks
+from loopgnn_ros.data.synth.texture_ops import fractal_noise
+from loopgnn_ros.data.synth.texture_ops import modulate as _modulate
+from loopgnn_ros.data.synth.texture_ops import text as _text
+from loopgnn_ros.data.synth.texture_ops import tint as _tint
 
 __all__ = [
     "FAMILIES",
@@ -32,10 +38,6 @@ __all__ = [
     "make_texture",
     "texture_size_px",
 ]
-
-#: Ground tiles cover cells of this size; composed ground textures have this many metres per texel.
-GROUND_CELL_M = 4.0
-GROUND_TEXEL_M = GROUND_CELL_M / 128
 
 U8 = npt.NDArray[np.uint8]
 F32 = npt.NDArray[np.float32]
@@ -106,68 +108,6 @@ def get_family(name: str) -> TextureFamily:
         raise KeyError(f"unknown texture family {name!r}; known: {sorted(_BY_NAME)}") from exc
 
 
-def fractal_noise(
-    rng: np.random.Generator, height: int, width: int, cell: int, *, octaves: int = 4, aspect: float = 1.0
-) -> F32:
-    """Return multi-octave value noise ``[height x width]`` with zero mean and unit deviation.
-
-    Args:
-        rng: random source.
-        height: output rows in texels.
-        width: output columns in texels.
-        cell: grid spacing of the coarsest octave in texels.
-        octaves: number of octaves (each halves the cell and the amplitude).
-        aspect: horizontal stretch of the grid (> 1 gives vertically streaked noise when < 1).
-    """
-    total = np.zeros((height, width), np.float32)
-    amp = 1.0
-    c = max(1, cell)
-    for _ in range(octaves):
-        cx = max(1, round(c * aspect))
-        gh, gw = height // c + 3, width // cx + 3
-        grid = rng.standard_normal((gh, gw)).astype(np.float32)
-        up = cv2.resize(grid, (gw * cx, gh * c), interpolation=cv2.INTER_LINEAR)
-        total += amp * up[c : c + height, cx : cx + width]
-        amp *= 0.55
-        c = max(1, c // 2)
-    std = float(total.std()) or 1.0
-    return (total - float(total.mean())) / std
-
-
-def _tint(base: Rgb, rng: np.random.Generator, spread: float) -> npt.NDArray[np.float32]:
-    return np.clip(np.asarray(base, np.float32) * (1.0 + spread * rng.standard_normal(3)), 0, 255).astype(
-        np.float32
-    )
-
-
-def _modulate(img: F32, rng: np.random.Generator, cell: int, strength: float) -> None:
-    h, w = img.shape[:2]
-    img *= (1.0 + strength * fractal_noise(rng, h, w, cell, octaves=5))[..., None]
-
-
-def _blocks(
-    img: F32, rng: np.random.Generator, size: tuple[int, int], colours: tuple[Rgb, Rgb], spread: float
-) -> None:
-    """Fill ``img`` with a running-bond block pattern (bricks, stone blocks) of ``size = (w, h)`` texels."""
-    bw, bh = size
-    colour, gap = colours
-    h, w = img.shape[:2]
-    ys, xs = np.arange(h)[:, None], np.arange(w)[None, :]
-    row = ys // bh
-    shifted = xs + (row % 2) * (bw // 2)
-    col = shifted // bw
-    n_rows, n_cols = h // bh + 2, w // bw + 3
-    table = np.clip(
-        np.asarray(colour, np.float32) * (1.0 + spread * rng.standard_normal((n_rows, n_cols, 1)))
-        + 3.0 * rng.standard_normal((n_rows, n_cols, 3)),
-        0,
-        255,
-    ).astype(np.float32)
-    img[:] = table[row, col]
-    mortar = ((ys % bh) < max(1, bh // 7)) | ((shifted % bw) < max(1, bw // 12))
-    img[mortar] = np.asarray(gap, np.float32) * (0.9 + 0.2 * rng.random())
-
-
 def _windows(img: F32, rng: np.random.Generator, fam: TextureFamily, texel: float, shutters: bool) -> None:
     """Draw storeys of windows with frames, sills, glass reflections and the odd lit or missing one."""
     h, w = img.shape[:2]
@@ -206,24 +146,6 @@ def _windows(img: F32, rng: np.random.Generator, fam: TextureFamily, texel: floa
                 for yy in range(f0, y1, max(3, frame * 2)):
                     cv2.line(img, (x0 - frame - sw, yy), (x0 - frame, yy), (40, 40, 40), 1)
                     cv2.line(img, (x1 + frame, yy), (x1 + frame + sw, yy), (40, 40, 40), 1)
-
-
-def _text(img: F32, text: str, org: tuple[int, int], scale: float, colour: Rgb | tuple[float, ...]) -> None:
-    """Draw ``text`` on a float image (``cv2.putText`` only draws on 8-bit images)."""
-    thickness = max(1, int(scale * 2))
-    (tw, th), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_DUPLEX, scale, thickness)
-    h, w = img.shape[:2]
-    x0, y0 = max(0, org[0] - 2), max(0, org[1] - th - 2)
-    x1, y1 = min(w, org[0] + tw + 2), min(h, org[1] + base + 2)
-    if x1 <= x0 or y1 <= y0:
-        return
-    mask = np.zeros((y1 - y0, x1 - x0), np.uint8)
-    cv2.putText(
-        mask, text, (org[0] - x0, org[1] - y0), cv2.FONT_HERSHEY_DUPLEX, scale, 255, thickness, cv2.LINE_AA
-    )
-    alpha = mask.astype(np.float32)[..., None] / 255.0
-    crop = img[y0:y1, x0:x1]
-    crop += alpha * (np.asarray(colour, np.float32) - crop)
 
 
 def _brick(rng: np.random.Generator, h: int, w: int, fam: TextureFamily) -> F32:
@@ -491,97 +413,3 @@ def make_texture(family: TextureFamily, seed: int, width_m: float, height_m: flo
     tex[..., :3] = np.clip(rgb, 0, 255)
     tex[..., 3] = alpha
     return tex
-
-
-def make_ground_tile(kind: str, seed: int, size: int = 256) -> U8:
-    """Return an RGB ground tile (``grass`` or ``dirt``) of ``size x size`` texels (about 1.5 cm each)."""
-    rng = np.random.default_rng([seed & 0xFFFFFFFF, 7 if kind == "grass" else 11])
-    img = np.empty((size, size, 3), np.float32)
-    if kind == "grass":
-        img[:] = (70, 105, 45)
-        _modulate(img, rng, 64, 0.18)
-        n = size * size // 20
-        xs, ys = rng.integers(0, size, n), rng.integers(0, size, n)
-        ang = rng.uniform(0, np.pi, n)
-        length = rng.uniform(2, 7, n)
-        shade = rng.uniform(0.5, 1.5, n)
-        for x, y, a, ln, s in zip(xs, ys, ang, length, shade, strict=True):
-            c = (float(60 * s), float(110 * s), float(40 * s))
-            cv2.line(img, (int(x), int(y)), (int(x + ln * np.cos(a)), int(y + ln * np.sin(a))), c, 1)
-        for _ in range(int(rng.integers(10, 40))):  # flowers, clover, dead leaves
-            palette = [(230, 220, 90), (240, 240, 240), (140, 90, 50)]
-            dot = tuple(float(v) for v in palette[int(rng.integers(0, 3))])
-            cv2.circle(
-                img,
-                (int(rng.integers(0, size)), int(rng.integers(0, size))),
-                int(rng.integers(1, 4)),
-                dot,
-                -1,
-            )
-    else:
-        img[:] = (128, 108, 82)
-        _modulate(img, rng, 48, 0.22)
-        n = size * size // 60
-        xs, ys = rng.integers(0, size, n), rng.integers(0, size, n)
-        rad = rng.uniform(1, 4.5, n)
-        grey = rng.uniform(70, 200, n)
-        for x, y, r, g in zip(xs, ys, rad, grey, strict=True):
-            axes = (int(r), max(1, int(r * 0.7)))
-            col = (float(g), float(g * 0.95), float(g * 0.85))
-            cv2.ellipse(img, (int(x), int(y)), axes, float(rng.uniform(0, 180)), 0, 360, col, -1)
-            cv2.circle(
-                img, (int(x - r / 3), int(y - r / 3)), max(1, int(r / 3)), (min(255.0, g * 1.3),) * 3, -1
-            )
-    target = np.array((68.0, 100.0, 45.0) if kind == "grass" else (125.0, 108.0, 85.0), np.float32)
-    img *= target / img.reshape(-1, 3).mean(axis=0)  # same mean everywhere: no visible cell grid
-    return np.clip(img, 0, 255).astype(np.uint8)
-
-
-@functools.lru_cache(maxsize=4)
-def _ground_tiles(kind: str, px: int) -> tuple[U8, ...]:
-    """Return the 8 shared ground tiles of ``kind`` at ``px x px`` (cached, read-only)."""
-    out: list[U8] = []
-    for t in range(8):
-        small = cv2.resize(make_ground_tile(kind, 1000 + t), (px, px), interpolation=cv2.INTER_AREA)
-        tile = np.asarray(small, np.uint8)
-        tile.setflags(write=False)
-        out.append(tile)
-    return tuple(out)
-
-
-def compose_ground(dirt: F32, resolution: float, seed: int) -> U8:
-    """Return the RGB ground texture (``GROUND_TEXEL_M`` per texel) over the area of the ``dirt`` raster.
-
-    Every ``GROUND_CELL_M`` cell shows one of 8 grass and 8 dirt tiles (shared by every world), hashed from
-    ``seed`` and the cell, in one of 4 rotations, blended by the track weight ``dirt`` (1 = dirt).
-    """
-    px = round(GROUND_CELL_M / GROUND_TEXEL_M)
-    tiles = {kind: _ground_tiles(kind, px) for kind in ("grass", "dirt")}
-    extent = np.array(dirt.shape[::-1]) * resolution
-    nx, ny = (int(np.ceil(e / GROUND_CELL_M)) for e in extent)
-    scale = GROUND_TEXEL_M / resolution
-    weight = cv2.resize(
-        (dirt * 255).astype(np.uint8),
-        (int(dirt.shape[1] / scale), int(dirt.shape[0] / scale)),
-        interpolation=cv2.INTER_LINEAR,
-    )
-    weight = np.pad(
-        weight, ((0, max(0, ny * px - weight.shape[0])), (0, max(0, nx * px - weight.shape[1]))), mode="edge"
-    )
-    rng = np.random.default_rng([seed & 0xFFFFFFFF, 5])
-    variants = {kind: np.stack([np.rot90(t, r) for t in tiles[kind] for r in range(4)]) for kind in tiles}
-    layers = []
-    for kind in ("grass", "dirt"):
-        pick = rng.integers(0, len(variants[kind]), (ny, nx))
-        big = variants[kind][pick]  # [ny x nx x px x px x 3]
-        layers.append(big.transpose(0, 2, 1, 3, 4).reshape(ny * px, nx * px, 3))
-    out, dirt_layer = layers
-    weight = weight[: ny * px, : nx * px]
-    for r0 in range(0, ny * px, px):
-        wgt = weight[r0 : r0 + px]
-        if not wgt.any():
-            continue
-        a = wgt.astype(np.uint16)[..., None]
-        band = out[r0 : r0 + px].astype(np.uint16) * (255 - a) + dirt_layer[r0 : r0 + px] * a
-        out[r0 : r0 + px] = (band // 255).astype(np.uint8)
-    return out
