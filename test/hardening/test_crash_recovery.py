@@ -48,7 +48,8 @@ def test_detector_kill9_keeps_every_acknowledged_keyframe(
     pano = panorama(seed=7)
     vocabulary = fit_vocabulary(tmp_path / "vlad_xfeat.npz", pano)
     map_path = tmp_path / "map.db"
-    args = detector_args(vocabulary, map_path, **{"retrieval.exclude_recent": 4})
+    # frames are published 2x faster than their stamps advance: give the pairer room for callback lag
+    args = detector_args(vocabulary, map_path, **{"retrieval.exclude_recent": 4, "pairing_max_age_s": 10.0})
     io = DetectorIo(ros_context)
     t0, dt = 9_000_000_000_000, 200_000_000
 
@@ -57,7 +58,7 @@ def test_detector_kill9_keeps_every_acknowledged_keyframe(
             step = k + 0.5 * lap
             stamp = t0 + (lap * STEPS + k) * dt
             io.frame(stamp, circle_pose(step, STEPS, 1.6), view(pano, lap_column(step, STEPS)))
-            io.pause(spin_until, 0.05)  # faster than the node works: a backlog builds up
+            io.pause(spin_until, 0.1)  # faster than the node works: a backlog builds up
 
     first = ros_process(args, cwd=str(REPO))
     try:
@@ -77,12 +78,20 @@ def test_detector_kill9_keeps_every_acknowledged_keyframe(
         io.keyframes.clear()
         io.diagnostics.clear()
         second = ros_process(args, cwd=str(REPO))
-        assert io.wait(spin_until, io.connected, 90.0), "restarted detector did not come up"
-        assert io.wait(spin_until, lambda: io.diag("map_keyframes", -1) >= len(acked), 30.0)
+        # the killed process's subscriptions stay discovered until their lease ends, so a matched
+        # publisher proves nothing: wait for the new process's own diagnostics instead
+        assert io.wait(spin_until, lambda: io.diag("map_keyframes", -1) >= len(acked), 90.0), (
+            "restarted detector did not come up"
+        )
         reloaded = io.diag("map_keyframes")
         assert reloaded <= len(acked) + 1  # at most the one keyframe stored but never published
+        for _ in range(5):  # discovery settles both ways; the node also needs its intrinsics first
+            io.camera_info(t0 - dt)
+            io.pause(spin_until, 0.3)
         publish_lap(1)
-        assert io.wait(spin_until, lambda: len(io.keyframes) >= STEPS // 2, 120.0), len(io.keyframes)
+        assert io.wait(spin_until, lambda: len(io.keyframes) >= STEPS // 2, 120.0), (
+            f"{len(io.keyframes)} keyframes, diagnostics {io.diagnostics[-1] if io.diagnostics else None}"
+        )
         assert io.wait(spin_until, lambda: bool(io.closures), 30.0), "no loop against the reloaded map"
         second.send_signal(signal.SIGINT)
         second.communicate(timeout=30)
