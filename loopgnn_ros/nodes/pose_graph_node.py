@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import sys
 from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -16,6 +15,8 @@ from pathlib import Path
 from typing import Any
 
 from loopgnn_ros.core.posegraph import OUTLIER_GUARDS, ROBUST_KERNELS, PoseGraphConfig
+from loopgnn_ros.nodes.markers import line_list
+from loopgnn_ros.nodes.runner import run_node
 
 __all__ = ["DESCRIPTIONS", "PoseGraphNodeConfig", "create_node", "main", "parameter_defaults"]
 
@@ -93,16 +94,14 @@ def _build(cls: type[Any], values: Mapping[str, Any]) -> Any:
 
 def _make_node_class() -> type:
     """Return the node class (built lazily so that importing this module needs no rclpy)."""
-    from geometry_msgs.msg import Point
     from loopgnn_interfaces.msg import Keyframe as KeyframeMsg
     from loopgnn_interfaces.msg import LoopClosure as LoopClosureMsg
     from nav_msgs.msg import Path as PathMsg
     from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from std_msgs.msg import ColorRGBA
     from std_srvs.srv import Trigger
-    from visualization_msgs.msg import Marker, MarkerArray
+    from visualization_msgs.msg import MarkerArray
 
     import msg_adapters as ma
     from loopgnn_ros.core.posegraph import InvalidInputError, PoseGraph, write_tum
@@ -211,22 +210,11 @@ def _make_node_class() -> type:
         def _markers(self, header: Any) -> Any:
             est = self.graph.estimate()
 
-            def point(kid: int) -> Any:
-                x, y, z = (float(v) for v in est[kid][:3, 3])
-                return Point(x=x, y=y, z=z)
-
             def lines(ns: int, name: str, pairs: Sequence[tuple[int, int]], rgba: tuple[float, ...]) -> Any:
-                marker = Marker()
-                marker.header = header
-                marker.ns = name
-                marker.id = ns
-                marker.type = Marker.LINE_LIST
-                marker.action = Marker.ADD
-                marker.pose.orientation.w = 1.0
-                marker.scale.x = 0.05
-                marker.color = ColorRGBA(r=rgba[0], g=rgba[1], b=rgba[2], a=1.0)
-                marker.points = [point(k) for pair in pairs for k in pair]
-                return marker
+                points = [
+                    (float(est[k][0, 3]), float(est[k][1, 3]), float(est[k][2, 3])) for p in pairs for k in p
+                ]
+                return line_list(header, name, ns, points, width=0.05, rgba=(rgba[0], rgba[1], rgba[2], 1.0))
 
             edges = self.graph.loop_edges()
             accepted = [(e.closure.query_id, e.closure.match_id) for e in edges if e.active]
@@ -267,32 +255,9 @@ def create_node(**kwargs: Any) -> Any:
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Run the ``pose_graph`` console script (the ros2/demos ``main()`` idiom)."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-
     from loopgnn_ros.core.posegraph import PoseGraphStoreError
 
-    args = list(sys.argv if argv is None else argv)
-    logging.basicConfig(level=logging.INFO, format="[%(levelname)s] %(name)s: %(message)s")
-    rclpy.init(args=args)
-    node = None
-    code = 0
-    try:
-        node = create_node()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ValueError, PoseGraphStoreError) as exc:
-        logging.getLogger("pose_graph").error("cannot start the pose graph: %s", exc)
-        code = 2
-    finally:
-        if node is not None:
-            node.shutdown()
-            node.destroy_node()
-        rclpy.try_shutdown()
-    sys.exit(code)
+    run_node(create_node, "pose graph", (ValueError, PoseGraphStoreError), argv)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,63 @@
+"""``/diagnostics`` of the detector node: its key/values and the DiagnosticArray carrying them."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+__all__ = ["detector_diagnostics", "diagnostic_array", "percentile"]
+
+
+def percentile(values: Sequence[float], q: float) -> float:
+    """Return the ``q``-th percentile of ``values`` (0 for none)."""
+    return float(np.percentile(np.asarray(values, dtype=np.float64), q)) if values else 0.0
+
+
+def detector_diagnostics(
+    *,
+    keyframes: int,
+    map_keyframes: int,
+    loop_closures: int,
+    queue_depth: int,
+    dropped_keyframes: int,
+    pairing_unmatched: int,
+    skipped: Mapping[str, int],
+    latency: Mapping[str, Sequence[float]],
+) -> dict[str, str]:
+    """Return the key/values of the detector's diagnostic status: counters, skips, stage latencies."""
+    values = {
+        "keyframes": str(keyframes),
+        "map_keyframes": str(map_keyframes),
+        "loop_closures": str(loop_closures),
+        "queue_depth": str(queue_depth),
+        "dropped_keyframes": str(dropped_keyframes),
+        "pairing_unmatched": str(pairing_unmatched),
+        "skipped_total": str(sum(skipped.values())),
+    }
+    for reason, count in sorted(skipped.items()):
+        values[f"skipped: {reason}"] = str(count)
+    for stage, samples in latency.items():
+        window = list(samples)
+        values[f"latency_{stage}_ms_mean"] = f"{float(np.mean(window)) if window else 0.0:.2f}"
+        if stage == "total":
+            values["latency_total_ms_p50"] = f"{percentile(window, 50):.2f}"
+            values["latency_total_ms_p95"] = f"{percentile(window, 95):.2f}"
+    return values
+
+
+def diagnostic_array(name: str, values: Mapping[str, str], stamp: object) -> object:
+    """Return a DiagnosticArray with one status: WARN if inputs were dropped or skipped, else OK."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+
+    status = DiagnosticStatus()
+    status.name = name
+    status.hardware_id = "loopgnn_ros"
+    problems = int(values["dropped_keyframes"]) + int(values["skipped_total"])
+    status.level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
+    status.message = "running" if not problems else "running; dropped or skipped inputs (see values)"
+    status.values = [KeyValue(key=k, value=v) for k, v in values.items()]
+    array = DiagnosticArray()
+    array.header.stamp = stamp
+    array.status = [status]
+    return array
