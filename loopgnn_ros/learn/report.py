@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from loopgnn_ros.core import metrics
+from loopgnn_ros.learn.baselines.feature_cache import safe_name
 from loopgnn_ros.learn.evaluate import EvaluationResult, Metrics, SequenceResult
 
 __all__ = ["format_table", "plot_efficiency", "plot_pr_curves", "write_json"]
@@ -70,10 +71,6 @@ def write_json(result: EvaluationResult, path: Path) -> None:
     path.write_text(json.dumps(result.to_json(), indent=2, allow_nan=False) + "\n", encoding="utf-8")
 
 
-def _safe(name: str) -> str:
-    return "".join(c if c.isalnum() or c in "-_." else "_" for c in name) or "sequence"
-
-
 def plot_pr_curves(sequence: SequenceResult, folder: Path) -> Path:
     """Draw the precision-recall curve of every method on one sequence; return the PNG path."""
     import matplotlib
@@ -99,7 +96,7 @@ def plot_pr_curves(sequence: SequenceResult, folder: Path) -> Path:
     ax.set_title(f"{sequence.name}: precision-recall")
     if sequence.runs:
         ax.legend(loc="lower left", fontsize="small")
-    path = folder / f"pr_{_safe(sequence.name)}.png"
+    path = folder / f"pr_{safe_name(sequence.name)}.png"
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
