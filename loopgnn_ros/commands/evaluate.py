@@ -51,7 +51,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="VLAD neighbourhood as a fraction of the map (default: the dataset's, else 0.01)",
     )
     parser.add_argument("--neighbours", type=int, default=100, help="cap on the neighbours per query")
-    parser.add_argument("--min-neighbours", type=int, default=5, help="floor on the neighbours per query")
+    parser.add_argument(
+        "--min-neighbours",
+        type=int,
+        default=20,
+        help="floor on the neighbours per query (default 20: our sequences are 10-20x shorter than "
+        "TD2's; the shipped LoopGNN is trained with this clique size)",
+    )
     parser.add_argument(
         "--exclude-recent",
         type=int,

@@ -55,13 +55,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--epochs", type=int, default=10, help="epochs (default: 10)")
     parser.add_argument("--depth", type=int, default=6, help="GAT layers; 0 = Pair-NetVLAD (default: 6)")
     parser.add_argument("--retrieval-ratio", type=float, default=0.01, help="clique size as map fraction")
-    parser.add_argument("--min-neighbours", type=int, default=5, help="clique size floor (default: 5)")
+    parser.add_argument(
+        "--min-neighbours", type=int, default=20, help="clique size floor (default: 20, as evaluation)"
+    )
     parser.add_argument("--max-neighbours", type=int, default=100, help="clique size cap (default: 100)")
     parser.add_argument("--exclude-recent", type=int, default=20, help="recent keyframes never retrieved")
     parser.add_argument("--intra-only", action="store_true", help="no inter-sequence cliques in training")
     parser.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default: 1e-4)")
     parser.add_argument("--weight-decay", type=float, default=1e-4, help="Adam weight decay (default: 1e-4)")
     parser.add_argument("--dropout", type=float, default=0.2, help="dropout (default: 0.2)")
+    parser.add_argument(
+        "--no-appearance",
+        action="store_true",
+        help="GNN nodes start blank and learn from the clique's similarity structure only "
+        "(generalises across worlds from few training sequences; the shipped loopgnn.pt)",
+    )
     parser.add_argument("--batch-size", type=int, default=2, help="cliques per step (default: 2)")
     parser.add_argument("--query-weight", type=float, default=1.0, help="extra weight of query edges")
     parser.add_argument("--patience", type=int, default=3, help="early-stopping patience in epochs")
@@ -154,6 +162,7 @@ def run(args: argparse.Namespace) -> int:
         n_clusters=vocabulary.n_clusters,
         depth=args.depth,
         dropout=args.dropout,
+        appearance=not args.no_appearance,
     )
     model = LoopGNN(model_config)
     model.encoder.netvlad.init_from_centers(vocabulary.centers)

@@ -323,7 +323,7 @@ def build_pools(
     vocabulary: VladVocabulary,
     *,
     ratio: float = 0.01,
-    min_neighbours: int = 5,
+    min_neighbours: int = 20,
     max_neighbours: int = 100,
     exclude_recent: int = 20,
     inter_sequence: bool = True,

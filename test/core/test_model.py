@@ -226,3 +226,25 @@ def test_message_passing_uses_the_clique() -> None:
     assert not torch.allclose(full[0], other[0])
     fresh = LoopGNN(SMALL).eval()  # gates at zero: a fresh stack is the identity
     torch.testing.assert_close(fresh.gnn(x[None], fresh.edge_embedding(s[None]), ones), x[None])
+
+
+def test_appearance_free_model_scores_the_similarity_structure_only(tmp_path: Path) -> None:
+    config = ModelConfig(**{**SMALL.to_dict(), "appearance": False})
+    model = LoopGNN(config).eval()
+    for layer in model.gnn.layers:
+        torch.nn.init.constant_(layer.gate, 0.7)
+    x, s = _clique(6, 32)
+    ones = torch.ones(1, 6, dtype=torch.bool)
+    scores = model.query_scores(x[None], s[None], ones)
+    # node features are ignored ...
+    torch.testing.assert_close(model.query_scores(torch.randn(1, 6, 32), s[None], ones), scores)
+    # ... but the other clique members' similarities are not (consensus)
+    s2 = s.clone()
+    s2[3:, 3:] = torch.rand(3, 3)
+    s2 = (s2 + s2.T) / 2
+    s2.fill_diagonal_(1.0)
+    assert not torch.allclose(model.query_scores(x[None], s2[None], ones)[0, 0], scores[0, 0])
+    path = tmp_path / "blank.pt"
+    save_checkpoint(path, model, half=True)
+    _, info = load_checkpoint(path)
+    assert info.model.appearance is False

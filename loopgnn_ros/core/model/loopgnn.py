@@ -21,7 +21,12 @@ __all__ = ["EdgeHead", "LoopGNN", "ModelConfig", "PairNetVLAD", "pad_cliques"]
 
 @dataclass(frozen=True)
 class ModelConfig:
-    """Architecture of a LoopGNN network (``depth = 0`` is Pair-NetVLAD)."""
+    """Architecture of a LoopGNN network (``depth = 0`` is Pair-NetVLAD).
+
+    With ``appearance = False`` the NetVLAD node features are not fed to the graph: every node starts
+    blank (plus the query marker) and the GAT layers learn each node's similarity profile over the
+    clique, so the scores come from the clique's consensus structure alone.
+    """
 
     descriptor_dim: int = 64
     n_clusters: int = 64
@@ -32,6 +37,7 @@ class ModelConfig:
     head_hidden: int = 128
     dropout: float = 0.2
     alpha: float = 30.0
+    appearance: bool = True
 
     @property
     def name(self) -> str:
@@ -106,6 +112,8 @@ class LoopGNN(nn.Module):
             mask: valid nodes ``[B x M]`` (bool).
         """
         edges = self.edge_embedding(similarity)
+        if not self.config.appearance:  # similarity-structure only: nodes start blank, learn their profile
+            x = torch.zeros_like(x)
         marker = torch.zeros_like(x[..., :1])
         marker[:, 0] = 1.0
         nodes = self.gnn(x + marker * self.query_token, edges, mask) if self.gnn.layers else x

@@ -169,7 +169,8 @@ def select_for_verification(scores: np.ndarray, fraction: float, threshold: floa
 class GnnRansacMethod:
     """Verify the top ``ransac_fraction`` of the GNN scores plus every score above ``ransac_threshold``.
 
-    A verified pair scores its inlier ratio (0 if rejected); unverified pairs score 0.
+    As in the paper (verifying the top 0.5 % raises AP), unverified pairs keep their GNN score; a verified
+    pair scores ``1 + inlier ratio`` if accepted (above every unverified pair) and 0 if rejected.
     """
 
     name = "loopgnn-ransac"
@@ -190,12 +191,12 @@ class GnnRansacMethod:
             chosen = select_for_verification(
                 base.score, data.settings.ransac_fraction, data.settings.ransac_threshold
             )
-        score = np.zeros(len(base), dtype=np.float64)
+        score = np.asarray(base.score, dtype=np.float64).copy()
         verified = np.zeros(len(base), dtype=bool)
         poses = {}
         for idx in data.progress(chosen.tolist(), self.name):
             outcome = data.verify(ext, int(base.query[idx]), int(base.match[idx]))
-            score[idx] = verified_score(outcome)
+            score[idx] = 1.0 + verified_score(outcome) if outcome.accepted else 0.0
             verified[idx] = True
             if outcome.T_query_match is not None:
                 poses[int(idx)] = outcome.T_query_match
