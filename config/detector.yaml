@@ -10,7 +10,7 @@ detector:
     image_height: 512  # height images are resized to before extraction (px) [32, 4096]
     retrieval:
       retrieval_ratio: 0.01  # VLAD neighbourhood as a fraction of the map [0, 1]
-      min_neighbours: 5  # neighbourhood floor (keyframes) [1, 10000]
+      min_neighbours: 20  # neighbourhood floor (keyframes) [1, 10000]
       max_neighbours: 100  # neighbourhood cap (keyframes) [1, 10000]
       exclude_recent: 20  # keyframes just before the query that are never candidates [0, 1e+06]
       exclude_recent_s: 0.0  # seconds before the query whose keyframes are never candidates [0, 1e+09]

@@ -28,14 +28,15 @@ class RetrievalConfig:
 
     Attributes:
         retrieval_ratio: fraction of the map retrieved (1% TD2, 2% NCLT in the paper).
-        min_neighbours: floor on the number retrieved.
+        min_neighbours: floor on the number retrieved (20: the shipped GNN was trained on cliques of at
+            least 20 neighbours, since our maps are 10-20x smaller than TD2 sequences).
         max_neighbours: cap on the number retrieved (the reference implementation caps at 100).
         exclude_recent: the keyframes just added before the query (by count) are never candidates.
         exclude_recent_s: nor are keyframes within this many seconds before the query stamp.
     """
 
     retrieval_ratio: float = 0.01
-    min_neighbours: int = 5
+    min_neighbours: int = 20
     max_neighbours: int = 100
     exclude_recent: int = 20
     exclude_recent_s: float = 0.0

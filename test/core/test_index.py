@@ -91,7 +91,7 @@ def test_rejects_bad_input():
 def test_growth_keeps_content():
     rng = np.random.default_rng(3)
     x = _unit(rng, 1000, 32)
-    idx = VladIndex(32, RetrievalConfig(exclude_recent=0), initial_capacity=1)
+    idx = VladIndex(32, RetrievalConfig(exclude_recent=0, min_neighbours=5), initial_capacity=1)
     for i in range(1000):
         idx.add(i, i, x[i])
     np.testing.assert_array_equal(idx.descriptors(range(1000)), x)
