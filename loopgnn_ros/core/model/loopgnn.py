@@ -80,7 +80,13 @@ class EdgeHead(nn.Module):
 
     def forward(self, x: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:
         """Return logits ``[B x M x M]`` from nodes ``x [B x M x H]`` and ``edges [B x M x M x E]``."""
-        xi, xj = x.unsqueeze(2), x.unsqueeze(1)
+        return self._score(x.unsqueeze(2), x.unsqueeze(1), edges)
+
+    def query_row(self, x: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:
+        """Return the logits ``[B x M]`` of row 0 only (the query's edges): M pairs instead of M²."""
+        return self._score(x[:, :1].unsqueeze(2), x.unsqueeze(1), edges[:, :1])[:, 0]
+
+    def _score(self, xi: torch.Tensor, xj: torch.Tensor, edges: torch.Tensor) -> torch.Tensor:
         xi, xj = torch.broadcast_tensors(xi, xj)
         pair = torch.cat([xi + xj, (xi - xj).abs(), xi * xj, edges], dim=-1)
         return self.mlp(pair).squeeze(-1)
@@ -111,18 +117,26 @@ class LoopGNN(nn.Module):
             similarity: VLAD cosine similarity ``[B x M x M]``.
             mask: valid nodes ``[B x M]`` (bool).
         """
+        nodes, edges = self._propagate(x, similarity, mask)
+        return self.head(nodes, edges)
+
+    def query_scores(self, x: torch.Tensor, similarity: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+        """Return query-edge scores ``[B x M-1]`` in ``[0, 1]`` (padded candidates score 0)."""
+        nodes, edges = self._propagate(x, similarity, mask)
+        scores = torch.sigmoid(self.head.query_row(nodes, edges)[:, 1:])
+        return scores * mask[:, 1:].to(scores.dtype)
+
+    def _propagate(
+        self, x: torch.Tensor, similarity: torch.Tensor, mask: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Return message-passed node features ``[B x M x H]`` and edge embeddings ``[B x M x M x E]``."""
         edges = self.edge_embedding(similarity)
         if not self.config.appearance:  # similarity-structure only: nodes start blank, learn their profile
             x = torch.zeros_like(x)
         marker = torch.zeros_like(x[..., :1])
         marker[:, 0] = 1.0
         nodes = self.gnn(x + marker * self.query_token, edges, mask) if self.gnn.layers else x
-        return self.head(nodes, edges)
-
-    def query_scores(self, x: torch.Tensor, similarity: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """Return query-edge scores ``[B x M-1]`` in ``[0, 1]`` (padded candidates score 0)."""
-        scores = torch.sigmoid(self.edge_logits(x, similarity, mask)[:, 0, 1:])
-        return scores * mask[:, 1:].to(scores.dtype)
+        return nodes, edges
 
 
 def PairNetVLAD(config: ModelConfig = ModelConfig()) -> LoopGNN:  # noqa: N802 - reads as a class
