@@ -20,14 +20,10 @@ own DDS domain. Use the fixtures here rather than calling ``rclpy.init()`` yours
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import os
-import random
 import signal
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -35,37 +31,13 @@ from typing import Any
 
 import pytest
 
-#: Domain ids handed out; Fast DDS's default port mapping allows 0..232, 0 is everyone's default.
-_DOMAIN_RANGE = range(100, 233)
-_LOCK_DIR = Path(tempfile.gettempdir()) / "loopgnn_ros_domains"
-
-
-@contextlib.contextmanager
-def _lock_free_domain() -> Iterator[int]:
-    """Hold an exclusive lock on a random unused domain id for the duration of the block."""
-    _LOCK_DIR.mkdir(parents=True, exist_ok=True)
-    candidates = list(_DOMAIN_RANGE)
-    random.SystemRandom().shuffle(candidates)
-    for domain in candidates:
-        handle = (_LOCK_DIR / f"{domain}.lock").open("w")
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
-            handle.close()
-            continue
-        try:
-            yield domain
-        finally:
-            fcntl.flock(handle, fcntl.LOCK_UN)
-            handle.close()
-        return
-    raise RuntimeError(f"no free ROS domain id in {_DOMAIN_RANGE}: too many ROS tests running at once")
+from loopgnn_ros.learn.bench_live import free_domain  # one domain-lock scheme for tests and bench
 
 
 @pytest.fixture
 def ros_domain(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Iterator[int]:
     """Export a ROS_DOMAIN_ID unique on this machine (and localhost-only discovery); yield it."""
-    with _lock_free_domain() as domain:
+    with free_domain() as domain:
         monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
         monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
         monkeypatch.delenv("ROS_STATIC_PEERS", raising=False)
