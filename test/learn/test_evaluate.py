@@ -372,9 +372,10 @@ def test_vlad_is_fooled_by_aliasing(sequence):
 
 
 @pytest.mark.slow
-def test_efficiency_curve_and_experiment_rows(sequence, checkpoints, feature_cache):
+def test_efficiency_curve_and_experiment_rows(sequence, checkpoints, feature_cache, monkeypatch):
     import torch
 
+    from loopgnn_ros.core import verify as verify_module
     from loopgnn_ros.learn.experiments import efficiency_curve, experiment_methods
 
     torch.set_num_threads(1)
@@ -382,7 +383,12 @@ def test_efficiency_curve_and_experiment_rows(sequence, checkpoints, feature_cac
         "paper", extractor="xfeat", vocabulary=None, checkpoints=checkpoints, cache_dir=feature_cache
     )
     result = evaluate_sequence(sequence, experiment_methods("efficiency"), settings, keep_data=True)
+    calls = []
+    monkeypatch.setattr(verify_module, "verify_pair", lambda *a, **k: calls.append(a) or None)
     curve = efficiency_curve(result.data, points=5)
+    # the curve and its reference reuse the rows' verifications instead of verifying again
+    assert calls == []
+    assert create_method("xfeat-ransac").run(result.data) is result.runs["xfeat-ransac"].pairs
     points = curve["loopgnn-ransac"]
     verified = [p["pairs_verified"] for p in points]
     assert verified == sorted(verified) and verified[0] == 10

@@ -16,7 +16,14 @@ class XFeatRansacMethod:
     verifies = True
 
     def run(self, data: SequenceData) -> PairScores:
-        """Verify and score the retrieved pairs of one sequence."""
+        """Verify and score the retrieved pairs of one sequence (memoised: experiments reuse the run)."""
+        key = ("xfeat-ransac", data.settings.extractor, data.settings.retrieval)
+        if key not in data.memo:
+            data.memo[key] = self._run(data)
+        pairs: PairScores = data.memo[key]
+        return pairs
+
+    def _run(self, data: SequenceData) -> PairScores:
         from loopgnn_ros.core.scoring import VerifyAllScorer
 
         ext = data.settings.extractor
