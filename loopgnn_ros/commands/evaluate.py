@@ -226,14 +226,19 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _efficiency_text(name: str, curve: dict[str, object]) -> str:
-    lines = [f"efficiency on {name}: AP of loopgnn-ransac verifying its top-N pairs"]
+    def pct(value: object) -> str:
+        return "-" if value is None else f"{100 * float(value):.2f}%"  # type: ignore[arg-type]
+
+    lines = [f"efficiency on {name}: AP / MR of loopgnn-ransac verifying its top-N pairs"]
     for point in curve["loopgnn-ransac"]:  # type: ignore[attr-defined]
-        ap = point["ap"]
         lines.append(
-            f"  top {point['top_n']:>7}  verified {point['pairs_verified']:>7}  AP "
-            + ("-" if ap is None else f"{100 * ap:.2f}%")
+            f"  top {point['top_n']:>7}  verified {point['pairs_verified']:>7}  "
+            f"AP {pct(point['ap'])}  MR {pct(point.get('mr'))}"
         )
     ref = curve.get("xfeat-ransac")
     if isinstance(ref, dict) and ref.get("ap") is not None:
-        lines.append(f"  xfeat-ransac verified {ref['pairs_verified']:>7}  AP {100 * ref['ap']:.2f}%")
+        lines.append(
+            f"  xfeat-ransac verified {ref['pairs_verified']:>7}  "
+            f"AP {pct(ref['ap'])}  MR {pct(ref.get('mr'))}"
+        )
     return "\n".join(lines) + "\n"
