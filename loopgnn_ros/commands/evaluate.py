@@ -96,8 +96,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--experiment",
         choices=("efficiency", "neighbourhood", "extractor"),
         default=None,
-        help="efficiency: AP vs verified pairs; neighbourhood: 0.5/1/1.5%% for loopgnn; "
-        "extractor: pair-netvlad and loopgnn per extractor",
+        help="efficiency: AP vs verified pairs; neighbourhood: 0.5/1/1.5%% for loopgnn "
+        "(clique floor scaled alike); extractor: pair-netvlad and loopgnn per extractor",
     )
     parser.add_argument("--json", type=Path, default=None, help="write the results JSON here")
     parser.add_argument(

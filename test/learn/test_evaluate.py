@@ -399,3 +399,22 @@ def test_efficiency_curve_and_experiment_rows(sequence, checkpoints, feature_cac
     extractor_rows = evaluate_sequence(sequence, experiment_methods("extractor")[:4], settings)
     assert set(extractor_rows.runs) == {"pair-netvlad[xfeat]", "loopgnn[xfeat]"}
     assert "no pair-netvlad checkpoint for orb" in extractor_rows.skipped["pair-netvlad[orb]"]
+
+
+def test_neighbourhood_rows_scale_the_clique_floor_with_the_ratio():
+    from types import SimpleNamespace
+
+    from loopgnn_ros.learn.baselines.gnn import GnnMethod
+    from loopgnn_ros.learn.experiments import NEIGHBOURHOOD_RATIOS, experiment_methods
+
+    base = RetrievalConfig(retrieval_ratio=0.01, min_neighbours=20, max_neighbours=100, exclude_recent=20)
+    data = SimpleNamespace(settings=SimpleNamespace(retrieval=base))
+    rows = experiment_methods("neighbourhood")
+    configs = [row._retrieval(data) for row in rows]  # type: ignore[attr-defined]
+    assert [c.retrieval_ratio for c in configs] == list(NEIGHBOURHOOD_RATIOS)
+    assert [c.min_neighbours for c in configs] == [10, 20, 30]
+    assert all(c.max_neighbours == 100 and c.exclude_recent == 20 for c in configs)
+    # no override: the settings as given; a floor never exceeds the cap
+    assert GnnMethod()._retrieval(data) is base
+    capped = SimpleNamespace(settings=SimpleNamespace(retrieval=RetrievalConfig(0.01, 80, 100, 20)))
+    assert GnnMethod(retrieval_ratio=0.015)._retrieval(capped).min_neighbours == 100

@@ -101,12 +101,19 @@ class GnnMethod:
         self.name = name or model
 
     def _retrieval(self, data: SequenceData) -> RetrievalConfig:
+        """Return the neighbourhood of this row.
+
+        A ratio override scales the clique floor by the same factor (floor 20 at 1 % becomes 10 at 0.5 %),
+        so on maps too short for the ratio alone (under ~2000 keyframes) the ablation rows still differ
+        in the proportions of the paper's 0.5 / 1 / 1.5 %.
+        """
         cfg = data.settings.retrieval
         if self.retrieval_ratio is None:
             return cfg
+        scale = self.retrieval_ratio / cfg.retrieval_ratio if cfg.retrieval_ratio > 0 else 1.0
         return RetrievalConfig(
             retrieval_ratio=self.retrieval_ratio,
-            min_neighbours=cfg.min_neighbours,
+            min_neighbours=min(cfg.max_neighbours, round(cfg.min_neighbours * scale)),
             max_neighbours=cfg.max_neighbours,
             exclude_recent=cfg.exclude_recent,
             exclude_recent_s=cfg.exclude_recent_s,
