@@ -81,6 +81,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="keep NetVLAD at its vocabulary initialisation and cache its output (much faster on CPU)",
     )
+    parser.add_argument(
+        "--init",
+        type=Path,
+        default=None,
+        metavar="CHECKPOINT",
+        help="fine-tune this checkpoint (its architecture; --depth/--dropout/--no-appearance are ignored)",
+    )
     parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch default)")
     parser.add_argument("--device", default="cpu", help="torch device (default: cpu)")
@@ -164,8 +171,22 @@ def run(args: argparse.Namespace) -> int:
         dropout=args.dropout,
         appearance=not args.no_appearance,
     )
-    model = LoopGNN(model_config)
-    model.encoder.netvlad.init_from_centers(vocabulary.centers)
+    if args.init is not None:
+        from loopgnn_ros.core.model.checkpoint import load_checkpoint
+
+        try:
+            model, info = load_checkpoint(args.init, device=args.device)
+        except (OSError, ValueError) as exc:
+            _LOG.error("cannot fine-tune %s: %s", args.init, exc)
+            return 2
+        if info.extractor != extractor.name:
+            _LOG.error("%s was trained on %s features, not %s", args.init, info.extractor, extractor.name)
+            return 2
+        model = model.float()
+        model_config = model.config
+    else:
+        model = LoopGNN(model_config)
+        model.encoder.netvlad.init_from_centers(vocabulary.centers)
     config = TrainConfig(
         epochs=args.epochs,
         lr=args.lr,
@@ -185,6 +206,8 @@ def run(args: argparse.Namespace) -> int:
     meta["inter_sequence"] = not args.intra_only
     meta["train_sequences"] = [c.name for c in train]
     meta["val_sequences"] = [c.name for c in val]
+    if args.init is not None:
+        meta["init_from"] = str(args.init)
     save_checkpoint(
         out,
         model,

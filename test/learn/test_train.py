@@ -189,3 +189,13 @@ def test_train_command_writes_a_loadable_checkpoint(tmp_path) -> None:
     assert scorer.name == "loopgnn" and scorer.info.vocabulary == "vocab.npz"
     assert scorer.info.meta["train_sequences"] == ["toy-train"] and len(scorer.info.meta["history"]) == 1
     assert scorer.embed_descriptors([world.view(0)[0]]).shape == (1, 256)
+    # fine-tuning keeps the checkpoint's architecture (depth 1), ignores --depth, and records its origin
+    tuned = tmp_path / "tuned.pt"
+    argv2 = argv.replace(f"--out {out}", f"--out {tuned}").replace("--depth 1", "--depth 4")
+    assert command.run(parser.parse_args([*argv2.split(), "--init", str(out)])) == 0
+    tuned_scorer = load_scorer(tuned)
+    assert tuned_scorer.info.model.depth == 1 and tuned_scorer.info.meta["init_from"] == str(out)
+    start = load_scorer(out).model.state_dict()
+    assert any(not torch.equal(v, start[k]) for k, v in tuned_scorer.model.state_dict().items())
+    # a missing checkpoint is a clear error, not a traceback
+    assert command.run(parser.parse_args([*argv2.split(), "--init", str(tmp_path / "nope.pt")])) == 2
