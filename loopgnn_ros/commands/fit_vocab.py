@@ -4,6 +4,7 @@ Examples::
 
     loopgnn fit-vocab train.bag other_train_folder/ --extractor xfeat --out vocab.npz
     loopgnn fit-vocab --synthetic td2 --seeds 0,1 --frames 300 --out loopgnn_ros/weights/vlad_xfeat.npz
+    loopgnn fit-vocab --bow --synthetic td2 --seeds 0,1 --frames 600 --stride 2 --out bow_orb.npz
 """
 
 from __future__ import annotations
@@ -30,6 +31,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="training sequences: bags, keyframe folders or image folders (*.png, *.jpg)",
     )
     parser.add_argument("--extractor", default="xfeat", help="local feature extractor (default: xfeat)")
+    parser.add_argument(
+        "--bow",
+        action="store_true",
+        help="fit the ORB vocabulary tree of the bow baseline (k=10, L=3) instead of VLAD centres",
+    )
     parser.add_argument("--out", type=Path, required=True, help="output vocabulary .npz")
     parser.add_argument("--dataset", default=None, help="dataset config of the inputs (td2, nclt, path)")
     parser.add_argument("--clusters", type=int, default=64, help="number of VLAD centres (default: 64)")
@@ -101,6 +107,8 @@ def run(args: argparse.Namespace) -> int:
     if args.stride < 1 or args.batch_size < 1:
         _LOG.error("--stride and --batch-size must be >= 1")
         return 2
+    if args.bow:
+        args.extractor = "orb"
     extractor = create_extractor(args.extractor, max_keypoints=args.max_keypoints, device=args.device)
     descriptors: list[np.ndarray] = []
     batch: list[np.ndarray] = []
@@ -120,6 +128,20 @@ def run(args: argparse.Namespace) -> int:
     if not descriptors:
         _LOG.error("the inputs hold no images")
         return 1
+    if args.bow:
+        from loopgnn_ros.learn.baselines.bow import BowVocabulary
+
+        tree = BowVocabulary.fit(descriptors, seed=args.seed, max_descriptors=args.max_descriptors)
+        tree.save(args.out)
+        n_descriptors = sum(len(d) for d in descriptors)
+        _LOG.info(
+            "wrote %s: %d-word BoW tree from %d images (%d descriptors)",
+            args.out,
+            tree.n_words,
+            n_images,
+            n_descriptors,
+        )
+        return 0
     vocabulary = VladVocabulary.fit(
         descriptors,
         n_clusters=args.clusters,

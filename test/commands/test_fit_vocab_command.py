@@ -41,3 +41,20 @@ def test_fit_vocab_on_image_folder(tmp_path):
 def test_fit_vocab_without_inputs_fails(tmp_path):
     assert main(["fit-vocab", "--out", str(tmp_path / "v.npz")]) == 2
     assert not (tmp_path / "v.npz").exists()
+
+
+def test_fit_vocab_bow_writes_a_tree_the_bow_baseline_loads(tmp_path):
+    from loopgnn_ros.core.features import create_extractor
+    from loopgnn_ros.learn.baselines.bow import BowVocabulary
+
+    _write_images(tmp_path / "imgs")
+    out = tmp_path / "bow.npz"
+    # --bow always uses ORB, whatever --extractor says
+    argv = ["fit-vocab", str(tmp_path / "imgs"), "--bow", "--extractor", "xfeat", "--out", str(out)]
+    assert main(argv) == 0
+    tree = BowVocabulary.load(out)
+    assert 1 < tree.n_words <= 1000
+    image = cv2.imread(str(tmp_path / "imgs" / "000.png"))
+    descriptors = create_extractor("orb", max_keypoints=500).extract(image).descriptors
+    words = tree.transform_batch([descriptors])
+    assert words.shape == (1, tree.n_words) and np.isclose(np.linalg.norm(words[0], ord=1), 1.0)
