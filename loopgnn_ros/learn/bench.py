@@ -31,20 +31,29 @@ import shutil
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from loopgnn_ros.core.detector import STAGES, DetectorConfig, LoopDetector, vocabulary_sha
+from loopgnn_ros.core.detector import STAGES, DetectorConfig, LoopDetector
 from loopgnn_ros.core.index import VladIndex
 from loopgnn_ros.core.scoring import CliqueScorer
-from loopgnn_ros.core.store import MapMetadata, MapStore
-from loopgnn_ros.core.types import CameraIntrinsics, Features, Keyframe
+from loopgnn_ros.core.store import MapStore
+from loopgnn_ros.core.types import Keyframe
 from loopgnn_ros.core.vlad import VladVocabulary
 from loopgnn_ros.learn.bench_live import LiveConfig, run_live
+from loopgnn_ros.learn.bench_maps import (
+    MAP_START_NS,
+    SourceFrames,
+    augment_features,
+    build_map,
+    render_source,
+    scaled_dataset,
+)
+from loopgnn_ros.learn.bench_report import TARGETS, Target, evaluate_targets, format_report
 
 __all__ = [
     "BENCH_SCHEMA_VERSION",
@@ -67,7 +76,6 @@ _LOG = logging.getLogger(__name__)
 
 #: version of the JSON layout written by ``loopgnn bench --json``
 BENCH_SCHEMA_VERSION = 1
-_START_NS = 1_000_000_000_000_000_000
 
 
 @dataclass(frozen=True)
@@ -136,40 +144,6 @@ class BenchConfig:
             raise ValueError(f"render_scale must be in [0.1, 1], got {self.render_scale}")
 
 
-@dataclass(frozen=True)
-class Target:
-    """A performance target: ``figure`` (a dotted path in the results) must be ``<= limit``."""
-
-    name: str
-    figure: str
-    limit: float
-    unit: str
-
-
-#: the issue's targets on the project's 2-core CPU
-TARGETS = (
-    Target("p95 per keyframe excl. extraction @10k", "latency.10000.total_excl_extract.p95", 30.0, "ms"),
-    Target("retrieval p95 @50k", "latency.50000.retrieval.p95", 10.0, "ms"),
-    Target("end-to-end p95 with extraction", "latency.largest_full.total.p95", 120.0, "ms"),
-    Target("RAM growth per keyframe", "memory.largest.ram_per_keyframe_kb", 64.0, "KB"),
-)
-
-
-@dataclass
-class SourceFrames:
-    """Rendered base and query frames with their features."""
-
-    intrinsics: CameraIntrinsics
-    base_features: list[Features]
-    base_poses: list[npt.NDArray[np.float64]]
-    query_images: list[npt.NDArray[np.uint8]]
-    query_poses: list[npt.NDArray[np.float64]]
-    extract_ms: list[float] = field(default_factory=list)
-    render_s: float = 0.0
-    live_frames: list[Any] = field(default_factory=list)
-    dataset: Any = None
-
-
 def rss_bytes(*, trim: bool = True) -> int:
     """Return this process's resident set size in bytes (``VmRSS`` of ``/proc/self/status``).
 
@@ -192,167 +166,6 @@ def _status_kb(key: str) -> int:
     import resource
 
     return int(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) if key == "VmHWM" else 0
-
-
-def scaled_dataset(scale: float) -> Any:
-    """Return the TD2 dataset config with its raw image size (and intrinsics, hood rows) scaled."""
-    from loopgnn_ros.data.datasets import load_dataset_config
-
-    config = load_dataset_config("td2")
-    width, height = round(config.width * scale), round(config.height * scale)
-    return dataclasses.replace(
-        config,
-        width=width,
-        height=height,
-        valid_rows=round(config.valid_rows * height / config.height),
-        intrinsics=config.intrinsics.scaled(width, height),
-    )
-
-
-def render_source(config: BenchConfig, extractor: Any, *, live_frames: int = 0) -> SourceFrames:
-    """Render the base and query frames of a synthetic drive and extract the base frames' features.
-
-    Base frames are spread over the first 2/3 of the drive, queries over its last third (a revisit),
-    and ``live_frames`` consecutive frames (for the live replay bag) are kept from its start.
-    """
-    from tqdm import tqdm
-
-    from loopgnn_ros.core.image import prepare_image
-    from loopgnn_ros.data.synth import make_sequence
-
-    dataset = scaled_dataset(config.render_scale)
-    # about three laps of the 160 m figure-8 at 0.3 m per frame
-    n_frames = max(1600, 3 * (config.base_frames + config.queries))
-    sequence = make_sequence(dataset, seed=config.seed, n_frames=n_frames, split="test")
-    split = (2 * n_frames) // 3
-    base_idx = np.linspace(0, split - 1, config.base_frames).round().astype(int)
-    query_idx = np.linspace(split, n_frames - 1, config.queries).round().astype(int)
-    prepared = dataset.intrinsics.scaled(dataset.prepare_width, dataset.prepare_height)
-
-    def prepare(image: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
-        return prepare_image(image, dataset.prepare_width, dataset.prepare_height, dataset.valid_rows)
-
-    started = time.perf_counter()
-    source = SourceFrames(prepared, [], [], [], [], dataset=dataset)
-    for i in tqdm(base_idx, desc="bench: base frames", unit="frame", disable=not config.progress):
-        frame = sequence.frame(int(i))
-        tic = time.perf_counter()
-        source.base_features.append(extractor.extract(prepare(frame.image)))
-        source.extract_ms.append((time.perf_counter() - tic) * 1e3)
-        source.base_poses.append(frame.odom_pose)
-    for i in tqdm(query_idx, desc="bench: query frames", unit="frame", disable=not config.progress):
-        frame = sequence.frame(int(i))
-        source.query_images.append(prepare(frame.image))
-        source.query_poses.append(frame.odom_pose)
-    source.live_frames = [sequence.frame(i) for i in range(min(live_frames, n_frames))]
-    source.render_s = time.perf_counter() - started
-    return source
-
-
-def augment_features(
-    features: Features,
-    rng: np.random.Generator,
-    *,
-    keep_fraction: tuple[float, float] = (0.4, 0.8),
-    keypoint_jitter_px: float = 0.5,
-    descriptor_noise: float = 0.05,
-    max_keypoints: int | None = None,
-) -> Features:
-    """Return a perturbed copy of a feature set: a random keypoint subset, jittered, noisy descriptors."""
-    n = len(features)
-    keep = max(1, round(n * rng.uniform(*keep_fraction))) if n else 0
-    if max_keypoints is not None:
-        keep = min(keep, max_keypoints)
-    rows = np.sort(rng.permutation(n)[:keep]) if n else np.zeros(0, np.int64)
-    jitter = keypoint_jitter_px * rng.standard_normal((keep, 2), dtype=np.float32)
-    keypoints = features.keypoints[rows] + jitter
-    width, height = features.image_size
-    keypoints = np.clip(keypoints, 0.0, [width - 1.0, height - 1.0]).astype(np.float32)
-    descriptors: npt.NDArray[Any] = features.descriptors[rows]
-    if descriptors.dtype != np.uint8:
-        noisy = descriptors + descriptor_noise * rng.standard_normal(descriptors.shape, dtype=np.float32)
-        norms = np.sqrt(np.einsum("ij,ij->i", noisy, noisy))[:, None]
-        descriptors = (noisy / np.maximum(norms, 1e-12)).astype(np.float32)
-    return Features(keypoints, descriptors, features.scores[rows].astype(np.float32), features.image_size)
-
-
-def _embed_batch(scorer: CliqueScorer, sets: Sequence[Features]) -> list[npt.NDArray[np.float32] | None]:
-    if not scorer.needs_embedding:
-        return [None] * len(sets)
-    batch = getattr(scorer, "embed_descriptors", None)
-    if batch is not None:
-        out = batch([np.asarray(f.descriptors) for f in sets])
-        return [np.asarray(row, dtype=np.float32) for row in out]
-    return [scorer.embed(f) for f in sets]
-
-
-def _perturbed_vlad(
-    vlad: npt.NDArray[np.float32], rng: np.random.Generator, sigma: float
-) -> npt.NDArray[np.float32]:
-    noisy = vlad + sigma * rng.standard_normal(vlad.shape[0], dtype=np.float32)
-    return (noisy / max(float(np.linalg.norm(noisy)), 1e-12)).astype(np.float32)
-
-
-def build_map(  # noqa: PLR0917 - the map's inputs
-    path: Path | None,
-    n_keyframes: int,
-    source: SourceFrames,
-    vocabulary: VladVocabulary,
-    scorer: CliqueScorer,
-    config: BenchConfig,
-    *,
-    batch: int = 32,
-) -> MapStore:
-    """Write ``n_keyframes`` augmented entries into a new map store and return it (open).
-
-    The first ``pool_size`` entries are augmented feature sets with their own VLAD and embedding;
-    later ones pick a pooled entry, perturb its VLAD descriptor (``vlad_noise``, re-normalised) and
-    reuse its embedding and stored features, which keeps very large maps quick to build.
-    """
-    from tqdm import tqdm
-
-    rng = np.random.default_rng(config.seed + n_keyframes)
-    meta = MapMetadata(config.extractor, vocabulary_sha(vocabulary), int(vocabulary.centers.shape[1]))
-    store = MapStore(path, meta, cache_size=0)
-    light = n_keyframes > config.full_features_max
-    n_base = len(source.base_features)
-    pool: list[tuple[int, Features, npt.NDArray[np.float32], npt.NDArray[np.float32] | None]] = []
-    bar = tqdm(total=n_keyframes, desc=f"bench: map {n_keyframes}", unit="kf", disable=not config.progress)
-    for start in range(0, n_keyframes, batch):
-        ids = range(start, min(start + batch, n_keyframes))
-        rows: list[tuple[int, Features, npt.NDArray[np.float32], npt.NDArray[np.float32] | None]] = []
-        if start < config.pool_size:
-            bases = [int(rng.integers(n_base)) for _ in ids]
-            full = [
-                augment_features(
-                    source.base_features[b],
-                    rng,
-                    keep_fraction=config.keep_fraction,
-                    keypoint_jitter_px=config.keypoint_jitter_px,
-                    descriptor_noise=config.descriptor_noise,
-                )
-                for b in bases
-            ]
-            embeddings = _embed_batch(scorer, full)
-            for b, feats, emb in zip(bases, full, embeddings, strict=True):
-                vlad = vocabulary.encode(feats.descriptors).astype(np.float32)
-                keep = slice(0, config.light_keypoints if light else len(feats))
-                stored = Features(
-                    feats.keypoints[keep], feats.descriptors[keep], feats.scores[keep], feats.image_size
-                )
-                rows.append((b, stored, vlad, emb))
-            pool.extend(rows)
-        else:
-            for _ in ids:
-                b, feats, vlad, emb = pool[int(rng.integers(len(pool)))]
-                rows.append((b, feats, _perturbed_vlad(vlad, rng, config.vlad_noise), emb))
-        for kf_id, (b, feats, vlad, emb) in zip(ids, rows, strict=True):
-            keyframe = Keyframe(kf_id, _START_NS + kf_id * 100_000_000, source.base_poses[b])
-            store.add(keyframe, feats, vlad, emb)
-        bar.update(len(ids))
-    bar.close()
-    store.flush()
-    return store
 
 
 def latency_stats(values: Sequence[float]) -> dict[str, float]:
@@ -442,7 +255,7 @@ def _bench_size(  # noqa: PLR0917 - internal
     verified, closures, candidates = [], [], []
     query_vlads = []
     for q, (image, pose) in enumerate(zip(source.query_images, source.query_poses, strict=True)):
-        keyframe = Keyframe(detector.next_id, _START_NS + (n_keyframes + 100 + q) * 100_000_000, pose)
+        keyframe = Keyframe(detector.next_id, MAP_START_NS + (n_keyframes + 100 + q) * 100_000_000, pose)
         cpu = time.thread_time()
         result = detector.process(keyframe, image)
         samples["total_cpu"].append((time.thread_time() - cpu) * 1e3)
@@ -520,92 +333,6 @@ def _limit_threads(num_threads: int) -> None:
 
     torch.set_num_threads(num_threads)
     threadpool_limits(num_threads)
-
-
-def _dig(results: dict[str, Any], figure: str) -> float | None:
-    parts = figure.split(".")
-    if parts[0] == "latency":
-        sizes = results.get("sizes", {})
-        key = parts[1]
-        if key == "largest_full":
-            full = [int(k) for k, v in sizes.items() if v["features_stored"] == "full"]
-            key = str(max(full)) if full else ""
-        entry = sizes.get(key)
-        if entry is None:
-            return None
-        return float(entry["latency_ms"][parts[2]][parts[3]])
-    if parts[0] == "memory":
-        sizes = results.get("sizes", {})
-        if not sizes:
-            return None
-        largest = sizes[str(max(int(k) for k in sizes))]
-        return float(largest["memory"][parts[2]])
-    return None
-
-
-def evaluate_targets(results: dict[str, Any]) -> list[dict[str, Any]]:
-    """Return each target with its measured value and ``pass`` / ``miss`` / ``not measured``."""
-    out = []
-    for target in TARGETS:
-        value = _dig(results, target.figure)
-        status = "not measured" if value is None else ("pass" if value <= target.limit else "miss")
-        out.append(
-            {
-                "name": target.name,
-                "figure": target.figure,
-                "limit": target.limit,
-                "unit": target.unit,
-                "value": value,
-                "status": status,
-            }
-        )
-    return out
-
-
-def format_report(results: dict[str, Any]) -> str:
-    """Return the human-readable tables of a benchmark result."""
-    lines = [
-        f"loopgnn bench ({results['config']['extractor']}, scorer {results['scorer']}, "
-        f"weights {results['scorer_weights']}, load average {results['environment']['load_average']})",
-        "",
-        f"{'map':>7} {'stage':<20} {'p50 ms':>9} {'p95 ms':>9} {'max ms':>9}",
-    ]
-    for size, entry in results["sizes"].items():
-        for stage, stats in entry["latency_ms"].items():
-            lines.append(
-                f"{size:>7} {stage:<20} {stats['p50']:>9.2f} {stats['p95']:>9.2f} {stats['max']:>9.2f}"
-            )
-        for kind in ("exact", "two_stage"):
-            stats = entry["retrieval_only_ms"][kind]
-            lines.append(
-                f"{size:>7} {'retrieval ' + kind:<20} {stats['p50']:>9.2f} {stats['p95']:>9.2f} "
-                f"{stats['max']:>9.2f}"
-            )
-        lines.append(
-            f"{size:>7} verified/kf {entry['pairs_verified_per_keyframe']:.2f}, "
-            f"closures/kf {entry['closures_per_keyframe']:.2f}, "
-            f"RAM {entry['memory']['ram_per_keyframe_kb']:.1f} KB/kf, "
-            f"disk {entry['disk']['map_per_keyframe_kb']:.1f} KB/kf "
-            f"(map entries, {entry['features_stored']}), "
-            f"{entry['disk']['real_keyframe_kb']:.1f} KB/kf (real keyframes), "
-            f"two-stage recall {entry['retrieval_only_ms']['two_stage_recall_of_exact']:.3f}"
-        )
-        lines.append("")
-    live = results.get("live")
-    if live:
-        lines.append("live replay (detector node over DDS):")
-        for run in live.get("runs", []):
-            lines.append(
-                f"  offered {run['offered_kf_per_s']:.2f} kf/s: processed {run['processed']}/"
-                f"{run['offered']}, dropped {run['dropped']}, max queue {run['max_queue_depth']}"
-            )
-        lines.append(f"  highest keyframe rate without drops: {live.get('sustained_kf_per_s')} kf/s")
-        lines.append("")
-    lines.append("targets:")
-    for t in results["targets"]:
-        value = "-" if t["value"] is None else f"{t['value']:.2f}"
-        lines.append(f"  {t['name']:<42} {value:>9} {t['unit']:<3} <= {t['limit']:g}  {t['status']}")
-    return "\n".join(lines)
 
 
 def run_bench(config: BenchConfig, live: LiveConfig | None = None) -> dict[str, Any]:
