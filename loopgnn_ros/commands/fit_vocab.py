@@ -107,13 +107,12 @@ def run(args: argparse.Namespace) -> int:
     if args.stride < 1 or args.batch_size < 1:
         _LOG.error("--stride and --batch-size must be >= 1")
         return 2
-    if args.bow:
-        args.extractor = "orb"
-    extractor = create_extractor(args.extractor, max_keypoints=args.max_keypoints, device=args.device)
+    extractor_name = "orb" if args.bow else args.extractor  # the BoW tree is over ORB, whatever --extractor
+    extractor = create_extractor(extractor_name, max_keypoints=args.max_keypoints, device=args.device)
     descriptors: list[np.ndarray] = []
     batch: list[np.ndarray] = []
     n_images = 0
-    with tqdm(desc=f"{args.extractor} features", unit="img") as bar:
+    with tqdm(desc=f"{extractor.name} features", unit="img") as bar:
         for image in iter_images(args):
             batch.append(image)
             if len(batch) == args.batch_size:
