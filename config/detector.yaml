@@ -1,6 +1,6 @@
 # Parameters of the `detector` node (loopgnn_ros/nodes/detector_node.py), one-to-one with the
-# dataclasses DetectorConfig (loopgnn_ros/core/detector.py, with RetrievalConfig and VerificationConfig
-# nested as retrieval.* and verification.*) and DetectorNodeConfig (the node's topics, camera and paths).
+# dataclasses DetectorConfig (loopgnn_ros/core/detector.py, with RetrievalConfig, VerificationConfig and
+# SequenceGuideConfig nested as retrieval.*, verification.* and sequence.*) and DetectorNodeConfig (the node's topics, camera and paths).
 # The values below are the defaults. Use: detector --ros-args --params-file config/detector.yaml
 detector:
   ros__parameters:
@@ -30,6 +30,10 @@ detector:
     accept_unverified: false  # report scores without verification (evaluation only)
     max_rotation_deg: 0.0  # reject loops whose estimated rotation exceeds this (deg; 0 = no limit) [0, 180]
     max_closures: 0  # accepted loops kept per keyframe, most inliers first (0 = all) [0, 10000]
+    sequence:
+      depth: 4  # loops accepted for the last this many keyframes guide verification (0 = off) [0, 100000]
+      width: 4  # verify candidates within this many ids of a guiding loop's match, whatever their score [0, 100000]
+      min_inlier_ratio: 0.85  # inlier ratio a loop needs to guide [0, 1]
     image_topic: image  # image topic (raw: sensor_msgs/Image; compressed: <topic>/compressed)
     image_transport: raw  # image transport (raw | compressed)
     camera_info_topic: camera_info  # sensor_msgs/CameraInfo topic (used when fx is 0)

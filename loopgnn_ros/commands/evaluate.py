@@ -7,7 +7,9 @@ import dataclasses
 import logging
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
+
+from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
 
 if TYPE_CHECKING:
     from loopgnn_ros.learn.baselines.base import EvalSettings
@@ -92,6 +94,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--ransac-threshold", type=float, default=0.9, help="... and every pair whose GNN score is above this"
     )
+    guide = SequenceGuideConfig()
+    parser.add_argument(
+        "--sequence-depth",
+        type=int,
+        default=guide.depth,
+        help="loopgnn-ransac also verifies pairs continuing a loop it accepted for one of the last this "
+        "many keyframes (0 = the paper's top-N only)",
+    )
+    parser.add_argument(
+        "--sequence-width",
+        type=int,
+        default=guide.width,
+        help="... whose match is within this many keyframes of that loop's match",
+    )
+    parser.add_argument(
+        "--sequence-min-inlier-ratio",
+        type=float,
+        default=guide.min_inlier_ratio,
+        help="... if that loop was accepted with at least this inlier ratio",
+    )
     parser.add_argument(
         "--experiment",
         choices=("efficiency", "neighbourhood", "extractor"),
@@ -137,6 +159,9 @@ def _settings(args: argparse.Namespace) -> EvalSettings:
         checkpoints=checkpoints,
         ransac_fraction=args.ransac_fraction,
         ransac_threshold=args.ransac_threshold,
+        sequence=SequenceGuideConfig(
+            args.sequence_depth, args.sequence_width, args.sequence_min_inlier_ratio
+        ),
         allow_fit=not args.no_fit and args.experiment != "extractor",
         device=args.device,
         progress=not args.no_progress,
@@ -206,8 +231,8 @@ def run(args: argparse.Namespace) -> int:
                 folder = args.plots or (args.json.parent if args.json else Path("."))
                 png = report.plot_efficiency(
                     sequence.name,
-                    curve["loopgnn-ransac"],
-                    curve["xfeat-ransac"],  # type: ignore[arg-type]
+                    {k: v for k, v in curve.items() if k != "xfeat-ransac"},
+                    curve["xfeat-ransac"],
                     folder / f"efficiency_{sequence.name}.png",
                 )
                 sys.stdout.write(_efficiency_text(sequence.name, curve) + f"  plot: {png}\n")
@@ -225,16 +250,20 @@ def run(args: argparse.Namespace) -> int:
     return 0 if any(r.runs for r in results) else 1
 
 
-def _efficiency_text(name: str, curve: dict[str, object]) -> str:
+def _efficiency_text(name: str, curve: dict[str, Any]) -> str:
     def pct(value: object) -> str:
         return "-" if value is None else f"{100 * float(value):.2f}%"  # type: ignore[arg-type]
 
     lines = [f"efficiency on {name}: AP / MR of loopgnn-ransac verifying its top-N pairs"]
-    for point in curve["loopgnn-ransac"]:  # type: ignore[attr-defined]
-        lines.append(
-            f"  top {point['top_n']:>7}  verified {point['pairs_verified']:>7}  "
-            f"AP {pct(point['ap'])}  MR {pct(point.get('mr'))}"
-        )
+    for key, points in curve.items():
+        if key == "xfeat-ransac":
+            continue
+        lines.append(f"  {key}:")
+        for point in points:
+            lines.append(
+                f"    top {point['top_n']:>7}  verified {point['pairs_verified']:>7}  "
+                f"AP {pct(point['ap'])}  MR {pct(point.get('mr'))}"
+            )
     ref = curve.get("xfeat-ransac")
     if isinstance(ref, dict) and ref.get("ap") is not None:
         lines.append(

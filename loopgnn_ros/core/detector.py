@@ -2,8 +2,9 @@
 
 Per keyframe: extract local features → VLAD → retrieve the top-k% past keyframes (minus a recent
 window) → node embedding (once per keyframe, stored) → score the clique → verify the best candidates
-with RANSAC → loop closures. The keyframe joins the index and the map only after its own query, so a
-frame never matches itself.
+with RANSAC, plus those continuing a loop just confirmed (:mod:`loopgnn_ros.core.sequence_guide`) →
+loop closures. The keyframe joins the index and the map only after its own query, so a frame never
+matches itself.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from loopgnn_ros.core.features import Extractor, extractor_metric
 from loopgnn_ros.core.geometry import rotation_angle_deg
 from loopgnn_ros.core.index import RetrievalConfig, VladIndex
 from loopgnn_ros.core.scoring import CliqueScorer
+from loopgnn_ros.core.sequence_guide import SequenceGuide, SequenceGuideConfig
 from loopgnn_ros.core.store import MapMetadata, MapStore
 from loopgnn_ros.core.types import CameraIntrinsics, Features, Keyframe, LoopClosure
 from loopgnn_ros.core.verify import VerificationConfig, verify_pair
@@ -59,6 +61,8 @@ class DetectorConfig:
             ground-truth loop definition allows 30°); 0 = no limit.
         max_closures: keep at most this many accepted loops per keyframe, those with the most RANSAC
             inliers (the nearest views); 0 = keep all.
+        sequence: which candidates below ``score_threshold`` are verified anyway because they continue
+            a loop confirmed for one of the last keyframes (``sequence.depth = 0`` turns it off).
     """
 
     extractor: str = "xfeat"
@@ -73,6 +77,7 @@ class DetectorConfig:
     accept_unverified: bool = False
     max_rotation_deg: float = 0.0
     max_closures: int = 0
+    sequence: SequenceGuideConfig = field(default_factory=SequenceGuideConfig)
 
 
 @dataclass(frozen=True)
@@ -175,6 +180,7 @@ class LoopDetector:
         self.index = VladIndex(vocabulary.dim, config.retrieval)
         self._embeddings: dict[int, npt.NDArray[np.float32]] = {}
         self._last_stamp: int | None = None
+        self.guide = SequenceGuide(config.sequence)
         self._reload()
 
     def _reload(self) -> None:
@@ -306,6 +312,8 @@ class LoopDetector:
         for k in order:
             match_id, score, sim = int(ids[k]), float(scores[k]), float(sims[k])
             passes = score >= cfg.score_threshold
+            if not passes and not cfg.accept_unverified:
+                passes = self.guide.suggests(keyframe.id, match_id)
             if cfg.accept_unverified or not passes or budget <= 0:
                 accepted = passes and cfg.accept_unverified
                 candidates.append(Candidate(match_id, sim, score, False, 0.0, accepted))
@@ -315,6 +323,7 @@ class LoopDetector:
             accepted = result.accepted and result.T_query_match is not None
             if accepted and cfg.max_rotation_deg > 0 and result.T_query_match is not None:
                 accepted = rotation_angle_deg(result.T_query_match) <= cfg.max_rotation_deg
+            self.guide.observe(keyframe.id, match_id, accepted, float(result.inlier_ratio))
             candidates.append(Candidate(match_id, sim, score, True, float(result.inlier_ratio), accepted))
             if accepted and result.T_query_match is not None:
                 match = self.store.keyframe(match_id)

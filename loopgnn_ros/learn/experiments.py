@@ -15,6 +15,7 @@ from loopgnn_ros.learn.evaluate import pair_metrics
 __all__ = [
     "EXPERIMENTS",
     "NEIGHBOURHOOD_RATIOS",
+    "TOP_N_ONLY",
     "efficiency_curve",
     "efficiency_grid",
     "experiment_methods",
@@ -61,22 +62,33 @@ def efficiency_grid(n_pairs: int, points: int = 12) -> list[int]:
     return [int(n) for n in grid]
 
 
+#: key of the paper's top-N-only curve in :func:`efficiency_curve` when sequence guidance is on
+TOP_N_ONLY = "loopgnn-ransac (top-N only)"
+_POINT_KEYS = ("pairs_verified", "ap", "mr", "ap_all", "mr_all")
+
+
 def efficiency_curve(data: SequenceData, points: int = 12) -> dict[str, Any]:
     """Return AP/MR of loopgnn-ransac verifying its top-N pairs for a range of N, and xfeat-ransac's point.
 
-    Verifications are cached per pair, so pairs xfeat-ransac already verified are not verified again.
+    ``loopgnn-ransac`` follows the settings (with sequence guidance its verified count exceeds N); when
+    guidance is on, the paper's top-N-only curve is added under :data:`TOP_N_ONLY`. Verifications are
+    cached per pair, so pairs xfeat-ransac already verified are not verified again.
     """
     base = GnnMethod("loopgnn").run(data)
-    curve = []
-    for n in efficiency_grid(len(base), points):
-        run = pair_metrics(data, GnnRansacMethod(top_n=n).run(data), verifies=True)
-        curve.append(
-            {"top_n": n, **{k: run.metrics[k] for k in ("pairs_verified", "ap", "mr", "ap_all", "mr_all")}}
-        )
+    variants = {"loopgnn-ransac": True}
+    if data.settings.sequence.enabled:
+        variants[TOP_N_ONLY] = False
+    out: dict[str, Any] = {}
+    for key, guided in variants.items():
+        out[key] = []
+        for n in efficiency_grid(len(base), points):
+            run = pair_metrics(data, GnnRansacMethod(top_n=n, guided=guided).run(data), verifies=True)
+            out[key].append({"top_n": n, **{k: run.metrics[k] for k in _POINT_KEYS}})
     reference = None
     try:
         ref = pair_metrics(data, create_method("xfeat-ransac").run(data), verifies=True)
-        reference = {k: ref.metrics[k] for k in ("pairs_verified", "ap", "mr", "ap_all", "mr_all")}
+        reference = {k: ref.metrics[k] for k in _POINT_KEYS}
     except Exception as exc:  # the curve is still useful without its reference point
         _LOG.error("efficiency: xfeat-ransac reference failed: %s", exc)
-    return {"loopgnn-ransac": curve, "xfeat-ransac": reference}
+    out["xfeat-ransac"] = reference
+    return out

@@ -104,9 +104,12 @@ def plot_pr_curves(sequence: SequenceResult, folder: Path) -> Path:
 
 
 def plot_efficiency(
-    name: str, curve: Sequence[Mapping[str, Any]], reference: Mapping[str, Any] | None, path: Path
+    name: str,
+    curves: Mapping[str, Sequence[Mapping[str, Any]]],
+    reference: Mapping[str, Any] | None,
+    path: Path,
 ) -> Path:
-    """Draw AP against verified pairs (log x): the loopgnn-ransac curve and the xfeat-ransac point."""
+    """Draw AP against verified pairs (log x): a line per loopgnn-ransac curve, the xfeat-ransac point."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -115,12 +118,13 @@ def plot_efficiency(
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig, ax = plt.subplots(figsize=(6.0, 4.5))
-    xs = [p["pairs_verified"] for p in curve if p.get("ap") is not None]
-    ys = [100 * p["ap"] for p in curve if p.get("ap") is not None]
-    ax.plot(xs, ys, marker="o", label="LoopGNN + RANSAC (top-N)")
+    for label, curve in curves.items():
+        xs = [p["pairs_verified"] for p in curve if p.get("ap") is not None]
+        ys = [100 * p["ap"] for p in curve if p.get("ap") is not None]
+        ax.plot(xs, ys, marker="o", label=label)
     if reference is not None and reference.get("ap") is not None:
         ax.plot(
-            [reference["pairs_verified"]], [100 * reference["ap"]], marker="s", ls="", label="XFeat + RANSAC"
+            [reference["pairs_verified"]], [100 * reference["ap"]], marker="s", ls="", label="xfeat-ransac"
         )
     ax.set_xscale("log")
     ax.set_xlabel("# verified keyframe pairs")

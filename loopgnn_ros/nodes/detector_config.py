@@ -103,6 +103,13 @@ SPECS: dict[str, ParamSpec] = {
     "max_rotation_deg": ParamSpec(
         "reject loops whose estimated rotation exceeds this (deg; 0 = no limit)", 0.0, 180.0
     ),
+    "sequence.depth": ParamSpec(
+        "loops accepted for the last this many keyframes guide verification (0 = off)", 0, 100000
+    ),
+    "sequence.width": ParamSpec(
+        "verify candidates within this many ids of a guiding loop's match, whatever their score", 0, 100000
+    ),
+    "sequence.min_inlier_ratio": ParamSpec("inlier ratio a loop needs to guide", 0.0, 1.0),
     # node
     "image_topic": ParamSpec("image topic (raw: sensor_msgs/Image; compressed: <topic>/compressed)"),
     "image_transport": ParamSpec("image transport", choices=("raw", "compressed")),

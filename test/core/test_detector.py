@@ -14,6 +14,7 @@ from loopgnn_ros.core.detector import STAGES, DetectorConfig, LoopDetector, clos
 from loopgnn_ros.core.geometry import camera_relative_pose, rotation_error_deg, translation_direction_error
 from loopgnn_ros.core.index import RetrievalConfig
 from loopgnn_ros.core.scoring import VerifyAllScorer, VladScorer
+from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
 from loopgnn_ros.core.store import MapStore, MapStoreError
 from loopgnn_ros.core.vlad import VladVocabulary
 from loopgnn_ros.data.labels import is_loop
@@ -166,3 +167,58 @@ def test_closure_limits(observations: tuple[list, list], vocabulary: VladVocabul
     )
     # 78.5 keyframes a lap: every loop partner is at least 0.37 m (2.1 degrees of heading) away
     assert not any(r.closures for r in _run(strict, poses, feats))
+
+
+class _OneShotScorer:
+    """Scores the most similar candidate of its ``fire``-th call 1.0 and every other candidate 0."""
+
+    name = "one-shot"
+    needs_embedding = False
+
+    def __init__(self, fire: int) -> None:
+        self.fire, self.calls = fire, 0
+
+    def embed(self, features: object) -> None:
+        return None
+
+    def score(self, embeddings: object, similarity: np.ndarray) -> np.ndarray:
+        out = np.zeros(similarity.shape[0] - 1, np.float32)
+        if self.calls == self.fire:
+            out[int(np.argmax(similarity[0, 1:]))] = 1.0
+        self.calls += 1
+        return out
+
+
+def test_sequence_guide_follows_a_revisit_the_scorer_misses(
+    observations: tuple[list, list], vocabulary: VladVocabulary
+) -> None:
+    poses, feats = observations
+    seed = LAP + 2  # keyframe k first retrieves at k = exclude_recent + 1, so it is call k - 11
+    guide = SequenceGuideConfig(depth=2, width=3, min_inlier_ratio=0.5)
+
+    def run(sequence: SequenceGuideConfig) -> list:
+        config = DetectorConfig(
+            max_verifications=3, retrieval=RetrievalConfig(exclude_recent=10), sequence=sequence
+        )
+        detector = LoopDetector(config, INTRINSICS, None, vocabulary, _OneShotScorer(seed - 11))
+        return _run(detector, poses, feats)
+
+    # without the guide only the one keyframe the scorer picked closes a loop
+    alone = run(SequenceGuideConfig(depth=0))
+    assert [r.keyframe_id for r in alone if r.closures] == [seed]
+    # with it, the loop is followed through the rest of the second lap, and only true loops are found
+    results = run(guide)
+    assert results[seed].closures
+    looped = {r.keyframe_id for r in results if r.closures}
+    assert looped <= set(range(seed, len(poses)))
+    assert len(looped) >= 0.9 * (len(poses) - seed)
+    for r in results:
+        for c in r.closures:
+            assert is_loop(poses[c.query_id], poses[c.match_id]), (c.query_id, c.match_id)
+        # every verified candidate the scorer did not pick continues a loop of the last 2 keyframes
+        recent = [
+            c.match_id for prev in results[max(0, r.keyframe_id - 2) : r.keyframe_id] for c in prev.closures
+        ]
+        for c in r.candidates:
+            if c.verified and c.score < 0.5:
+                assert any(abs(c.match_id - m) <= 3 for m in recent), (r.keyframe_id, c.match_id)

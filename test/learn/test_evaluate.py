@@ -10,12 +10,13 @@ import pytest
 from loopgnn_ros.core.features import create_extractor
 from loopgnn_ros.core.geometry import BODY_T_OPTICAL, make_pose
 from loopgnn_ros.core.index import RetrievalConfig
+from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
 from loopgnn_ros.core.types import CameraIntrinsics, Keyframe
 from loopgnn_ros.core.vlad import VladVocabulary
 from loopgnn_ros.data.sequence import KeyframeSequence
 from loopgnn_ros.learn.baselines import METHOD_NAMES, create_method
 from loopgnn_ros.learn.baselines.base import EvalSettings, PairScores, SequenceData
-from loopgnn_ros.learn.baselines.gnn import select_for_verification
+from loopgnn_ros.learn.baselines.gnn import GnnRansacMethod, select_for_verification
 from loopgnn_ros.learn.evaluate import (
     METRIC_KEYS,
     EvaluationResult,
@@ -229,10 +230,11 @@ def test_gnn_rows_through_the_scorer_interface(sequence, checkpoints, feature_ca
         vocabulary=None,
         checkpoints=checkpoints,
         ransac_fraction=0.05,
+        sequence=SequenceGuideConfig(depth=3, width=2, min_inlier_ratio=0.5),
         cache_dir=feature_cache,
     )
     names = ("pair-netvlad", "loopgnn", "loopgnn-ransac", "vlad")
-    result = evaluate_sequence(sequence, [create_method(n) for n in names], settings)
+    result = evaluate_sequence(sequence, [create_method(n) for n in names], settings, keep_data=True)
     assert not result.skipped
     rows = {n: r.metrics for n, r in result.runs.items()}
     for row in rows.values():
@@ -243,11 +245,27 @@ def test_gnn_rows_through_the_scorer_interface(sequence, checkpoints, feature_ca
     # loopgnn-ransac verifies its top 5 % only (no untrained score passes 0.9 reliably, so allow a few)
     n = rows["loopgnn"]["pairs_scored"]
     assert math.ceil(0.05 * n) <= rows["loopgnn-ransac"]["pairs_verified"] < n
-    # its verified pairs reuse the loopgnn scores' order: top-scored pairs were verified
     ransac = result.runs["loopgnn-ransac"].pairs
     gnn = result.runs["loopgnn"].pairs
     assert ransac.keys() == gnn.keys()
-    assert gnn.score[ransac.verified].min() >= gnn.score[~ransac.verified].max()
+    # verified = the top-scored pairs plus exactly those continuing a loop accepted (inlier ratio >= 0.5)
+    # for one of the 3 keyframes before, with a match at most 2 keyframes from that loop's match
+    seeds = np.zeros(len(gnn), dtype=bool)
+    seeds[select_for_verification(gnn.score, 0.05, 0.9)] = True
+    strong = [(q, m) for q, m, s in zip(ransac.query, ransac.match, ransac.score, strict=True) if s >= 1.5]
+    follows = np.array(
+        [
+            any(q - 3 <= q2 < q and abs(m - m2) <= 2 for q2, m2 in strong)
+            for q, m in zip(gnn.query, gnn.match, strict=True)
+        ],
+        dtype=bool,
+    )
+    np.testing.assert_array_equal(ransac.verified, seeds | follows)
+    assert (follows & ~seeds).any(), "no pair was verified by following a loop"
+    # the paper's rule alone verifies in loopgnn score order: top-scored pairs only
+    plain = GnnRansacMethod(guided=False).run(result.data)
+    np.testing.assert_array_equal(plain.verified, seeds)
+    assert gnn.score[plain.verified].min() >= gnn.score[~plain.verified].max()
 
 
 def _run_cli(args):
@@ -376,7 +394,7 @@ def test_efficiency_curve_and_experiment_rows(sequence, checkpoints, feature_cac
     import torch
 
     from loopgnn_ros.core import verify as verify_module
-    from loopgnn_ros.learn.experiments import efficiency_curve, experiment_methods
+    from loopgnn_ros.learn.experiments import TOP_N_ONLY, efficiency_curve, experiment_methods
 
     torch.set_num_threads(1)
     settings = _settings(
@@ -389,12 +407,16 @@ def test_efficiency_curve_and_experiment_rows(sequence, checkpoints, feature_cac
     # the curve and its reference reuse the rows' verifications instead of verifying again
     assert calls == []
     assert create_method("xfeat-ransac").run(result.data) is result.runs["xfeat-ransac"].pairs
-    points = curve["loopgnn-ransac"]
-    verified = [p["pairs_verified"] for p in points]
-    assert verified == sorted(verified) and verified[0] == 10
+    # the paper's top-N curve verifies exactly N; the guided one at least N (default settings guide)
+    plain = [p["pairs_verified"] for p in curve[TOP_N_ONLY]]
+    guided = [p["pairs_verified"] for p in curve["loopgnn-ransac"]]
+    assert plain == sorted(plain) and plain[0] == 10
+    assert [p["top_n"] for p in curve[TOP_N_ONLY]] == plain
+    assert all(g >= n for g, n in zip(guided, plain, strict=True))
     # verifying every pair in GNN order ends where verify-all does
-    assert verified[-1] == curve["xfeat-ransac"]["pairs_verified"]
-    assert points[-1]["ap"] == pytest.approx(curve["xfeat-ransac"]["ap"])
+    for points in (curve[TOP_N_ONLY], curve["loopgnn-ransac"]):
+        assert points[-1]["pairs_verified"] == curve["xfeat-ransac"]["pairs_verified"]
+        assert points[-1]["ap"] == pytest.approx(curve["xfeat-ransac"]["ap"])
     # the extractor ablation names its rows per extractor and skips those without a checkpoint
     extractor_rows = evaluate_sequence(sequence, experiment_methods("extractor")[:4], settings)
     assert set(extractor_rows.runs) == {"pair-netvlad[xfeat]", "loopgnn[xfeat]"}

@@ -78,5 +78,6 @@ def test_plots_are_written(result, tmp_path):
     png = plot_pr_curves(result.sequences[0], tmp_path)
     assert png.name == "pr_seq_a.png" and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     curve = [{"pairs_verified": n, "ap": a} for n, a in ((10, 0.2), (100, 0.6), (1000, 0.9))]
-    eff = plot_efficiency("seq_a", curve, {"pairs_verified": 5000, "ap": 0.85}, tmp_path / "eff.png")
+    curves = {"loopgnn-ransac": curve, "top-N only": curve[:2]}
+    eff = plot_efficiency("seq_a", curves, {"pairs_verified": 5000, "ap": 0.85}, tmp_path / "eff.png")
     assert eff.stat().st_size > 1000

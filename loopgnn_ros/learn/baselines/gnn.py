@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from loopgnn_ros.core.index import RetrievalConfig
+from loopgnn_ros.core.sequence_guide import SequenceGuide, SequenceGuideConfig
 from loopgnn_ros.learn.baselines.base import (
     MethodUnavailableError,
     PairScores,
@@ -177,15 +178,25 @@ class GnnRansacMethod:
     """Verify the top ``ransac_fraction`` of the GNN scores plus every score above ``ransac_threshold``.
 
     As in the paper (verifying the top 0.5 % raises AP), unverified pairs keep their GNN score; a verified
-    pair scores ``1 + inlier ratio`` if accepted (above every unverified pair) and 0 if rejected.
+    pair scores ``1 + inlier ratio`` if accepted (above every unverified pair) and 0 if rejected. With
+    ``settings.sequence`` enabled the pairs are visited keyframe by keyframe and those continuing a loop
+    accepted for a recent keyframe are verified too (the detector's
+    :class:`~loopgnn_ros.core.sequence_guide.SequenceGuide`), so a revisit is followed through views
+    turned too far for their GNN score.
+
+    Args:
+        model: the GNN model whose scores pick the pairs.
+        top_n: verify the ``top_n`` best scores instead of the settings' fraction and threshold.
+        guided: follow confirmed loops as the settings say; False = the paper's top-N only.
     """
 
     name = "loopgnn-ransac"
     verifies = True
 
-    def __init__(self, model: str = "loopgnn", *, top_n: int | None = None) -> None:
+    def __init__(self, model: str = "loopgnn", *, top_n: int | None = None, guided: bool = True) -> None:
         self.base = GnnMethod(model)
         self.top_n = top_n
+        self.guided = guided
 
     def run(self, data: SequenceData) -> PairScores:
         """Score and verify the pairs of one sequence."""
@@ -198,16 +209,32 @@ class GnnRansacMethod:
             chosen = select_for_verification(
                 base.score, data.settings.ransac_fraction, data.settings.ransac_threshold
             )
+        seeds = np.zeros(len(base), dtype=bool)
+        seeds[chosen] = True
+        guide = SequenceGuide(data.settings.sequence if self.guided else SequenceGuideConfig(depth=0))
+        # keyframe by keyframe (the guide only looks back), best score first within a keyframe
+        visit = np.lexsort((-base.score, base.query)) if guide.config.enabled else chosen
         score = np.asarray(base.score, dtype=np.float64).copy()
         verified = np.zeros(len(base), dtype=bool)
         poses = {}
-        for idx in data.progress(chosen.tolist(), self.name):
-            outcome = data.verify(ext, int(base.query[idx]), int(base.match[idx]))
+        for idx in data.progress(visit.tolist(), self.name):
+            query, match = int(base.query[idx]), int(base.match[idx])
+            if not seeds[idx] and not guide.suggests(query, match):
+                continue
+            outcome = data.verify(ext, query, match)
+            guide.observe(query, match, outcome.accepted, outcome.inlier_ratio)
             score[idx] = 1.0 + verified_score(outcome) if outcome.accepted else 0.0
             verified[idx] = True
             if outcome.T_query_match is not None:
                 poses[int(idx)] = outcome.T_query_match
-        _LOG.debug("%s: verified %d of %d pairs", data.name, verified.sum(), len(base))
+        _LOG.debug(
+            "%s: verified %d of %d pairs (%d by score, %d following a loop)",
+            data.name,
+            verified.sum(),
+            len(base),
+            seeds.sum(),
+            guide.suggested,
+        )
         return PairScores(
             base.query, base.match, score, verified, poses, seconds=base.seconds + time.perf_counter() - tic
         )

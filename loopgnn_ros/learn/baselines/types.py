@@ -11,6 +11,7 @@ import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.index import RetrievalConfig
+from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
 from loopgnn_ros.core.types import CameraIntrinsics, Keyframe
 from loopgnn_ros.core.verify import VerificationConfig
 
@@ -57,7 +58,9 @@ class EvalSettings:
         bow_vocabulary: BoW tree path; None = the shipped one, else fitted on the evaluated frames.
         checkpoints: method name -> checkpoint path (None = shipped).
         ransac_fraction: loopgnn-ransac verifies this fraction of the scored pairs, best first ...
-        ransac_threshold: ... plus every pair scoring above this.
+        ransac_threshold: ... plus every pair scoring above this ...
+        sequence: ... plus the pairs continuing a loop it confirmed for a recent keyframe (the detector's
+            sequence-guided verification; ``depth = 0`` verifies the paper's top-N only).
         allow_fit: fit missing VLAD / BoW vocabularies on the evaluated frames (with a warning).
         device: torch device of learned scorers and extractors.
         progress: show tqdm progress bars.
@@ -74,6 +77,7 @@ class EvalSettings:
     checkpoints: tuple[tuple[str, Path], ...] = ()
     ransac_fraction: float = 0.005
     ransac_threshold: float = 0.9
+    sequence: SequenceGuideConfig = field(default_factory=SequenceGuideConfig)
     allow_fit: bool = True
     device: str = "cpu"
     progress: bool = True

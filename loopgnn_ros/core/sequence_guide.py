@@ -1,0 +1,83 @@
+"""Sequence-guided verification: a revisit goes on, so verify the neighbours of a loop just confirmed.
+
+A vehicle that revisits a place drives through it, so a loop ``(q, m)`` confirmed by RANSAC is usually
+followed by loops ``(q + 1, m ± 1)``, ``(q + 2, m ± 2)`` ... Those later views are often turned by a
+few tens of degrees (the loop definition allows 30°), which lowers their VLAD similarity and their
+clique score below the verification threshold. :class:`SequenceGuide` remembers the loops accepted for
+the last ``depth`` keyframes with a strong inlier ratio and suggests verifying a new candidate whose match
+lies within ``width`` keyframe ids of one of them, whatever its score. This is the temporal consistency
+check of DBoW2-style loop detectors turned into a verification budget rule: it only decides *which* pairs
+are verified, never accepts a pair without RANSAC, and uses the past only, so the live detector and the
+offline evaluation share it.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+__all__ = ["SequenceGuide", "SequenceGuideConfig"]
+
+
+@dataclass(frozen=True)
+class SequenceGuideConfig:
+    """Which confirmed loops guide verification of the following keyframes.
+
+    Attributes:
+        depth: accepted loops of the last ``depth`` keyframe ids guide a new keyframe (0 = off).
+        width: a candidate is suggested if its id is within ``width`` of such a loop's match id.
+        min_inlier_ratio: only loops accepted with at least this inlier ratio guide.
+    """
+
+    depth: int = 4
+    width: int = 4
+    min_inlier_ratio: float = 0.85
+
+    def __post_init__(self) -> None:
+        if self.depth < 0 or self.width < 0:
+            raise ValueError(f"depth and width must be >= 0, got {self.depth} and {self.width}")
+        if not 0.0 <= self.min_inlier_ratio <= 1.0:
+            raise ValueError(f"min_inlier_ratio must be in [0, 1], got {self.min_inlier_ratio}")
+
+    @property
+    def enabled(self) -> bool:
+        """Whether the guide suggests anything."""
+        return self.depth > 0
+
+
+class SequenceGuide:
+    """Remembers strongly accepted loops of recent keyframes; suggests their neighbours for verification.
+
+    Feed it in keyframe order: :meth:`suggests` for the candidates of keyframe ``q``, then :meth:`observe`
+    each verification outcome of ``q``. Only loops of earlier keyframes (``q - depth <= q' < q``) guide
+    ``q``, so the order of candidates within one keyframe does not matter.
+    """
+
+    def __init__(self, config: SequenceGuideConfig | None = None) -> None:
+        self.config = config or SequenceGuideConfig()
+        self._loops: deque[tuple[int, int]] = deque()
+        self.suggested = 0
+
+    def _forget(self, query_id: int) -> None:
+        while self._loops and self._loops[0][0] < query_id - self.config.depth:
+            self._loops.popleft()
+
+    def suggests(self, query_id: int, match_id: int) -> bool:
+        """Return whether ``(query_id, match_id)`` continues a loop confirmed for a recent keyframe."""
+        if not self.config.enabled:
+            return False
+        self._forget(query_id)
+        width = self.config.width
+        for q, m in self._loops:
+            if q < query_id and abs(match_id - m) <= width:
+                self.suggested += 1
+                return True
+        return False
+
+    def observe(self, query_id: int, match_id: int, accepted: bool, inlier_ratio: float) -> None:
+        """Record one verification outcome of ``query_id`` (ids must not go back in time)."""
+        if self._loops and query_id < self._loops[-1][0]:
+            raise ValueError(f"query id {query_id} is older than the last observed {self._loops[-1][0]}")
+        if self.config.enabled and accepted and inlier_ratio >= self.config.min_inlier_ratio:
+            self._loops.append((int(query_id), int(match_id)))
+            self._forget(query_id)
