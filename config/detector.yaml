@@ -31,8 +31,8 @@ detector:
     max_rotation_deg: 0.0  # reject loops whose estimated rotation exceeds this (deg; 0 = no limit) [0, 180]
     max_closures: 0  # accepted loops kept per keyframe, most inliers first (0 = all) [0, 10000]
     sequence:
-      depth: 4  # loops accepted for the last this many keyframes guide verification (0 = off) [0, 100000]
-      width: 4  # verify candidates within this many ids of a guiding loop's match, whatever their score [0, 100000]
+      depth: 2  # loops accepted for the last this many keyframes guide verification (0 = off) [0, 100000]
+      width: 2  # verify candidates within this many ids of a guiding loop's match, whatever their score [0, 100000]
       min_inlier_ratio: 0.85  # inlier ratio a loop needs to guide [0, 1]
     image_topic: image  # image topic (raw: sensor_msgs/Image; compressed: <topic>/compressed)
     image_transport: raw  # image transport (raw | compressed)

@@ -231,7 +231,7 @@ def run(args: argparse.Namespace) -> int:
                 folder = args.plots or (args.json.parent if args.json else Path("."))
                 png = report.plot_efficiency(
                     sequence.name,
-                    {k: v for k, v in curve.items() if k != "xfeat-ransac"},
+                    {_curve_label(k, curve): v for k, v in curve.items() if k != "xfeat-ransac"},
                     curve["xfeat-ransac"],
                     folder / f"efficiency_{sequence.name}.png",
                 )
@@ -250,6 +250,13 @@ def run(args: argparse.Namespace) -> int:
     return 0 if any(r.runs for r in results) else 1
 
 
+def _curve_label(key: str, curve: dict[str, Any]) -> str:
+    """Name the guided curve as such when the paper's top-N-only curve is drawn beside it."""
+    from loopgnn_ros.learn.experiments import TOP_N_ONLY
+
+    return f"{key} (top-N + following loops)" if key == "loopgnn-ransac" and TOP_N_ONLY in curve else key
+
+
 def _efficiency_text(name: str, curve: dict[str, Any]) -> str:
     def pct(value: object) -> str:
         return "-" if value is None else f"{100 * float(value):.2f}%"  # type: ignore[arg-type]
@@ -258,7 +265,7 @@ def _efficiency_text(name: str, curve: dict[str, Any]) -> str:
     for key, points in curve.items():
         if key == "xfeat-ransac":
             continue
-        lines.append(f"  {key}:")
+        lines.append(f"  {_curve_label(key, curve)}:")
         for point in points:
             lines.append(
                 f"    top {point['top_n']:>7}  verified {point['pairs_verified']:>7}  "

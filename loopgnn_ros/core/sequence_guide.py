@@ -23,14 +23,17 @@ __all__ = ["SequenceGuide", "SequenceGuideConfig"]
 class SequenceGuideConfig:
     """Which confirmed loops guide verification of the following keyframes.
 
+    The defaults were chosen on a synthetic validation world (not the test one): the most AP for
+    loopgnn-ransac with at most a fifth of the retrieved pairs verified.
+
     Attributes:
         depth: accepted loops of the last ``depth`` keyframe ids guide a new keyframe (0 = off).
         width: a candidate is suggested if its id is within ``width`` of such a loop's match id.
         min_inlier_ratio: only loops accepted with at least this inlier ratio guide.
     """
 
-    depth: int = 4
-    width: int = 4
+    depth: int = 2
+    width: int = 2
     min_inlier_ratio: float = 0.85
 
     def __post_init__(self) -> None:
