@@ -86,6 +86,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--pair-checkpoint", type=Path, default=None, help="pair-netvlad checkpoint (default: shipped)"
     )
     parser.add_argument(
+        "--weights-dir",
+        type=Path,
+        default=None,
+        help="folder searched before the shipped weights for vlad_<extractor>.npz and "
+        "<model>_<extractor>.pt (the extractor ablation's checkpoints)",
+    )
+    parser.add_argument(
         "--ransac-fraction",
         type=float,
         default=0.005,
@@ -139,6 +146,8 @@ def _settings(args: argparse.Namespace) -> EvalSettings:
     from loopgnn_ros.core.index import RetrievalConfig
     from loopgnn_ros.learn.baselines.base import EvalSettings
 
+    if args.weights_dir is not None and not args.weights_dir.is_dir():
+        raise ValueError(f"--weights-dir {args.weights_dir} is not a folder")
     checkpoints = tuple(
         (name, path)
         for name, path in (("loopgnn", args.checkpoint), ("pair-netvlad", args.pair_checkpoint))
@@ -157,6 +166,7 @@ def _settings(args: argparse.Namespace) -> EvalSettings:
         vocabulary=args.vocabulary,
         bow_vocabulary=args.bow_vocabulary,
         checkpoints=checkpoints,
+        weights_dir=args.weights_dir,
         ransac_fraction=args.ransac_fraction,
         ransac_threshold=args.ransac_threshold,
         sequence=SequenceGuideConfig(

@@ -22,6 +22,7 @@ from torch.nn import functional as F  # noqa: N812
 from loopgnn_ros.core.clique import Clique
 from loopgnn_ros.core.metrics import average_precision, max_recall_at_full_precision
 from loopgnn_ros.core.model.loopgnn import LoopGNN, pad_cliques
+from loopgnn_ros.core.vlad import descriptor_matrix
 from loopgnn_ros.learn.dataset import CliquePool
 
 __all__ = [
@@ -113,7 +114,7 @@ def _descriptor_tensors(
     out = np.zeros((len(chosen), n, dim), dtype=np.float32)
     mask = np.zeros((len(chosen), n), dtype=bool)
     for i, d in enumerate(chosen):
-        out[i, : d.shape[0]] = d
+        out[i, : d.shape[0]] = descriptor_matrix(d)  # ORB's packed bits -> 256 {0, 1} floats
         mask[i, : d.shape[0]] = True
     return torch.from_numpy(out), torch.from_numpy(mask)
 

@@ -208,6 +208,20 @@ def test_scorer_protocol(tmp_path: Path) -> None:
         scorer.embed(bad)
 
 
+def test_scorer_unpacks_orb_bits(tmp_path: Path) -> None:
+    path = tmp_path / "orb.pt"
+    save_checkpoint(path, LoopGNN(ModelConfig(descriptor_dim=256, n_clusters=8, node_dim=32, depth=1)))
+    scorer = load_scorer(path)
+    packed = np.random.default_rng(0).integers(0, 256, size=(20, 32), dtype=np.uint8)
+    bits = np.unpackbits(packed, axis=1).astype(np.float32)
+    np.testing.assert_allclose(
+        scorer.embed_descriptors([packed]), scorer.embed_descriptors([bits]), atol=1e-6
+    )
+    save_checkpoint(tmp_path / "float16.pt", LoopGNN(SMALL))  # 32 bytes = 256 bits do not fit 16-D
+    with pytest.raises(ValueError, match="16-D descriptors"):
+        load_scorer(tmp_path / "float16.pt").embed_descriptors([packed])
+
+
 def test_shipped_checkpoint_path() -> None:
     assert shipped_checkpoint_path("loopgnn").name == "loopgnn.pt"
     assert shipped_checkpoint_path("pair-netvlad").parent.name == "weights"

@@ -1,7 +1,9 @@
 """End-to-end tests of the evaluation protocol on small sequences built here."""
 
+import dataclasses
 import json
 import math
+import shutil
 
 import cv2
 import numpy as np
@@ -338,6 +340,10 @@ def test_cli_on_image_folder_with_loop_matrix(sequence, tmp_path, capsys):
 def test_cli_rejects_unknown_method(tmp_path, capsys):
     assert _run_cli([tmp_path, "--methods", "vlad,nonsense"]) == 2
     assert "unknown method" in capsys.readouterr().err
+    assert _run_cli([tmp_path, "--weights-dir", tmp_path / "missing"]) == 2
+    assert "is not a folder" in capsys.readouterr().err
+    assert _run_cli([tmp_path, "--sequence-depth", "-1"]) == 2
+    assert "depth and width must be >= 0" in capsys.readouterr().err
 
 
 @pytest.mark.slow
@@ -390,7 +396,7 @@ def test_vlad_is_fooled_by_aliasing(sequence):
 
 
 @pytest.mark.slow
-def test_efficiency_curve_and_experiment_rows(sequence, checkpoints, feature_cache, monkeypatch):
+def test_efficiency_curve_and_experiment_rows(sequence, checkpoints, feature_cache, monkeypatch, tmp_path):
     import torch
 
     from loopgnn_ros.core import verify as verify_module
@@ -421,6 +427,19 @@ def test_efficiency_curve_and_experiment_rows(sequence, checkpoints, feature_cac
     extractor_rows = evaluate_sequence(sequence, experiment_methods("extractor")[:4], settings)
     assert set(extractor_rows.runs) == {"pair-netvlad[xfeat]", "loopgnn[xfeat]"}
     assert "no pair-netvlad checkpoint for orb" in extractor_rows.skipped["pair-netvlad[orb]"]
+    # --weights-dir supplies an ORB vocabulary and checkpoint (packed bits unpacked to 256-D)
+    from loopgnn_ros.core.model.checkpoint import save_checkpoint
+    from loopgnn_ros.core.model.loopgnn import LoopGNN, ModelConfig
+
+    weights = tmp_path / "weights"
+    weights.mkdir()
+    shutil.copy(VOCABULARY["path"], weights / "vlad_orb.npz")
+    orb_model = ModelConfig(descriptor_dim=256, n_clusters=8, node_dim=32, edge_dim=8, depth=1, heads=2)
+    save_checkpoint(weights / "loopgnn_orb.pt", LoopGNN(orb_model).eval(), extractor="orb")
+    local = dataclasses.replace(settings, weights_dir=weights)
+    rows = evaluate_sequence(sequence, experiment_methods("extractor")[2:4], local)
+    assert set(rows.runs) == {"loopgnn[orb]"} and set(rows.skipped) == {"pair-netvlad[orb]"}
+    _check_metrics(rows.runs["loopgnn[orb]"].metrics)
 
 
 def test_neighbourhood_rows_scale_the_clique_floor_with_the_ratio():

@@ -12,6 +12,7 @@ import torch
 from loopgnn_ros.core.model.checkpoint import CheckpointInfo, load_checkpoint
 from loopgnn_ros.core.model.loopgnn import LoopGNN, pad_cliques
 from loopgnn_ros.core.types import Features
+from loopgnn_ros.core.vlad import descriptor_matrix
 
 __all__ = ["CHECKPOINT_NAMES", "GnnScorer", "load_scorer", "shipped_checkpoint_path"]
 
@@ -38,14 +39,13 @@ def _descriptor_batch(
     n_max = max(1, *(int(d.shape[0]) for d in descriptor_sets))
     out = np.zeros((len(descriptor_sets), n_max, dim), dtype=np.float32)
     mask = np.zeros((len(descriptor_sets), n_max), dtype=bool)
-    for i, desc in enumerate(descriptor_sets):
+    for i, raw in enumerate(descriptor_sets):
+        desc = descriptor_matrix(raw) if raw.ndim == 2 else raw  # ORB's packed bits -> 256 {0, 1} floats
         if desc.ndim != 2 or (desc.shape[0] and desc.shape[1] != dim):
             raise ValueError(
-                f"descriptors of shape {desc.shape} do not fit a network trained on {dim}-D descriptors: "
+                f"descriptors of shape {raw.shape} do not fit a network trained on {dim}-D descriptors: "
                 "use the extractor the checkpoint was trained with"
             )
-        if desc.dtype == np.uint8:
-            raise ValueError("binary (uint8) descriptors need a checkpoint trained on float descriptors")
         out[i, : desc.shape[0]] = desc
         mask[i, : desc.shape[0]] = True
     return torch.from_numpy(out).to(device), torch.from_numpy(mask).to(device)

@@ -194,7 +194,11 @@ class SequenceData:
         from loopgnn_ros.core.vlad import VladVocabulary, shipped_vocabulary_path
 
         given = self.settings.vocabulary if extractor == self.settings.extractor else None
-        path = given or shipped_vocabulary_path(extractor)
+        path = (
+            given
+            or self.settings.local_weights(f"vlad_{extractor}.npz")
+            or shipped_vocabulary_path(extractor)
+        )
         if path.is_file():
             vocab = VladVocabulary.load(path)
             if vocab.extractor and vocab.extractor != extractor:

@@ -33,13 +33,16 @@ _LOG = logging.getLogger(__name__)
 
 
 def checkpoint_path(data: SequenceData, model: str, extractor: str) -> Path:
-    """Return the checkpoint of ``model`` for ``extractor``: given, else shipped.
+    """Return the checkpoint of ``model`` for ``extractor``: given, else in ``weights_dir``, else shipped.
 
-    Shipped checkpoints are ``<model>.pt`` for xfeat and ``<model>_<extractor>.pt`` for the others.
+    Checkpoints are named ``<model>.pt`` for xfeat and ``<model>_<extractor>.pt`` for the others.
     """
     given = data.settings.checkpoint(model)
     if given is not None and extractor == data.settings.extractor:
         return given
+    local = data.settings.local_weights(f"{model}.pt" if extractor == "xfeat" else f"{model}_{extractor}.pt")
+    if local is not None:
+        return local
     try:
         from loopgnn_ros.core.model.scorer import shipped_checkpoint_path
     except ImportError as exc:

@@ -57,6 +57,8 @@ class EvalSettings:
         vocabulary: VLAD vocabulary path; None = the shipped one of ``extractor``.
         bow_vocabulary: BoW tree path; None = the shipped one, else fitted on the evaluated frames.
         checkpoints: method name -> checkpoint path (None = shipped).
+        weights_dir: folder searched before the shipped weights for ``vlad_<extractor>.npz`` and
+            ``<model>_<extractor>.pt`` (``<model>.pt`` for xfeat), e.g. for the extractor ablation.
         ransac_fraction: loopgnn-ransac verifies this fraction of the scored pairs, best first ...
         ransac_threshold: ... plus every pair scoring above this ...
         sequence: ... plus the pairs continuing a loop it confirmed for a recent keyframe (the detector's
@@ -75,6 +77,7 @@ class EvalSettings:
     vocabulary: Path | None = None
     bow_vocabulary: Path | None = None
     checkpoints: tuple[tuple[str, Path], ...] = ()
+    weights_dir: Path | None = None
     ransac_fraction: float = 0.005
     ransac_threshold: float = 0.9
     sequence: SequenceGuideConfig = field(default_factory=SequenceGuideConfig)
@@ -92,6 +95,13 @@ class EvalSettings:
     def checkpoint(self, name: str) -> Path | None:
         """Return the checkpoint path given for method ``name``, or None."""
         return dict(self.checkpoints).get(name)
+
+    def local_weights(self, filename: str) -> Path | None:
+        """Return ``weights_dir / filename`` if that file exists, else None."""
+        if self.weights_dir is None:
+            return None
+        path = Path(self.weights_dir) / filename
+        return path if path.is_file() else None
 
 
 @dataclass
