@@ -38,6 +38,16 @@ _VERSION = 1
 F32 = npt.NDArray[np.float32]
 
 
+def _binary_extractor(name: str) -> bool:
+    """Return whether extractor ``name`` gives packed binary descriptors (ORB); unknown names are float."""
+    from loopgnn_ros.core.features import extractor_metric
+
+    try:
+        return extractor_metric(name) == "hamming"
+    except ValueError:
+        return False
+
+
 @dataclass
 class DescriptorCache:
     """Local descriptors and ground truth of one sequence's keyframes.
@@ -68,9 +78,10 @@ class DescriptorCache:
         """Return the number of keyframes."""
         return int(self.counts.shape[0])
 
-    def descriptor_set(self, i: int) -> F32:
-        """Return keyframe ``i``'s ``[n x D]`` float32 descriptors."""
-        return self.descriptors[i, : self.counts[i]].astype(np.float32)
+    def descriptor_set(self, i: int) -> npt.NDArray[np.float32] | npt.NDArray[np.uint8]:
+        """Return keyframe ``i``'s ``[n x D]`` descriptors: float32, or packed uint8 bytes for ORB."""
+        rows = self.descriptors[i, : self.counts[i]]
+        return rows.astype(np.uint8) if _binary_extractor(self.extractor) else rows.astype(np.float32)
 
     def encode(self, vocabulary: VladVocabulary) -> F32:
         """Compute (and keep) the VLAD descriptors of every keyframe with ``vocabulary``."""
@@ -300,8 +311,8 @@ class CliquePool:
         s = int(np.searchsorted(self.offsets, node, side="right") - 1)
         return self.caches[s], node - int(self.offsets[s])
 
-    def descriptor_set(self, node: int) -> F32:
-        """Return the descriptors of pool keyframe ``node``."""
+    def descriptor_set(self, node: int) -> npt.NDArray[np.float32] | npt.NDArray[np.uint8]:
+        """Return the descriptors of pool keyframe ``node`` (packed uint8 bytes for ORB)."""
         cache, i = self.locate(node)
         return cache.descriptor_set(i)
 

@@ -199,3 +199,23 @@ def test_train_command_writes_a_loadable_checkpoint(tmp_path) -> None:
     assert any(not torch.equal(v, start[k]) for k, v in tuned_scorer.model.state_dict().items())
     # a missing checkpoint is a clear error, not a traceback
     assert command.run(parser.parse_args([*argv2.split(), "--init", str(tmp_path / "nope.pt")])) == 2
+
+
+def test_orb_caches_give_packed_bytes_that_the_network_unpacks() -> None:
+    from loopgnn_ros.learn.train import _descriptor_tensors
+
+    packed = np.random.default_rng(0).integers(0, 256, size=(2, 10, 32), dtype=np.uint8)
+    cache = DescriptorCache(
+        name="orb",
+        world="w",
+        extractor="orb",
+        descriptors=packed.astype(np.float16),  # caches keep descriptors as float16; bytes are exact
+        counts=np.array([10, 7], dtype=np.int64),
+        stamps_ns=np.arange(2, dtype=np.int64),
+    )
+    rows = cache.descriptor_set(1)
+    assert rows.dtype == np.uint8
+    np.testing.assert_array_equal(rows, packed[1, :7])
+    desc, mask = _descriptor_tensors([cache.descriptor_set(0), rows], 256, 0, None)
+    assert desc.shape == (2, 10, 256) and mask.sum().item() == 17
+    np.testing.assert_array_equal(desc[1, :7].numpy(), np.unpackbits(packed[1, :7], axis=1))
