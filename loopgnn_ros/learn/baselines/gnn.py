@@ -57,14 +57,19 @@ def load_gnn_scorer(data: SequenceData, model: str, extractor: str) -> Any:
     Raises:
         MethodUnavailableError: if the model code or the checkpoint is missing.
     """
+    from loopgnn_ros.core.features import available_extractors
+
+    if extractor not in available_extractors():
+        raise MethodUnavailableError(f"the {extractor} extractor is not installed here")
     path = checkpoint_path(data, model, extractor)
     key = ("scorer", str(path))
     if key in data.memo:
         return data.memo[key]
     if not path.is_file():
+        where = f"{data.settings.weights_dir} or {path}" if data.settings.weights_dir else str(path)
         raise MethodUnavailableError(
-            f"no {model} checkpoint for {extractor} at {path}: train one with `loopgnn train` "
-            f"or pass --checkpoint"
+            f"no {model} checkpoint for {extractor} at {where}: train one with `loopgnn train` "
+            f"(--weights-dir for the extractor ablation) or pass --checkpoint"
         )
     from loopgnn_ros.core.model.scorer import load_scorer
 
