@@ -10,6 +10,7 @@ import numpy as np
 from loopgnn_ros.learn.baselines import Method, create_method
 from loopgnn_ros.learn.baselines.base import SequenceData
 from loopgnn_ros.learn.baselines.gnn import GnnMethod, GnnRansacMethod
+from loopgnn_ros.learn.baselines.vlad import VladMethod
 from loopgnn_ros.learn.evaluate import pair_metrics
 
 __all__ = [
@@ -45,11 +46,14 @@ def experiment_methods(name: str) -> list[Method]:
     if name == "extractor":
         from loopgnn_ros.core.features import EXTRACTOR_NAMES
 
-        return [
-            GnnMethod(model, extractor=ext, name=f"{model}[{ext}]")
-            for ext in EXTRACTOR_NAMES
-            for model in ("pair-netvlad", "loopgnn")
-        ]
+        rows: list[Method] = []
+        for ext in EXTRACTOR_NAMES:
+            rows.append(VladMethod(extractor=ext, name=f"vlad[{ext}]"))
+            rows += [
+                GnnMethod(model, extractor=ext, name=f"{model}[{ext}]")
+                for model in ("pair-netvlad", "loopgnn")
+            ]
+        return rows
     raise ValueError(f"unknown experiment {name!r}: choose one of {', '.join(EXPERIMENTS)}")
 
 

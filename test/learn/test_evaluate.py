@@ -424,7 +424,10 @@ def test_efficiency_curve_and_experiment_rows(sequence, checkpoints, feature_cac
         assert points[-1]["pairs_verified"] == curve["xfeat-ransac"]["pairs_verified"]
         assert points[-1]["ap"] == pytest.approx(curve["xfeat-ransac"]["ap"])
     # the extractor ablation names its rows per extractor and skips those without a checkpoint
-    extractor_rows = evaluate_sequence(sequence, experiment_methods("extractor")[:4], settings)
+    rows_of = {m.name: m for m in experiment_methods("extractor")}
+    assert list(rows_of)[:3] == ["vlad[xfeat]", "pair-netvlad[xfeat]", "loopgnn[xfeat]"]
+    ablation = [rows_of[f"{m}[{e}]"] for e in ("xfeat", "orb") for m in ("pair-netvlad", "loopgnn")]
+    extractor_rows = evaluate_sequence(sequence, ablation, settings)
     assert set(extractor_rows.runs) == {"pair-netvlad[xfeat]", "loopgnn[xfeat]"}
     assert "no pair-netvlad checkpoint for orb" in extractor_rows.skipped["pair-netvlad[orb]"]
     # --weights-dir supplies an ORB vocabulary and checkpoint (packed bits unpacked to 256-D)
@@ -437,8 +440,11 @@ def test_efficiency_curve_and_experiment_rows(sequence, checkpoints, feature_cac
     orb_model = ModelConfig(descriptor_dim=256, n_clusters=8, node_dim=32, edge_dim=8, depth=1, heads=2)
     save_checkpoint(weights / "loopgnn_orb.pt", LoopGNN(orb_model).eval(), extractor="orb")
     local = dataclasses.replace(settings, weights_dir=weights)
-    rows = evaluate_sequence(sequence, experiment_methods("extractor")[2:4], local)
-    assert set(rows.runs) == {"loopgnn[orb]"} and set(rows.skipped) == {"pair-netvlad[orb]"}
+    rows = evaluate_sequence(
+        sequence, [rows_of[f"{m}[orb]"] for m in ("vlad", "pair-netvlad", "loopgnn")], local
+    )
+    assert set(rows.runs) == {"vlad[orb]", "loopgnn[orb]"} and set(rows.skipped) == {"pair-netvlad[orb]"}
+    assert rows.runs["vlad[orb]"].pairs.keys() == rows.runs["loopgnn[orb]"].pairs.keys()
     _check_metrics(rows.runs["loopgnn[orb]"].metrics)
 
 

@@ -12,16 +12,24 @@ __all__ = ["VladMethod"]
 
 
 class VladMethod:
-    """Rank the VLAD-retrieved pairs by their VLAD cosine similarity."""
+    """Rank the VLAD-retrieved pairs by their VLAD cosine similarity.
 
-    name = "vlad"
+    Args:
+        extractor: local features override (the ``extractor`` experiment), None = settings.
+        name: row name, default ``vlad``.
+    """
+
     verifies = False
+
+    def __init__(self, *, extractor: str | None = None, name: str = "vlad") -> None:
+        self.extractor = extractor
+        self.name = name
 
     def run(self, data: SequenceData) -> PairScores:
         """Score the retrieved pairs of one sequence."""
         from loopgnn_ros.core.scoring import VladScorer
 
-        ext = data.settings.extractor
+        ext = self.extractor or data.settings.extractor
         if data.settings.protocol == "online":
             return run_detector(data, VladScorer(), extractor=ext, verify_all=False, desc=self.name)
         sim = data.similarity(ext)
