@@ -39,6 +39,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--queries", type=int, default=None, help="query keyframes per map size")
     parser.add_argument("--threads", type=int, default=1, help="torch/BLAS threads (0 = library default)")
     parser.add_argument(
+        "--sequence-depth",
+        type=int,
+        default=None,
+        help="the detector's sequence.depth: follow loops confirmed for this many keyframes (0 = off)",
+    )
+    parser.add_argument(
         "--live", action=argparse.BooleanOptionalAction, default=True, help="run the live replay benchmark"
     )
     parser.add_argument("--live-frames", type=int, default=None, help="frames of the live replay bag")
@@ -63,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
             base_frames=base_frames,
             queries=queries,
             num_threads=args.threads,
+            **({} if args.sequence_depth is None else {"sequence_depth": args.sequence_depth}),
             workdir=args.workdir,
             keep_maps=args.keep_maps,
             progress=not args.no_progress,

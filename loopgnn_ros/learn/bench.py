@@ -41,6 +41,7 @@ import numpy.typing as npt
 from loopgnn_ros.core.detector import STAGES, DetectorConfig, LoopDetector
 from loopgnn_ros.core.index import VladIndex
 from loopgnn_ros.core.scoring import CliqueScorer
+from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
 from loopgnn_ros.core.store import MapStore
 from loopgnn_ros.core.types import Keyframe
 from loopgnn_ros.core.vlad import VladVocabulary
@@ -103,6 +104,7 @@ class BenchConfig:
         exact_retrieval_queries: extra retrieval-only queries timed per size (exact and two-stage).
         coarse_dim: projected dimension of the two-stage retrieval compared with the exact one.
         shortlist: shortlist of the two-stage retrieval.
+        sequence_depth: the detector's ``sequence.depth`` (following confirmed loops; 0 = off).
         num_threads: torch and BLAS threads (0 = library defaults).
         workdir: where map files go (a temporary folder when None); removed unless ``keep_maps``.
         keep_maps: keep the map files.
@@ -127,6 +129,7 @@ class BenchConfig:
     exact_retrieval_queries: int = 50
     coarse_dim: int = 256
     shortlist: int = 1000
+    sequence_depth: int = SequenceGuideConfig().depth
     num_threads: int = 1
     workdir: Path | None = None
     keep_maps: bool = False
@@ -137,6 +140,8 @@ class BenchConfig:
             raise ValueError(f"sizes must be positive map sizes, got {self.sizes}")
         if self.base_frames < 2 or self.queries < 1:
             raise ValueError("need at least 2 base frames and 1 query")
+        if self.sequence_depth < 0:
+            raise ValueError(f"sequence_depth must be >= 0, got {self.sequence_depth}")
         lo, hi = self.keep_fraction
         if not 0.0 < lo <= hi <= 1.0:
             raise ValueError(f"keep_fraction must satisfy 0 < low <= high <= 1, got {self.keep_fraction}")
@@ -347,7 +352,10 @@ def run_bench(config: BenchConfig, live: LiveConfig | None = None) -> dict[str, 
     scorer, weights = _make_scorer(config.scorer)
     source = render_source(config, extractor, live_frames=live.frames if live else 0)
     detector_config = DetectorConfig(
-        extractor=config.extractor, max_keypoints=config.max_keypoints, scorer=scorer.name
+        extractor=config.extractor,
+        max_keypoints=config.max_keypoints,
+        scorer=scorer.name,
+        sequence=dataclasses.replace(SequenceGuideConfig(), depth=config.sequence_depth),
     )
 
     def make_detector(store: MapStore) -> LoopDetector:

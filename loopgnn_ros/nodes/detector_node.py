@@ -322,6 +322,7 @@ def _make_node_class() -> type:
                     keyframes=self.keyframes_done,
                     map_keyframes=len(self.detector),
                     loop_closures=self.closures_done,
+                    candidates_followed=self.detector.guide.suggested,
                     queue_depth=len(self.queue),
                     dropped_keyframes=self.queue.dropped,
                     pairing_unmatched=self.pairer.stats.unmatched,

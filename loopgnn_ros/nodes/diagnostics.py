@@ -19,17 +19,23 @@ def detector_diagnostics(
     keyframes: int,
     map_keyframes: int,
     loop_closures: int,
+    candidates_followed: int,
     queue_depth: int,
     dropped_keyframes: int,
     pairing_unmatched: int,
     skipped: Mapping[str, int],
     latency: Mapping[str, Sequence[float]],
 ) -> dict[str, str]:
-    """Return the key/values of the detector's diagnostic status: counters, skips, stage latencies."""
+    """Return the key/values of the detector's diagnostic status: counters, skips, stage latencies.
+
+    ``candidates_followed`` counts candidates put up for verification below the score threshold because
+    they continue a loop just confirmed (:mod:`loopgnn_ros.core.sequence_guide`).
+    """
     values = {
         "keyframes": str(keyframes),
         "map_keyframes": str(map_keyframes),
         "loop_closures": str(loop_closures),
+        "candidates_followed": str(candidates_followed),
         "queue_depth": str(queue_depth),
         "dropped_keyframes": str(dropped_keyframes),
         "pairing_unmatched": str(pairing_unmatched),

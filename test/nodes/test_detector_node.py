@@ -191,6 +191,7 @@ def test_node_publishes_keyframes_and_loops(
         diag = diagnostics[-1]
         assert int(diag["keyframes"]) == len(frames)
         assert int(diag["loop_closures"]) == len(closures)
+        assert int(diag["candidates_followed"]) >= 0
         assert diag.get("skipped: invalid odometry pose") == "1"
         assert int(diag["pairing_unmatched"]) + int(diag.get("skipped: bad image", "0")) >= 1
         assert float(diag["latency_total_ms_p95"]) >= float(diag["latency_total_ms_p50"]) > 0.0
