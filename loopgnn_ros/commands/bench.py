@@ -7,6 +7,8 @@ import json
 import logging
 from pathlib import Path
 
+from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
+
 __all__ = ["QUICK_SIZES", "add_arguments", "run"]
 
 _LOG = logging.getLogger(__name__)
@@ -41,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--sequence-depth",
         type=int,
-        default=None,
+        default=SequenceGuideConfig().depth,
         help="the detector's sequence.depth: follow loops confirmed for this many keyframes (0 = off)",
     )
     parser.add_argument(
@@ -69,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
             base_frames=base_frames,
             queries=queries,
             num_threads=args.threads,
-            **({} if args.sequence_depth is None else {"sequence_depth": args.sequence_depth}),
+            sequence_depth=args.sequence_depth,
             workdir=args.workdir,
             keep_maps=args.keep_maps,
             progress=not args.no_progress,

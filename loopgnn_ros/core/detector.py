@@ -312,7 +312,7 @@ class LoopDetector:
         for k in order:
             match_id, score, sim = int(ids[k]), float(scores[k]), float(sims[k])
             passes = score >= cfg.score_threshold
-            if not passes and not cfg.accept_unverified:
+            if not passes and not cfg.accept_unverified and budget > 0:
                 passes = self.guide.suggests(keyframe.id, match_id)
             if cfg.accept_unverified or not passes or budget <= 0:
                 accepted = passes and cfg.accept_unverified

@@ -57,14 +57,14 @@ def load_gnn_scorer(data: SequenceData, model: str, extractor: str) -> Any:
     Raises:
         MethodUnavailableError: if the model code or the checkpoint is missing.
     """
-    from loopgnn_ros.core.features import available_extractors
-
-    if extractor not in available_extractors():
-        raise MethodUnavailableError(f"the {extractor} extractor is not installed here")
     path = checkpoint_path(data, model, extractor)
     key = ("scorer", str(path))
     if key in data.memo:
         return data.memo[key]
+    from loopgnn_ros.core.features import available_extractors
+
+    if extractor not in available_extractors():
+        raise MethodUnavailableError(f"the {extractor} extractor is not installed here")
     if not path.is_file():
         where = f"{data.settings.weights_dir} or {path}" if data.settings.weights_dir else str(path)
         raise MethodUnavailableError(
