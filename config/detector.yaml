@@ -18,7 +18,7 @@ detector:
       method: magsac  # robust estimator of the fundamental matrix (magsac | ransac)
       threshold_px: 3.0  # RANSAC inlier threshold (px) [0.1, 100]
       confidence: 0.999  # RANSAC confidence [0.5, 0.999999]
-      max_iterations: 10000  # RANSAC iterations [10, 1e+06]
+      max_iterations: 2000  # RANSAC iterations [10, 1e+06]
       min_matches: 16  # mutual matches needed to try a fundamental matrix [8, 100000]
       cosine_threshold: 0.82  # mutual-match cosine threshold (float descriptors) [-1, 1]
       ratio_threshold: 0.0  # Lowe ratio for euclidean descriptors (0 = off) [0, 1]

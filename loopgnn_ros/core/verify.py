@@ -27,6 +27,9 @@ _LOG = logging.getLogger(__name__)
 VERIFY_METHODS: dict[str, int] = {"magsac": cv2.USAC_MAGSAC, "ransac": cv2.RANSAC}
 _MIN_POINTS_F = 8  # fewest correspondences a fundamental matrix needs
 _MIN_POSE_POINTS = 5  # fewest inliers in front of both cameras for a pose
+#: inliers the cheirality test of ``recoverPose`` sees (evenly spread over all of them): it only picks one of
+#: the four decompositions of E, which is fitted on every inlier, so more points cost time and change nothing
+_MAX_POSE_POINTS = 512
 
 
 @dataclass(frozen=True)
@@ -37,7 +40,10 @@ class VerificationConfig:
         method: ``magsac`` (cv2.USAC_MAGSAC, default: faster at equal accuracy) or ``ransac`` (cv2.RANSAC).
         threshold_px: epipolar inlier threshold in pixels.
         confidence: estimator confidence.
-        max_iterations: estimator iteration cap.
+        max_iterations: estimator iteration cap. 2000 loses no pair that can be accepted: at the
+            accepting inlier ratio 0.5 a 7-point sample is all inliers with p = 1/128, so 2000 samples
+            miss every such sample with probability (1 - 1/128)^2000 < 2e-7, while a hopeless pair
+            (mostly outliers) no longer runs to 10,000 iterations.
         min_matches: fewest mutual matches to attempt verification.
         cosine_threshold: mutual matches of cosine descriptors need a similarity above this.
         ratio_threshold: Lowe ratio for Euclidean descriptors (0 = off).
@@ -48,7 +54,7 @@ class VerificationConfig:
     method: str = "magsac"
     threshold_px: float = 3.0
     confidence: float = 0.999
-    max_iterations: int = 10_000
+    max_iterations: int = 2_000
     min_matches: int = 16
     cosine_threshold: float = 0.82
     ratio_threshold: float = 0.0
@@ -221,8 +227,11 @@ def verify_pair(  # noqa: PLR0917 - the contract signature
     norm = float(np.linalg.norm(E))
     if norm < 1e-12 or np.linalg.matrix_rank(E / norm, tol=1e-6) < 2:
         return _reject("degenerate essential matrix", n, inliers, ratio)
-    n_m = _normalized(pts_m[inlier_mask], Km)
-    n_q = _normalized(pts_q[inlier_mask], Kq)
+    pose_points = np.flatnonzero(inlier_mask)
+    if len(pose_points) > _MAX_POSE_POINTS:
+        pose_points = pose_points[np.linspace(0, len(pose_points) - 1, _MAX_POSE_POINTS).astype(np.int64)]
+    n_m = _normalized(pts_m[pose_points], Km)
+    n_q = _normalized(pts_q[pose_points], Kq)
     try:
         # recoverPose(E, points1, points2) gives x2 = R x1 + t: points1 = match, points2 = query
         good, R, t, _ = cv2.recoverPose(E / norm, n_m, n_q, np.eye(3))

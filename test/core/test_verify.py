@@ -62,6 +62,30 @@ def test_recovers_known_pose_with_outliers(method, seed):
     np.testing.assert_allclose(T[3], [0, 0, 0, 1])
 
 
+def test_many_inliers_pose_from_a_spread_subset_equals_the_full_cheirality_test(monkeypatch):
+    import loopgnn_ros.core.verify as verify
+
+    query, match, n_in, _ = _scene(5, n=3000, outlier_fraction=0.2)
+    assert n_in > 2 * verify._MAX_POSE_POINTS
+    fast = verify_pair(query, match, K, None, "cosine")
+    monkeypatch.setattr(verify, "_MAX_POSE_POINTS", 10**6)
+    full = verify_pair(query, match, K, None, "cosine")
+    assert fast.accepted and full.accepted
+    assert fast.inliers == full.inliers
+    np.testing.assert_allclose(fast.T_query_match, full.T_query_match, atol=1e-9)
+    assert rotation_error_deg(R_TRUE, fast.T_query_match[:3, :3]) < 1.0
+    assert _angle_deg(fast.T_query_match[:3, 3], T_TRUE) < 3.0
+
+
+@pytest.mark.parametrize("seed", [6, 7, 8])
+def test_default_iteration_cap_still_finds_a_half_outlier_model(seed):
+    """At 45 % outliers (just above the accepting ratio) the default cap still finds the model."""
+    query, match, n_in, _ = _scene(seed, outlier_fraction=0.45)
+    v = verify_pair(query, match, K, None, "cosine", VerificationConfig(method="ransac"))
+    assert v.accepted, v.reason
+    assert v.inliers >= 0.97 * n_in
+
+
 def test_different_intrinsics_per_camera():
     k_match = np.array([[300.0, 0.0, 250.0], [0.0, 310.0, 260.0], [0.0, 0.0, 1.0]])
     query, match, _, _ = _scene(3, k_match=k_match)
