@@ -28,7 +28,10 @@ _LOG = logging.getLogger(__name__)
 #: bumped whenever the table layout changes; an older map must be rebuilt
 SCHEMA_VERSION = 1
 
-_ALLOWED_DTYPES = frozenset({"float32", "float64", "uint8", "int64", "int32", "uint16"})
+_ALLOWED_DTYPES = frozenset({"float16", "float32", "float64", "uint8", "int64", "int32", "uint16"})
+
+#: how float local descriptors may be stored (``MapStore(descriptor_dtype=...)``); they are read back as float32
+DESCRIPTOR_DTYPES = ("float32", "float16")
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS metadata (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -88,6 +91,10 @@ def _decode(data: bytes, dtype: str, shape: str) -> npt.NDArray[np.generic]:
     return arr.reshape(dims).copy()
 
 
+def _float32_if_half(array: npt.NDArray[np.generic]) -> npt.NDArray[np.generic]:
+    return array.astype(np.float32) if array.dtype == np.float16 else array
+
+
 def _matrix(data: bytes, n: int) -> npt.NDArray[np.float64]:
     arr = np.frombuffer(data, dtype=np.float64)
     if arr.size != n * n:
@@ -103,6 +110,10 @@ class MapStore:
             checked (schema version, extractor, vocabulary); a missing one is created.
         metadata: what the map is built with; None skips the check on reopen (read-only inspection).
         cache_size: number of keyframes whose local features are kept in RAM (LRU).
+        descriptor_dtype: how float local descriptors are written: ``float32`` (exact) or ``float16``
+            (half the disk, or RAM for an in-memory map; a relative rounding of 5e-4, read back as
+            float32). Binary (uint8) descriptors are stored as they are. An existing map keeps the
+            precision its rows were written with.
 
     Raises:
         MapStoreError: if the file is not a loopgnn map, is corrupt, or was built with another
@@ -110,8 +121,18 @@ class MapStore:
     """
 
     def __init__(
-        self, path: Path | str | None = None, metadata: MapMetadata | None = None, *, cache_size: int = 16
+        self,
+        path: Path | str | None = None,
+        metadata: MapMetadata | None = None,
+        *,
+        cache_size: int = 16,
+        descriptor_dtype: str = "float32",
     ) -> None:
+        if descriptor_dtype not in DESCRIPTOR_DTYPES:
+            raise ValueError(
+                f"unknown descriptor_dtype {descriptor_dtype!r}: choose {' or '.join(DESCRIPTOR_DTYPES)}"
+            )
+        self.descriptor_dtype = descriptor_dtype
         self.path = Path(path) if path else None
         self._cache: OrderedDict[int, Features] = OrderedDict()
         self._cache_size = max(0, int(cache_size))
@@ -232,7 +253,7 @@ class MapStore:
             )
             kp, desc, sc = (
                 _encode(features.keypoints),
-                _encode(features.descriptors),
+                _encode(self._stored_descriptors(features.descriptors)),
                 _encode(features.scores),
             )
             conn.execute(
@@ -354,12 +375,18 @@ class MapStore:
             raise KeyError(f"no features of keyframe {keyframe_id} in the map")
         feats = Features(
             keypoints=_decode(row[2], row[3], row[4]).astype(np.float32, copy=False),
-            descriptors=_decode(row[5], row[6], row[7]),  # type: ignore[arg-type]
+            descriptors=_float32_if_half(_decode(row[5], row[6], row[7])),  # type: ignore[arg-type]
             scores=_decode(row[8], row[9], row[10]).astype(np.float32, copy=False),
             image_size=(int(row[0]), int(row[1])),
         )
         self._remember(key, feats)
         return feats
+
+    def _stored_descriptors(self, descriptors: npt.NDArray[np.generic]) -> npt.NDArray[np.generic]:
+        arr = np.asarray(descriptors)
+        if self.descriptor_dtype == "float16" and arr.dtype.kind == "f":
+            return arr.astype(np.float16)
+        return arr
 
     def _remember(self, key: int, feats: Features) -> None:
         if self._cache_size == 0:

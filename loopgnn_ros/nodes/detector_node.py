@@ -71,7 +71,11 @@ def build_detector(
         config.extractor, max_keypoints=config.max_keypoints, device=node_config.device
     )
     scorer = create_scorer(config.scorer, node_config.weights_path or None, node_config.device)
-    store = MapStore(node_config.map_path or None, cache_size=node_config.feature_cache_size)
+    store = MapStore(
+        node_config.map_path or None,
+        cache_size=node_config.feature_cache_size,
+        descriptor_dtype=node_config.map_descriptor_dtype,
+    )
     return LoopDetector(config, intrinsics, extractor, vocabulary, scorer, store)
 
 

@@ -154,3 +154,39 @@ def test_empty_map_adopts_metadata() -> None:
     store = MapStore(None)
     store.check_metadata(META)
     assert store.metadata()["vocabulary_sha"] == "abc123"
+
+
+def test_half_precision_descriptors_halve_the_map_and_read_back_as_float32(tmp_path: Path) -> None:
+    rng = np.random.default_rng(3)
+    dense = [_features(rng, 2000) for _ in range(3)]
+    sizes = {}
+    for dtype in ("float32", "float16"):
+        path = tmp_path / f"{dtype}.db"
+        store = MapStore(path, META, cache_size=0, descriptor_dtype=dtype)
+        for i, f in enumerate(dense):
+            store.add(_keyframe(i), f, rng.random(128, dtype=np.float32))
+        store.close()
+        sizes[dtype] = path.stat().st_size
+        # reopened by a store of the other precision: rows keep the precision they were written with
+        other = MapStore(path, META, descriptor_dtype="float32" if dtype == "float16" else "float16")
+        for i, f in enumerate(dense):
+            got = other.features(i)
+            assert got.descriptors.dtype == np.float32
+            tol = 0.0 if dtype == "float32" else 5e-4
+            np.testing.assert_allclose(got.descriptors, f.descriptors, rtol=tol, atol=1e-7)
+            np.testing.assert_array_equal(got.keypoints, f.keypoints)
+        other.close()
+    # descriptors are 2000 x 64 x 4 bytes of the 2000 x (2 + 64 + 1) x 4 per keyframe
+    assert sizes["float16"] < 0.62 * sizes["float32"]
+
+
+def test_half_precision_leaves_binary_descriptors_alone() -> None:
+    rng = np.random.default_rng(4)
+    store = MapStore(None, META, descriptor_dtype="float16")
+    f = _features(rng, 50, binary=True)
+    store.add(_keyframe(0), f, rng.random(128, dtype=np.float32))
+    got = store.features(0)
+    assert got.descriptors.dtype == np.uint8
+    np.testing.assert_array_equal(got.descriptors, f.descriptors)
+    with pytest.raises(ValueError, match="descriptor_dtype"):
+        MapStore(None, META, descriptor_dtype="int8")
