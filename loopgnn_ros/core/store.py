@@ -30,7 +30,7 @@ SCHEMA_VERSION = 1
 
 _ALLOWED_DTYPES = frozenset({"float16", "float32", "float64", "uint8", "int64", "int32", "uint16"})
 
-#: how float local descriptors may be stored (``MapStore(descriptor_dtype=...)``); they are read back as float32
+#: how float local descriptors may be stored (``MapStore(descriptor_dtype=...)``); read back as float32
 DESCRIPTOR_DTYPES = ("float32", "float16")
 
 _SCHEMA = """

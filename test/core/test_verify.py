@@ -63,7 +63,7 @@ def test_recovers_known_pose_with_outliers(method, seed):
 
 
 def test_many_inliers_pose_from_a_spread_subset_equals_the_full_cheirality_test(monkeypatch):
-    import loopgnn_ros.core.verify as verify
+    from loopgnn_ros.core import verify
 
     query, match, n_in, _ = _scene(5, n=3000, outlier_fraction=0.2)
     assert n_in > 2 * verify._MAX_POSE_POINTS
