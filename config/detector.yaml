@@ -34,6 +34,7 @@ detector:
       depth: 2  # loops accepted for the last this many keyframes guide verification (0 = off) [0, 100000]
       width: 2  # verify candidates within this many ids of a guiding loop's match, whatever their score [0, 100000]
       min_inlier_ratio: 0.85  # inlier ratio a loop needs to guide [0, 1]
+    verification_threads: 1  # threads verifying a keyframe's candidates (same result, less latency) [1, 64]
     image_topic: image  # image topic (raw: sensor_msgs/Image; compressed: <topic>/compressed)
     image_transport: raw  # image transport (raw | compressed)
     camera_info_topic: camera_info  # sensor_msgs/CameraInfo topic (used when fx is 0)

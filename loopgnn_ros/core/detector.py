@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import logging
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -24,7 +25,7 @@ from loopgnn_ros.core.scoring import CliqueScorer
 from loopgnn_ros.core.sequence_guide import SequenceGuide, SequenceGuideConfig
 from loopgnn_ros.core.store import MapMetadata, MapStore
 from loopgnn_ros.core.types import CameraIntrinsics, Features, Keyframe, LoopClosure
-from loopgnn_ros.core.verify import VerificationConfig, verify_pair
+from loopgnn_ros.core.verify import Verification, VerificationConfig, verify_pair
 from loopgnn_ros.core.vlad import VladVocabulary
 
 __all__ = [
@@ -63,6 +64,8 @@ class DetectorConfig:
             inliers (the nearest views); 0 = keep all.
         sequence: which candidates below ``score_threshold`` are verified anyway because they continue
             a loop confirmed for one of the last keyframes (``sequence.depth = 0`` turns it off).
+        verification_threads: verify a keyframe's candidates on this many threads (OpenCV and NumPy
+            release the GIL); the outcome does not depend on it, only the latency.
     """
 
     extractor: str = "xfeat"
@@ -78,6 +81,11 @@ class DetectorConfig:
     max_rotation_deg: float = 0.0
     max_closures: int = 0
     sequence: SequenceGuideConfig = field(default_factory=SequenceGuideConfig)
+    verification_threads: int = 1
+
+    def __post_init__(self) -> None:
+        if self.verification_threads < 1:
+            raise ValueError(f"verification_threads must be >= 1, got {self.verification_threads}")
 
 
 @dataclass(frozen=True)
@@ -181,6 +189,7 @@ class LoopDetector:
         self._embeddings: dict[int, npt.NDArray[np.float32]] = {}
         self._last_stamp: int | None = None
         self.guide = SequenceGuide(config.sequence)
+        self._pool: ThreadPoolExecutor | None = None
         self._reload()
 
     def _reload(self) -> None:
@@ -295,6 +304,27 @@ class LoopDetector:
             )
         return scores
 
+    def _verify_all(self, features: Features, match_ids: list[int]) -> list[Verification]:
+        """Verify the query against each match (on ``verification_threads`` threads), in order."""
+        cfg = self.config
+        K = self.intrinsics.matrix
+        matches = [self.store.features(m) for m in match_ids]  # SQLite reads stay on this thread
+
+        def verify(match: Features) -> Verification:
+            return verify_pair(features, match, K, K, self.metric, cfg.verification)
+
+        if cfg.verification_threads == 1 or len(matches) < 2:
+            return [verify(m) for m in matches]
+        if self._pool is None:
+            self._pool = ThreadPoolExecutor(cfg.verification_threads, thread_name_prefix="loopgnn-verify")
+        return list(self._pool.map(verify, matches))
+
+    def close(self) -> None:
+        """Stop the verification threads (a later keyframe starts them again)."""
+        if self._pool is not None:
+            self._pool.shutdown(wait=True)
+            self._pool = None
+
     def _verify(
         self,
         keyframe: Keyframe,
@@ -306,20 +336,27 @@ class LoopDetector:
         cfg = self.config
         order = sorted(range(ids.shape[0]), key=lambda k: (-float(scores[k]), -float(sims[k])))
         budget = cfg.max_verifications if cfg.max_verifications > 0 else len(order)
-        K = self.intrinsics.matrix
+        # decide first which candidates are verified (the guide only looks at earlier keyframes) ...
+        to_verify: list[int] = []
+        for k in order:
+            passes = float(scores[k]) >= cfg.score_threshold
+            if not passes and not cfg.accept_unverified and budget > 0:
+                passes = self.guide.suggests(keyframe.id, int(ids[k]))
+            if passes and not cfg.accept_unverified and budget > 0:
+                budget -= 1
+                to_verify.append(k)
+        # ... then verify them, in parallel when configured, and collect the outcomes in order
+        verified = self._verify_all(features, [int(ids[k]) for k in to_verify])
+        outcomes = dict(zip(to_verify, verified, strict=True))
         candidates: list[Candidate] = []
         closures: list[LoopClosure] = []
         for k in order:
             match_id, score, sim = int(ids[k]), float(scores[k]), float(sims[k])
-            passes = score >= cfg.score_threshold
-            if not passes and not cfg.accept_unverified and budget > 0:
-                passes = self.guide.suggests(keyframe.id, match_id)
-            if cfg.accept_unverified or not passes or budget <= 0:
-                accepted = passes and cfg.accept_unverified
+            result = outcomes.get(k)
+            if result is None:
+                accepted = cfg.accept_unverified and score >= cfg.score_threshold
                 candidates.append(Candidate(match_id, sim, score, False, 0.0, accepted))
                 continue
-            budget -= 1
-            result = verify_pair(features, self.store.features(match_id), K, K, self.metric, cfg.verification)
             accepted = result.accepted and result.T_query_match is not None
             if accepted and cfg.max_rotation_deg > 0 and result.T_query_match is not None:
                 accepted = rotation_angle_deg(result.T_query_match) <= cfg.max_rotation_deg

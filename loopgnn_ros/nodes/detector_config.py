@@ -100,6 +100,9 @@ SPECS: dict[str, ParamSpec] = {
     "score_threshold": ParamSpec("candidates scoring at least this are verified", 0.0, 1.0),
     "max_verifications": ParamSpec("most candidates verified per keyframe (0 = no limit)", 0, 10000),
     "accept_unverified": ParamSpec("report scores without verification (evaluation only)"),
+    "verification_threads": ParamSpec(
+        "threads verifying a keyframe's candidates (same result, less latency)", 1, 64
+    ),
     "max_closures": ParamSpec("accepted loops kept per keyframe, most inliers first (0 = all)", 0, 10000),
     "max_rotation_deg": ParamSpec(
         "reject loops whose estimated rotation exceeds this (deg; 0 = no limit)", 0.0, 180.0

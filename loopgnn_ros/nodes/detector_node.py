@@ -344,6 +344,7 @@ def _make_node_class() -> type:
             self._running = False
             self.queue.close()
             self._worker.join(timeout=30.0)
+            self.detector.close()
             self.detector.store.close()
 
     return DetectorNode

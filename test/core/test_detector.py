@@ -91,6 +91,33 @@ def test_finds_true_loops_and_no_false_ones(
     assert len(detector.store.closures()) == len(closures)
 
 
+def test_threaded_verification_gives_the_same_outcome(
+    observations: tuple[list, list], vocabulary: VladVocabulary
+) -> None:
+    poses, feats = observations
+    runs = {}
+    for threads in (1, 3):
+        config = DetectorConfig(
+            scorer="xfeat-ransac",
+            max_verifications=4,
+            retrieval=RetrievalConfig(exclude_recent=10),
+            verification_threads=threads,
+        )
+        detector = LoopDetector(config, INTRINSICS, None, vocabulary, VerifyAllScorer())
+        runs[threads] = _run(detector, poses, feats)
+        detector.close()
+    single, threaded = runs[1], runs[3]
+    assert sum(len(r.closures) for r in single) > 10
+    assert sum(sum(c.verified for c in r.candidates) > 1 for r in single) > 10  # keyframes with a pool job
+    for a, b in zip(single, threaded, strict=True):
+        assert a.candidates == b.candidates
+        assert [(c.match_id, c.inliers) for c in a.closures] == [(c.match_id, c.inliers) for c in b.closures]
+        for ca, cb in zip(a.closures, b.closures, strict=True):
+            np.testing.assert_array_equal(ca.T_query_match, cb.T_query_match)
+    with pytest.raises(ValueError, match="verification_threads"):
+        DetectorConfig(verification_threads=0)
+
+
 def test_vlad_scorer_threshold_limits_verification(
     observations: tuple[list, list], vocabulary: VladVocabulary
 ) -> None:
