@@ -47,6 +47,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="the detector's sequence.depth: follow loops confirmed for this many keyframes (0 = off)",
     )
     parser.add_argument(
+        "--verification-threads",
+        type=int,
+        default=1,
+        help="the detector's verification_threads: verify a keyframe's candidates on this many threads",
+    )
+    parser.add_argument(
+        "--map-descriptor-dtype",
+        choices=("float16", "float32"),
+        default="float32",
+        help="precision of the map's local descriptors (the node's map_descriptor_dtype; default float32)",
+    )
+    parser.add_argument(
         "--live", action=argparse.BooleanOptionalAction, default=True, help="run the live replay benchmark"
     )
     parser.add_argument("--live-frames", type=int, default=None, help="frames of the live replay bag")
@@ -72,6 +84,8 @@ def run(args: argparse.Namespace) -> int:
             queries=queries,
             num_threads=args.threads,
             sequence_depth=args.sequence_depth,
+            verification_threads=args.verification_threads,
+            descriptor_dtype=args.map_descriptor_dtype,
             workdir=args.workdir,
             keep_maps=args.keep_maps,
             progress=not args.no_progress,

@@ -42,7 +42,7 @@ from loopgnn_ros.core.detector import STAGES, DetectorConfig, LoopDetector
 from loopgnn_ros.core.index import VladIndex
 from loopgnn_ros.core.scoring import CliqueScorer
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
-from loopgnn_ros.core.store import MapStore
+from loopgnn_ros.core.store import DESCRIPTOR_DTYPES, MapStore
 from loopgnn_ros.core.types import Keyframe
 from loopgnn_ros.core.vlad import VladVocabulary
 from loopgnn_ros.learn.bench_live import LiveConfig, run_live
@@ -55,6 +55,7 @@ from loopgnn_ros.learn.bench_maps import (
     scaled_dataset,
 )
 from loopgnn_ros.learn.bench_report import TARGETS, Target, evaluate_targets, format_report
+from loopgnn_ros.nodes.detector_config import DetectorNodeConfig
 
 __all__ = [
     "BENCH_SCHEMA_VERSION",
@@ -105,6 +106,8 @@ class BenchConfig:
         coarse_dim: projected dimension of the two-stage retrieval compared with the exact one.
         shortlist: shortlist of the two-stage retrieval.
         sequence_depth: the detector's ``sequence.depth`` (following confirmed loops; 0 = off).
+        verification_threads: the detector's ``verification_threads``.
+        descriptor_dtype: precision of the map's local descriptors (the node's default: float32).
         num_threads: torch and BLAS threads (0 = library defaults).
         workdir: where map files go (a temporary folder when None); removed unless ``keep_maps``.
         keep_maps: keep the map files.
@@ -130,6 +133,8 @@ class BenchConfig:
     coarse_dim: int = 256
     shortlist: int = 1000
     sequence_depth: int = SequenceGuideConfig().depth
+    verification_threads: int = 1
+    descriptor_dtype: str = DetectorNodeConfig().map_descriptor_dtype
     num_threads: int = 1
     workdir: Path | None = None
     keep_maps: bool = False
@@ -142,6 +147,12 @@ class BenchConfig:
             raise ValueError("need at least 2 base frames and 1 query")
         if self.sequence_depth < 0:
             raise ValueError(f"sequence_depth must be >= 0, got {self.sequence_depth}")
+        if self.verification_threads < 1:
+            raise ValueError(f"verification_threads must be >= 1, got {self.verification_threads}")
+        if self.descriptor_dtype not in DESCRIPTOR_DTYPES:
+            raise ValueError(
+                f"descriptor_dtype must be one of {DESCRIPTOR_DTYPES}, got {self.descriptor_dtype}"
+            )
         lo, hi = self.keep_fraction
         if not 0.0 < lo <= hi <= 1.0:
             raise ValueError(f"keep_fraction must satisfy 0 < low <= high <= 1, got {self.keep_fraction}")
@@ -253,7 +264,7 @@ def _bench_size(  # noqa: PLR0917 - internal
     store.close()
 
     rss_before = rss_bytes()
-    store = MapStore(path, cache_size=16)
+    store = MapStore(path, cache_size=16, descriptor_dtype=config.descriptor_dtype)
     detector = make_detector(store)
     rss_loaded = rss_bytes()
     samples: dict[str, list[float]] = {stage: [] for stage in (*STAGES, "total_excl_extract", "total_cpu")}
@@ -356,6 +367,7 @@ def run_bench(config: BenchConfig, live: LiveConfig | None = None) -> dict[str, 
         max_keypoints=config.max_keypoints,
         scorer=scorer.name,
         sequence=dataclasses.replace(SequenceGuideConfig(), depth=config.sequence_depth),
+        verification_threads=config.verification_threads,
     )
 
     def make_detector(store: MapStore) -> LoopDetector:

@@ -164,7 +164,7 @@ def build_map(  # noqa: PLR0917 - the map's inputs
 
     rng = np.random.default_rng(config.seed + n_keyframes)
     meta = MapMetadata(config.extractor, vocabulary_sha(vocabulary), int(vocabulary.centers.shape[1]))
-    store = MapStore(path, meta, cache_size=0)
+    store = MapStore(path, meta, cache_size=0, descriptor_dtype=config.descriptor_dtype)
     light = n_keyframes > config.full_features_max
     n_base = len(source.base_features)
     pool: list[tuple[int, Features, npt.NDArray[np.float32], npt.NDArray[np.float32] | None]] = []

@@ -60,7 +60,7 @@ class DetectorNodeConfig:
     queue_size: int = 8
     map_path: str = ""
     feature_cache_size: int = 16
-    map_descriptor_dtype: str = "float16"
+    map_descriptor_dtype: str = "float32"
     device: str = "cpu"
     num_threads: int = 0
     diagnostics_period_s: float = 1.0
@@ -144,7 +144,8 @@ SPECS: dict[str, ParamSpec] = {
     "map_path": ParamSpec("SQLite map file (empty = in memory); an existing map is reloaded"),
     "feature_cache_size": ParamSpec("keyframes whose local features stay in RAM (LRU)", 0, 100000),
     "map_descriptor_dtype": ParamSpec(
-        "precision of float local descriptors in the map (float16 halves it)", choices=("float16", "float32")
+        "precision of float local descriptors in the map (float16 halves it, see README)",
+        choices=("float16", "float32"),
     ),
     "device": ParamSpec("torch device of the extractor and scorer (cpu, cuda, cuda:0)"),
     "num_threads": ParamSpec("torch and BLAS CPU threads (0 = library defaults)", 0, 1024),

@@ -139,3 +139,13 @@ def test_live_run_reports_processed_keyframes(ros_domain: int, tmp_path: Path) -
     assert run["processed"] + run["dropped"] == run["offered"] - run["skipped"]
     assert run["processed"] >= 1 and run["latency_total_ms_p50"] > 0.0
     assert live["sustained_kf_per_s"] in (0.0, 1.0)
+
+
+def test_bench_config_rejects_bad_verification_settings() -> None:
+    from loopgnn_ros.learn.bench import BenchConfig
+
+    assert BenchConfig().descriptor_dtype == "float32"  # the node's default
+    with pytest.raises(ValueError, match="verification_threads"):
+        BenchConfig(verification_threads=0)
+    with pytest.raises(ValueError, match="descriptor_dtype"):
+        BenchConfig(descriptor_dtype="int8")
