@@ -103,6 +103,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     guide = SequenceGuideConfig()
     parser.add_argument(
+        "--verification-threads",
+        type=int,
+        default=1,
+        help="threads xfeat-ransac verifies each keyframe's candidates on (same outcome; the time column "
+        "is then wall time on that many threads)",
+    )
+    parser.add_argument(
         "--sequence-depth",
         type=int,
         default=guide.depth,
@@ -172,6 +179,7 @@ def _settings(args: argparse.Namespace) -> EvalSettings:
         sequence=SequenceGuideConfig(
             args.sequence_depth, args.sequence_width, args.sequence_min_inlier_ratio
         ),
+        verification_threads=args.verification_threads,
         allow_fit=not args.no_fit and args.experiment != "extractor",
         device=args.device,
         progress=not args.no_progress,

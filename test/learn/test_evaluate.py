@@ -143,6 +143,18 @@ def test_baselines_end_to_end(sequence, protocol, tmp_path):
     assert list(tmp_path.rglob("features_orb_300_*.npz"))
 
 
+def test_threaded_xfeat_ransac_row_is_identical(sequence):
+    rows = []
+    for threads in (1, 2):
+        run = evaluate([sequence], [create_method("xfeat-ransac")], _settings(verification_threads=threads))
+        pairs = run.sequences[0].runs["xfeat-ransac"].pairs
+        rows.append((pairs.keys(), pairs.score.tolist(), pairs.verified.tolist()))
+    assert rows[0] == rows[1]
+    assert sum(s > 0 for s in rows[0][1]) > 5  # accepted pairs exist, so the comparison means something
+    with pytest.raises(ValueError, match="verification_threads"):
+        _settings(verification_threads=0)
+
+
 def test_online_retrieval_is_causal_and_paper_sees_all(sequence):
     n = len(sequence)
     rng = np.random.default_rng(0)

@@ -69,6 +69,7 @@ def run_detector(
         score_threshold=0.0 if verify_all else 2.0,
         max_verifications=0,
         accept_unverified=not verify_all,
+        verification_threads=data.settings.verification_threads,
     )
     feats = data.features(extractor)
     vocab = data.vocabulary(extractor)
@@ -96,6 +97,7 @@ def run_detector(
                     poses[key] = T
             else:
                 records.append((*key, float(cand.score)))
+    detector.close()
     pairs = PairScores.from_records(records, verified=verified, poses=poses)
     pairs.seconds = time.perf_counter() - tic
     return pairs

@@ -63,6 +63,8 @@ class EvalSettings:
         ransac_threshold: ... plus every pair scoring above this ...
         sequence: ... plus the pairs continuing a loop it confirmed for a recent keyframe (the detector's
             sequence-guided verification; ``depth = 0`` verifies the paper's top-N only).
+        verification_threads: threads the online xfeat-ransac row verifies a keyframe's candidates on (the
+            detector's ``verification_threads``: same outcome, less wall time).
         allow_fit: fit missing VLAD / BoW vocabularies on the evaluated frames (with a warning).
         device: torch device of learned scorers and extractors.
         progress: show tqdm progress bars.
@@ -81,6 +83,7 @@ class EvalSettings:
     ransac_fraction: float = 0.005
     ransac_threshold: float = 0.9
     sequence: SequenceGuideConfig = field(default_factory=SequenceGuideConfig)
+    verification_threads: int = 1
     allow_fit: bool = True
     device: str = "cpu"
     progress: bool = True
@@ -91,6 +94,8 @@ class EvalSettings:
             raise ValueError(f"protocol must be one of {PROTOCOLS}, not {self.protocol!r}")
         if not 0.0 <= self.ransac_fraction <= 1.0:
             raise ValueError(f"ransac_fraction must be in [0, 1], got {self.ransac_fraction}")
+        if self.verification_threads < 1:
+            raise ValueError(f"verification_threads must be >= 1, got {self.verification_threads}")
 
     def checkpoint(self, name: str) -> Path | None:
         """Return the checkpoint path given for method ``name``, or None."""
