@@ -106,7 +106,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--verification-threads",
         type=int,
         default=1,
-        help="threads xfeat-ransac verifies each keyframe's candidates on (same outcome; the time column "
+        help="threads the xfeat-ransac and loopgnn-ransac rows verify on (same outcome; the time column "
         "is then wall time on that many threads)",
     )
     parser.add_argument(

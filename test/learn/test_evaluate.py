@@ -280,6 +280,15 @@ def test_gnn_rows_through_the_scorer_interface(sequence, checkpoints, feature_ca
     plain = GnnRansacMethod(guided=False).run(result.data)
     np.testing.assert_array_equal(plain.verified, seeds)
     assert gnn.score[plain.verified].min() >= gnn.score[~plain.verified].max()
+    # verifying on two threads (loopgnn-ransac always, xfeat-ransac in both protocols) changes nothing
+    single = evaluate_sequence(sequence, [create_method("xfeat-ransac")], settings).runs["xfeat-ransac"].pairs
+    threaded_settings = dataclasses.replace(settings, verification_threads=2)
+    names = ("loopgnn-ransac", "xfeat-ransac")
+    threaded = evaluate_sequence(sequence, [create_method(n) for n in names], threaded_settings).runs
+    for got, want in ((threaded["loopgnn-ransac"].pairs, ransac), (threaded["xfeat-ransac"].pairs, single)):
+        assert got.keys() == want.keys()
+        np.testing.assert_array_equal(got.score, want.score)
+        np.testing.assert_array_equal(got.verified, want.verified)
 
 
 def _run_cli(args):

@@ -11,6 +11,7 @@ from __future__ import annotations
 import hashlib
 import logging
 from collections.abc import Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -285,6 +286,16 @@ class SequenceData:
             T = None if res.T_query_match is None or not res.accepted else np.asarray(res.T_query_match)
             self._verified[key] = Verified(bool(res.accepted), float(res.inlier_ratio), T)
         return self._verified[key]
+
+    def verify_many(self, extractor: str, pairs: Sequence[tuple[int, int]]) -> list[Verified]:
+        """Verify several pairs, on ``settings.verification_threads`` threads (same outcomes, in order)."""
+        threads = self.settings.verification_threads
+        todo = [(q, m) for q, m in pairs if (extractor, q, m) not in self._verified]
+        if threads > 1 and len(todo) > 1:
+            self.features(extractor)  # extracted (or loaded) once, before the threads share it
+            with ThreadPoolExecutor(min(threads, len(todo))) as pool:
+                list(pool.map(lambda pair: self.verify(extractor, *pair), todo))
+        return [self.verify(extractor, q, m) for q, m in pairs]
 
     def remember_verification(self, extractor: str, query: int, match: int, outcome: Verified) -> None:
         """Store a verification done elsewhere (e.g. inside ``LoopDetector``) for reuse."""

@@ -172,6 +172,16 @@ class GnnMethod:
         return pairs
 
 
+def _groups(visit: np.ndarray, query: np.ndarray, *, by_query: bool, chunk: int = 64) -> list[np.ndarray]:
+    """Split the visiting order into one group per query keyframe, or into chunks when order is free."""
+    if visit.size == 0:
+        return []
+    if not by_query:
+        return [visit[i : i + chunk] for i in range(0, visit.size, chunk)]
+    starts = np.flatnonzero(np.diff(query[visit])) + 1
+    return list(np.split(visit, starts))
+
+
 def select_for_verification(scores: np.ndarray, fraction: float, threshold: float) -> np.ndarray:
     """Return the indices to verify, best first: the top ``fraction`` (>= 1) and all above ``threshold``."""
     if scores.size == 0:
@@ -225,16 +235,20 @@ class GnnRansacMethod:
         score = np.asarray(base.score, dtype=np.float64).copy()
         verified = np.zeros(len(base), dtype=bool)
         poses = {}
-        for idx in data.progress(visit.tolist(), self.name):
-            query, match = int(base.query[idx]), int(base.match[idx])
-            if not seeds[idx] and not guide.suggests(query, match):
-                continue
-            outcome = data.verify(ext, query, match)
-            guide.observe(query, match, outcome.accepted, outcome.inlier_ratio)
-            score[idx] = 1.0 + verified_score(outcome) if outcome.accepted else 0.0
-            verified[idx] = True
-            if outcome.T_query_match is not None:
-                poses[int(idx)] = outcome.T_query_match
+        for group in data.progress(_groups(visit, base.query, by_query=guide.config.enabled), self.name):
+            # the guide only looks at earlier keyframes: a keyframe's pairs are chosen before any is verified
+            todo = [
+                int(i) for i in group if seeds[i] or guide.suggests(int(base.query[i]), int(base.match[i]))
+            ]
+            outcomes = data.verify_many(ext, [(int(base.query[i]), int(base.match[i])) for i in todo])
+            for idx, outcome in zip(todo, outcomes, strict=True):
+                guide.observe(
+                    int(base.query[idx]), int(base.match[idx]), outcome.accepted, outcome.inlier_ratio
+                )
+                score[idx] = 1.0 + verified_score(outcome) if outcome.accepted else 0.0
+                verified[idx] = True
+                if outcome.T_query_match is not None:
+                    poses[idx] = outcome.T_query_match
         _LOG.debug(
             "%s: verified %d of %d pairs (%d by score, %d following a loop)",
             data.name,

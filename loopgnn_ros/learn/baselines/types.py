@@ -63,8 +63,8 @@ class EvalSettings:
         ransac_threshold: ... plus every pair scoring above this ...
         sequence: ... plus the pairs continuing a loop it confirmed for a recent keyframe (the detector's
             sequence-guided verification; ``depth = 0`` verifies the paper's top-N only).
-        verification_threads: threads the online xfeat-ransac row verifies a keyframe's candidates on (the
-            detector's ``verification_threads``: same outcome, less wall time).
+        verification_threads: threads the verifying rows (xfeat-ransac, loopgnn-ransac) verify on (the
+            detector's ``verification_threads`` in the online protocol): same outcome, less wall time.
         allow_fit: fit missing VLAD / BoW vocabularies on the evaluated frames (with a warning).
         device: torch device of learned scorers and extractors.
         progress: show tqdm progress bars.

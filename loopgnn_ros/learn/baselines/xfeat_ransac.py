@@ -36,12 +36,13 @@ class XFeatRansacMethod:
             {(max(q, int(c)), min(q, int(c))) for q, cands in enumerate(neighbourhoods) for c in cands}
         )
         records, verified, poses = [], {}, {}
-        for q, m in data.progress(keys, self.name):
-            outcome = data.verify(ext, q, m)
-            records.append((q, m, verified_score(outcome)))
-            verified[(q, m)] = True
-            if outcome.T_query_match is not None:
-                poses[(q, m)] = outcome.T_query_match
+        chunks = [keys[i : i + 64] for i in range(0, len(keys), 64)]
+        for chunk in data.progress(chunks, self.name):
+            for (q, m), outcome in zip(chunk, data.verify_many(ext, chunk), strict=True):
+                records.append((q, m, verified_score(outcome)))
+                verified[(q, m)] = True
+                if outcome.T_query_match is not None:
+                    poses[(q, m)] = outcome.T_query_match
         pairs = PairScores.from_records(records, verified=verified, poses=poses)
         pairs.seconds = time.perf_counter() - tic
         return pairs
