@@ -62,7 +62,7 @@ detector:
     queue_size: 8  # keyframes waiting for the detector; the oldest is dropped when full [1, 100000]
     map_path: ''  # SQLite map file (empty = in memory); an existing map is reloaded
     feature_cache_size: 16  # keyframes whose local features stay in RAM (LRU) [0, 100000]
-    map_descriptor_dtype: float32  # precision of float local descriptors in the map (float16 halves it, see README) (float16 | float32)
+    map_descriptor_dtype: float32  # precision of float local descriptors in the map (float16 halves it, see README) (float32 | float16)
     device: cpu  # torch device of the extractor and scorer (cpu, cuda, cuda:0)
     num_threads: 0  # torch and BLAS CPU threads (0 = library defaults) [0, 1024]
     diagnostics_period_s: 1.0  # period of /diagnostics (s) [0.05, 3600]

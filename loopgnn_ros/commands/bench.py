@@ -8,6 +8,7 @@ import logging
 from pathlib import Path
 
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
+from loopgnn_ros.core.store import DESCRIPTOR_DTYPES
 
 __all__ = ["QUICK_SIZES", "add_arguments", "run"]
 
@@ -54,7 +55,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--map-descriptor-dtype",
-        choices=("float16", "float32"),
+        choices=DESCRIPTOR_DTYPES,
         default="float32",
         help="precision of the map's local descriptors (the node's map_descriptor_dtype; default float32)",
     )

@@ -338,13 +338,13 @@ class LoopDetector:
         budget = cfg.max_verifications if cfg.max_verifications > 0 else len(order)
         # decide first which candidates are verified (the guide only looks at earlier keyframes) ...
         to_verify: list[int] = []
-        for k in order:
-            passes = float(scores[k]) >= cfg.score_threshold
-            if not passes and not cfg.accept_unverified and budget > 0:
-                passes = self.guide.suggests(keyframe.id, int(ids[k]))
-            if passes and not cfg.accept_unverified and budget > 0:
-                budget -= 1
-                to_verify.append(k)
+        if not cfg.accept_unverified:
+            for k in order:
+                if budget <= 0:
+                    break
+                if float(scores[k]) >= cfg.score_threshold or self.guide.suggests(keyframe.id, int(ids[k])):
+                    budget -= 1
+                    to_verify.append(k)
         # ... then verify them, in parallel when configured, and collect the outcomes in order
         verified = self._verify_all(features, [int(ids[k]) for k in to_verify])
         outcomes = dict(zip(to_verify, verified, strict=True))

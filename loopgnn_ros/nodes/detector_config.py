@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from loopgnn_ros.core.store import DESCRIPTOR_DTYPES
 from loopgnn_ros.nodes.params import ParamSpec
 
 __all__ = ["SPECS", "DetectorNodeConfig", "Extrinsic"]
@@ -145,7 +146,7 @@ SPECS: dict[str, ParamSpec] = {
     "feature_cache_size": ParamSpec("keyframes whose local features stay in RAM (LRU)", 0, 100000),
     "map_descriptor_dtype": ParamSpec(
         "precision of float local descriptors in the map (float16 halves it, see README)",
-        choices=("float16", "float32"),
+        choices=DESCRIPTOR_DTYPES,
     ),
     "device": ParamSpec("torch device of the extractor and scorer (cpu, cuda, cuda:0)"),
     "num_threads": ParamSpec("torch and BLAS CPU threads (0 = library defaults)", 0, 1024),

@@ -40,15 +40,15 @@ def checkpoint_path(data: SequenceData, model: str, extractor: str) -> Path:
     given = data.settings.checkpoint(model)
     if given is not None and extractor == data.settings.extractor:
         return given
-    local = data.settings.local_weights(f"{model}.pt" if extractor == "xfeat" else f"{model}_{extractor}.pt")
+    filename = f"{model}.pt" if extractor == "xfeat" else f"{model}_{extractor}.pt"
+    local = data.settings.local_weights(filename)
     if local is not None:
         return local
     try:
         from loopgnn_ros.core.model.scorer import shipped_checkpoint_path
     except ImportError as exc:
         raise MethodUnavailableError(f"{model} needs loopgnn_ros.core.model.scorer ({exc})") from exc
-    default = Path(shipped_checkpoint_path(model))
-    return default if extractor == "xfeat" else default.with_name(f"{model}_{extractor}.pt")
+    return Path(shipped_checkpoint_path(model)).with_name(filename)
 
 
 def load_gnn_scorer(data: SequenceData, model: str, extractor: str) -> Any:
