@@ -8,6 +8,7 @@ from pathlib import Path
 
 from loopgnn_ros.data.bags import BAG_FORMATS
 from loopgnn_ros.data.datasets import DATASET_NAMES
+from loopgnn_ros.data.synth.replicas import ALIASING_LEVELS
 
 __all__ = ["DEFAULT_FRAMES", "add_arguments", "run"]
 
@@ -26,6 +27,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", type=Path, required=True, help="bag path (.bag, .mcap, .db3 or a folder)")
     parser.add_argument("--split", choices=("train", "val", "test"), default="test", help="world split")
     parser.add_argument("--trajectory", default=None, help="trajectory name (default: the split's)")
+    parser.add_argument(
+        "--aliasing",
+        choices=tuple(ALIASING_LEVELS),
+        default=None,
+        help="replica aliasing: exact copies of objects and motifs elsewhere and weak-texture stretches "
+        "(default: the split's, see `loopgnn_ros.data.synth.generator.DEFAULT_ALIASING`)",
+    )
     parser.add_argument(
         "--format", choices=BAG_FORMATS, default=None, help="bag format (default: the preset's)"
     )
@@ -61,13 +69,19 @@ def run(args: argparse.Namespace) -> int:
         _LOG.error("%s exists already: remove it or choose another --out", out)
         return 1
     sequence = generator.make_sequence(
-        args.preset, seed=args.seed, n_frames=frames, split=args.split, trajectory=args.trajectory
+        args.preset,
+        seed=args.seed,
+        n_frames=frames,
+        split=args.split,
+        trajectory=args.trajectory,
+        aliasing=args.aliasing,
     )
     report = write_synth_bag(sequence, out, progress=not args.no_progress, fmt=args.format)
     _LOG.info("wrote %s (%s)", report.path, report.format)
     _LOG.info(
-        "%s: %d frames over %.1f s; messages %s",
+        "%s (aliasing %s): %d frames over %.1f s; messages %s",
         sequence.name,
+        sequence.aliasing,
         report.frames,
         report.duration_s,
         ", ".join(f"{topic}={count}" for topic, count in report.message_counts.items()),

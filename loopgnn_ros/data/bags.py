@@ -486,6 +486,16 @@ class BagWriter:
         self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=store)
         self.counts[topic] = 0
 
+    def set_custom_data(self, key: str, value: str) -> None:
+        """Record ``key: value`` in a ROS 2 bag's ``metadata.yaml`` ``custom_data``.
+
+        Raises:
+            BagError: for a ROS 1 bag (it has no such field) or a writer that is not open.
+        """
+        if self._writer is None or self.is_ros1:
+            raise BagError("custom data needs an open ROS 2 bag writer")
+        self._writer.set_custom_data(key, value)
+
     def write(self, topic: str, stamp_ns: int, msg: Any) -> None:
         """Serialise and write one message logged at ``stamp_ns``."""
         conn = self._connections[topic]

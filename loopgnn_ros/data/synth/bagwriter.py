@@ -9,6 +9,7 @@ The ``td2`` preset writes ROS 1, ``nclt`` ROS 2 (sqlite3, or mcap on request).
 
 from __future__ import annotations
 
+import json
 import logging
 import time
 from dataclasses import dataclass
@@ -28,7 +29,22 @@ from loopgnn_ros.data.labels import loop_label_matrix, loop_pairs
 if TYPE_CHECKING:
     from loopgnn_ros.data.synth.generator import SynthFrame, SynthSequence
 
-__all__ = ["GT_OFFSET_NS", "ODOM_OFFSET_NS", "RECENT_WINDOW", "SynthBagReport", "write_synth_bag"]
+__all__ = [
+    "GT_OFFSET_NS",
+    "ODOM_OFFSET_NS",
+    "RECENT_WINDOW",
+    "SYNTH_INFO_KEY",
+    "SYNTH_INFO_TOPIC",
+    "SynthBagReport",
+    "read_synth_info",
+    "synth_info",
+    "write_synth_bag",
+]
+
+#: a ``std_msgs/String`` with the generator settings as JSON, written once at the first frame (both formats)
+SYNTH_INFO_TOPIC = "/loopgnn/synth_info"
+#: the same JSON in a ROS 2 bag's ``metadata.yaml`` ``custom_data``
+SYNTH_INFO_KEY = "loopgnn.synth"
 
 _LOG = logging.getLogger(__name__)
 
@@ -40,6 +56,7 @@ RECENT_WINDOW = 20
 _ODOM_COV = np.diag([0.02, 0.02, 0.05, 0.002, 0.002, 0.005])
 _GT_COV = np.diag([1e-6] * 3 + [1e-8] * 3)
 _IMAGE_TYPE = "sensor_msgs/msg/Image"
+_STRING_TYPE = "std_msgs/msg/String"
 
 
 @dataclass(frozen=True)
@@ -231,6 +248,33 @@ class _SynthBag:
         self.stamps.append(stamp)
 
 
+def synth_info(sequence: SynthSequence) -> dict[str, str | int]:
+    """Return the generator settings that reproduce ``sequence`` (recorded in its bag)."""
+    return {
+        "generator": "loopgnn synth",
+        "name": sequence.name,
+        "dataset": sequence.dataset.name,
+        "split": sequence.split,
+        "seed": sequence.seed,
+        "frames": sequence.n_frames,
+        "trajectory": sequence.trajectory,
+        "aliasing": sequence.aliasing,
+    }
+
+
+def read_synth_info(path: Path) -> dict[str, Any] | None:
+    """Return the generator settings recorded in a synthetic bag, or None for a bag without them."""
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([Path(path)]) as reader:
+        connections = [c for c in reader.connections if c.topic == SYNTH_INFO_TOPIC]
+        for connection, _, raw in reader.messages(connections=connections):
+            msg: Any = reader.deserialize(raw, connection.msgtype)
+            data: dict[str, Any] = json.loads(msg.data)
+            return data
+    return None
+
+
 def write_synth_bag(
     sequence: SynthSequence,
     out_path: Path,
@@ -257,8 +301,14 @@ def write_synth_bag(
     config = sequence.dataset
     bag_fmt, path = bag_format_for(Path(out_path), fmt, config)
     started = time.perf_counter()
+    info = json.dumps(synth_info(sequence), sort_keys=True)
     with BagWriter(path, bag_fmt) as writer:
         bag = _SynthBag(writer, config)
+        writer.add_topic(SYNTH_INFO_TOPIC, _STRING_TYPE)
+        string = writer.typestore.types[_STRING_TYPE]
+        writer.write(SYNTH_INFO_TOPIC, int(sequence.stamps_ns[0]), string(data=info))
+        if not writer.is_ros1:
+            writer.set_custom_data(SYNTH_INFO_KEY, info)
         previous: SynthFrame | None = None
         frames = tqdm(
             sequence.frames(),

@@ -22,6 +22,7 @@ from loopgnn_ros.core.types import CameraIntrinsics
 from loopgnn_ros.data.datasets import DatasetConfig, load_dataset_config
 from loopgnn_ros.data.synth.odometry import DriftModel, body_twists, simulate_odometry
 from loopgnn_ros.data.synth.render import RenderConfig, Renderer
+from loopgnn_ros.data.synth.replicas import ALIASING_LEVELS, add_replicas
 from loopgnn_ros.data.synth.trajectory import (
     TRAJECTORIES,
     MotionProfile,
@@ -32,12 +33,14 @@ from loopgnn_ros.data.synth.trajectory import (
 from loopgnn_ros.data.synth.world import World, build_world
 
 __all__ = [
+    "DEFAULT_ALIASING",
     "PRESETS",
     "SPLITS",
     "SynthFrame",
     "SynthPreset",
     "SynthSequence",
     "benchmark_render",
+    "default_aliasing",
     "make_sequence",
 ]
 
@@ -155,6 +158,8 @@ class SynthSequence:
         n_frames: number of frames.
         trajectory: ``figure8``, ``reverse_loop`` or ``route``.
         preset: generator settings.
+        aliasing: replica aliasing level (``none``, ``moderate``, ``heavy``; see
+            :mod:`loopgnn_ros.data.synth.replicas`).
     """
 
     name: str
@@ -164,6 +169,7 @@ class SynthSequence:
     n_frames: int
     trajectory: str = "figure8"
     preset: SynthPreset = field(default_factory=lambda: PRESETS["td2"], repr=False)
+    aliasing: str = "none"
 
     # ------------------------------------------------------------ world and motion
     @cached_property
@@ -179,6 +185,8 @@ class SynthSequence:
         world = build_world(
             plan.network, world_rng, density=self.preset.density, n_occluders=self.preset.n_occluders
         )
+        replica_seed = _seed_sequence(self.dataset.name, self.split, self.seed, self.trajectory, 5)
+        world, _ = add_replicas(world, plan.network, self.aliasing, replica_seed)
         return plan.network, plan.drive, world
 
     @property
@@ -355,6 +363,7 @@ def make_sequence(
     n_frames: int,
     split: str = "test",
     trajectory: str | None = None,
+    aliasing: str | None = None,
 ) -> SynthSequence:
     """Return a synthetic sequence of ``n_frames`` frames for ``dataset`` (``td2``, ``nclt`` or a config).
 
@@ -365,9 +374,12 @@ def make_sequence(
         split: ``train``, ``val`` or ``test``.
         trajectory: ``figure8``, ``reverse_loop`` or ``route``; default from the preset (td2: figure8,
             nclt: route).
+        aliasing: replica aliasing level (``none``, ``moderate``, ``heavy``); default
+            :func:`default_aliasing` of the dataset and split. Levels other than ``none`` add the level
+            to the name.
 
     Raises:
-        ValueError: on an unknown split or trajectory or a non-positive frame count.
+        ValueError: on an unknown split, trajectory or aliasing level or a non-positive frame count.
     """
     config = load_dataset_config(dataset) if isinstance(dataset, str) else dataset
     if split not in SPLITS:
@@ -380,7 +392,10 @@ def make_sequence(
     traj = trajectory or preset.trajectory
     if traj not in TRAJECTORIES:
         raise ValueError(f"trajectory must be one of {TRAJECTORIES}, not {traj!r}")
-    name = f"synth_{config.name}_{split}_{seed:04d}"
+    level = default_aliasing(config.name, split) if aliasing is None else aliasing
+    if level not in ALIASING_LEVELS:
+        raise ValueError(f"aliasing must be one of {tuple(ALIASING_LEVELS)}, not {level!r}")
+    name = f"synth_{config.name}_{split}_{seed:04d}" + ("" if level == "none" else f"_{level}")
     return SynthSequence(
         name=name,
         dataset=config,
@@ -389,7 +404,17 @@ def make_sequence(
         n_frames=int(n_frames),
         trajectory=traj,
         preset=preset,
+        aliasing=level,
     )
+
+
+#: replica aliasing of each dataset's splits when none is asked for
+DEFAULT_ALIASING: dict[tuple[str, str], str] = {}
+
+
+def default_aliasing(dataset: str, split: str) -> str:
+    """Return the aliasing level a ``dataset`` / ``split`` world gets by default (``none`` unless listed)."""
+    return DEFAULT_ALIASING.get((dataset, split), "none")
 
 
 def benchmark_render(

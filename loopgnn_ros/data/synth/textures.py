@@ -86,6 +86,9 @@ FAMILIES: tuple[TextureFamily, ...] = (
     TextureFamily("fence_wood", "fence", (140, 100, 60), (90, 65, 40), 0.15),
     TextureFamily("hedge", "hedge", (50, 95, 40), (25, 55, 20), 0.09),
     TextureFamily("treeline", "treeline", (45, 85, 40), (60, 45, 30), 0.12, texel_m=0.05, details=False),
+    # weak, repetitive texture (replica aliasing): panels without unique details
+    TextureFamily("wall_bare", "bare", (176, 172, 164), (128, 124, 118), 1.5, details=False),
+    TextureFamily("hedge_trim", "hedge", (58, 100, 46), (30, 58, 24), 0.09, details=False),
 )
 
 OCCLUDER_FAMILIES: tuple[TextureFamily, ...] = (
@@ -185,6 +188,19 @@ def _concrete(rng: np.random.Generator, h: int, w: int, fam: TextureFamily) -> F
     _modulate(img, rng, 32, 0.14)
     pores = rng.random((h, w)) < 0.01
     img[pores] *= 0.55
+    return img
+
+
+def _bare(rng: np.random.Generator, h: int, w: int, fam: TextureFamily) -> F32:
+    """Return a bare rendered wall: faint mottling, joints every ``block_m`` and a darker coping."""
+    img = np.empty((h, w, 3), np.float32)
+    img[:] = np.asarray(fam.base, np.float32)
+    _modulate(img, rng, 96, 0.04)
+    joint = max(8, int(fam.block_m / fam.texel_m))
+    for x in range(joint // 2, w, joint):
+        cv2.line(img, (x, 0), (x, h), fam.accent, 1)
+    coping = max(2, int(0.12 / fam.texel_m))
+    img[:coping] = np.asarray(fam.accent, np.float32)
     return img
 
 
@@ -378,6 +394,7 @@ _GENERATORS: dict[str, Callable[..., F32 | tuple[F32, U8]]] = {
     "brick": _brick,
     "plaster": _plaster,
     "concrete": _concrete,
+    "bare": _bare,
     "panel": _panel,
     "shed": _shed,
     "fence": _fence,
