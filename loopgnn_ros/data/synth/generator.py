@@ -22,7 +22,7 @@ from loopgnn_ros.core.types import CameraIntrinsics
 from loopgnn_ros.data.datasets import DatasetConfig, load_dataset_config
 from loopgnn_ros.data.synth.odometry import DriftModel, body_twists, simulate_odometry
 from loopgnn_ros.data.synth.render import RenderConfig, Renderer
-from loopgnn_ros.data.synth.replicas import ALIASING_LEVELS, add_replicas
+from loopgnn_ros.data.synth.replicas import ALIASING_LEVELS, Replica, add_replicas
 from loopgnn_ros.data.synth.trajectory import (
     TRAJECTORIES,
     MotionProfile,
@@ -173,7 +173,7 @@ class SynthSequence:
 
     # ------------------------------------------------------------ world and motion
     @cached_property
-    def _plan_and_world(self) -> tuple[tuple[F64, ...], F64, World]:
+    def _plan_and_world(self) -> tuple[tuple[F64, ...], F64, World, list[Replica]]:
         ss = _seed_sequence(self.dataset.name, self.split, self.seed, self.trajectory, 1)
         rng = np.random.default_rng(ss)
         dt = 1.0 / self.dataset.frame_rate_hz
@@ -186,13 +186,18 @@ class SynthSequence:
             plan.network, world_rng, density=self.preset.density, n_occluders=self.preset.n_occluders
         )
         replica_seed = _seed_sequence(self.dataset.name, self.split, self.seed, self.trajectory, 5)
-        world, _ = add_replicas(world, plan.network, self.aliasing, replica_seed)
-        return plan.network, plan.drive, world
+        world, replicas = add_replicas(world, plan.network, self.aliasing, replica_seed)
+        return plan.network, plan.drive, world, replicas
 
     @property
     def world(self) -> World:
         """Return the world (objects, faces, ground, occluders)."""
         return self._plan_and_world[2]
+
+    @property
+    def replicas(self) -> list[Replica]:
+        """Return the copies that aliasing added to the world (empty at level ``none``)."""
+        return self._plan_and_world[3]
 
     @property
     def network(self) -> tuple[F64, ...]:
@@ -203,7 +208,7 @@ class SynthSequence:
     def _motion(self) -> _Motion:
         from loopgnn_ros.data.synth.trajectory import DrivePlan
 
-        network, drive, _ = self._plan_and_world
+        network, drive, _, _ = self._plan_and_world
         rng = np.random.default_rng(
             _seed_sequence(self.dataset.name, self.split, self.seed, self.trajectory, 3)
         )
@@ -254,8 +259,12 @@ class SynthSequence:
         """Return the raw image of frame ``index``."""
         if not 0 <= index < self.n_frames:
             raise IndexError(f"frame {index} out of range 0..{self.n_frames - 1}")
+        return self.render_pose(self.camera_pose(index), index)
+
+    def render_pose(self, T_world_camera: npt.ArrayLike, index: int = 0) -> U8:
+        """Return the raw image a camera at ``T_world_camera`` takes at frame ``index``'s time and noise."""
         time_s = index / self.dataset.frame_rate_hz
-        return self._camera.capture(self.camera_pose(index), time_s, index)
+        return self._camera.capture(np.asarray(T_world_camera, np.float64), time_s, index)
 
     def frame(self, index: int) -> SynthFrame:
         """Return frame ``index`` (rendered now)."""
