@@ -1,4 +1,4 @@
-# Parameters of the `pose_graph` node: one-to-one with PoseGraphConfig (loopgnn_ros/core/posegraph.py)
+# Parameters of the `pose_graph` node: one-to-one with PoseGraphConfig (loopgnn_ros/core/posegraph/config.py)
 # and PoseGraphNodeConfig (loopgnn_ros/nodes/pose_graph_node.py). Use: pose_graph --ros-args --params-file THIS
 pose_graph:
   ros__parameters:

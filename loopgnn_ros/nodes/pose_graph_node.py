@@ -104,7 +104,7 @@ def _make_node_class() -> type:
     from visualization_msgs.msg import MarkerArray
 
     import msg_adapters as ma
-    from loopgnn_ros.core.posegraph import InvalidInputError, PoseGraph, write_tum
+    from loopgnn_ros.core.posegraph import InvalidInputError, LoopOutcome, PoseGraph, write_tum
 
     class PoseGraphNode(Node):  # type: ignore[misc]
         """rclpy node around a :class:`PoseGraph`."""
@@ -135,7 +135,7 @@ def _make_node_class() -> type:
             self.create_subscription(LoopClosureMsg, nc.loop_closures_topic, self._on_loop, reliable)
             self.create_service(Trigger, "~/save_trajectory", self._on_save)
             self.get_logger().info(
-                f"pose graph ready: {len(self.graph)} keyframes, {self.graph.stats['loops']} loops "
+                f"pose graph ready: {len(self.graph)} keyframes, {self.graph.stats.loops} loops "
                 f"({nc.map_path or 'in memory'}), guard {self.config.outlier_guard}, "
                 f"kernel {self.config.robust_kernel}; "
                 f"listening on {nc.keyframes_topic}, {nc.loop_closures_topic}"
@@ -175,15 +175,15 @@ def _make_node_class() -> type:
             except RuntimeError as exc:
                 self._skip("graph_error", f"loop {msg.query_id} -> {msg.match_id}: {exc}")
                 return
-            if status == "added":
+            if status is LoopOutcome.ADDED:
                 self.get_logger().info(
                     f"loop {closure.query_id} -> {closure.match_id} added "
                     f"({'metric' if closure.metric_scale else 'scale-free'}); "
-                    f"{self.graph.stats['loops_rejected']} of {self.graph.stats['loops']} "
+                    f"{self.graph.stats.loops_rejected} of {self.graph.stats.loops} "
                     "rejected by the guard"
                 )
                 self._publish()
-            elif status == "pending":
+            elif status is LoopOutcome.PENDING:
                 self.get_logger().info(
                     f"loop {closure.query_id} -> {closure.match_id} waits for its keyframes "
                     f"({self.graph.pending_loops} pending)"

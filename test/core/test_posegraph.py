@@ -13,6 +13,7 @@ from posegraph_synth import ate, circle_world, keyframes, loops, yaw_pose
 from loopgnn_ros.core.geometry import camera_relative_pose, invert, make_pose, quaternion_to_matrix
 from loopgnn_ros.core.posegraph import (
     InvalidInputError,
+    LoopOutcome,
     PoseGraph,
     PoseGraphConfig,
     PoseGraphStoreError,
@@ -38,7 +39,7 @@ def run(graph: PoseGraph, kfs: list[Keyframe], closures: list[LoopClosure]) -> P
     for kf in kfs:
         graph.add_keyframe(kf)
         for c in by_query.get(kf.id, []):
-            assert graph.add_loop(c) == "added"
+            assert graph.add_loop(c) is LoopOutcome.ADDED
     return graph
 
 
@@ -64,7 +65,7 @@ def test_loops_reduce_drift(world, metric: bool) -> None:
     odom_ate, opt_ate = ate(gt, odom), ate(gt, graph.estimate())
     assert odom_ate > 2.0  # the synthetic drift is real
     assert opt_ate < 0.25 * odom_ate
-    assert graph.stats["loops"] == 20 and graph.stats["loops_rejected"] == 0
+    assert graph.stats.loops == 20 and graph.stats.loops_rejected == 0
     # the prior holds the first keyframe at its odometry pose
     np.testing.assert_allclose(graph.estimate()[0], odom[0], atol=1e-6)
 
@@ -99,7 +100,7 @@ def test_scale_free_directions_recover_geometry(world) -> None:
     odom = yaw_only_odometry(gt)
     config = PoseGraphConfig(scale_from_triangulation=False)
     graph = run(PoseGraph(config), keyframes(odom, stamps), loops(gt, stamps, N, metric=False))
-    assert graph.stats["loops_metric"] == 0
+    assert graph.stats.loops_metric == 0
     assert ate(gt, graph.estimate()) < 0.1 * ate(gt, odom)
     # exact odometry + exact directions: nothing moves
     exact = run(PoseGraph(config), keyframes(gt, stamps), loops(gt, stamps, N, metric=False))
@@ -137,7 +138,7 @@ def test_outlier_guard_keeps_the_map(world, metric: bool) -> None:
     assert ate(gt, unguarded.estimate()) > 1.5 * clean  # without the guard the false loop bends the map
     rejected = [(e.closure.query_id, e.closure.match_id) for e in guarded.loop_edges() if not e.active]
     assert rejected == [(bad.query_id, bad.match_id)]
-    assert guarded.stats["loops_rejected"] == 1 and guarded.stats["gnc_runs"] >= 1
+    assert guarded.stats.loops_rejected == 1 and guarded.stats.gnc_runs >= 1
 
 
 def test_huber_kernel_limits_a_false_loop(world) -> None:
@@ -247,15 +248,15 @@ def test_pending_loops_wait_for_keyframes(world) -> None:
     graph = PoseGraph(PoseGraphConfig(max_pending_loops=2))
     for kf in kfs[: closure.query_id]:
         graph.add_keyframe(kf)
-    assert graph.add_loop(closure) == "pending"
-    assert graph.pending_loops == 1 and graph.stats["loops"] == 0
+    assert graph.add_loop(closure) is LoopOutcome.PENDING
+    assert graph.pending_loops == 1 and graph.stats.loops == 0
     graph.add_keyframe(kfs[closure.query_id])
-    assert graph.pending_loops == 0 and graph.stats["loops"] == 1
-    assert graph.add_loop(closure) == "duplicate"
+    assert graph.pending_loops == 0 and graph.stats.loops == 1
+    assert graph.add_loop(closure) is LoopOutcome.DUPLICATE
     # bounded: the oldest waiting loop is dropped
     for q in (1000, 1001, 1002):
-        assert graph.add_loop(dataclasses.replace(closure, query_id=q)) == "pending"
-    assert graph.pending_loops == 2 and graph.stats["pending_dropped"] == 1
+        assert graph.add_loop(dataclasses.replace(closure, query_id=q)) is LoopOutcome.PENDING
+    assert graph.pending_loops == 2 and graph.stats.pending_dropped == 1
 
 
 def test_invalid_input_is_rejected() -> None:
@@ -350,7 +351,7 @@ def test_set_extrinsic_rebuilds_and_persists(world, tmp_path: Path) -> None:
     path = tmp_path / "graph.db"
     with PoseGraph.open(path) as graph:
         run(graph, keyframes(odom, stamps), closures)
-        assert graph.add_loop(dataclasses.replace(closures[0], query_id=999)) == "pending"
+        assert graph.add_loop(dataclasses.replace(closures[0], query_id=999)) is LoopOutcome.PENDING
         assert graph.set_extrinsic(ext)
         assert not graph.set_extrinsic(ext)
         assert graph.pending_loops == 1

@@ -138,7 +138,7 @@ def test_node_optimises_over_dds(ros_context, spin_until, tmp_path: Path) -> Non
                 io.loop(by_query[kf.id])
         io.loop(closures[0], nan=True)
         assert spin_until(
-            executor, lambda: node.graph.stats["loops"] == len(closures) and io.path_size() == len(kfs), 30.0
+            executor, lambda: node.graph.stats.loops == len(closures) and io.path_size() == len(kfs), 30.0
         )
         assert spin_until(executor, lambda: node.skipped["invalid_loop_closure"] == 1, 10.0)
         assert node.skipped["invalid_keyframe"] == 1

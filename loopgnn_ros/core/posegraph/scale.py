@@ -8,7 +8,7 @@ from collections.abc import Callable, Iterable
 import numpy as np
 import numpy.typing as npt
 
-from loopgnn_ros.core.posegraph_config import PoseGraphConfig
+from loopgnn_ros.core.posegraph.config import PoseGraphConfig
 from loopgnn_ros.core.types import LoopClosure
 
 __all__ = ["best_triangulation", "triangulate_loop_scale"]

@@ -14,9 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
+from loopgnn_ros.core.posegraph.errors import PoseGraphStoreError
 from loopgnn_ros.core.types import Keyframe, LoopClosure
 
-__all__ = ["PoseGraphStore", "PoseGraphStoreError"]
+__all__ = ["PoseGraphStore"]
 
 _LOG = logging.getLogger(__name__)
 
@@ -47,10 +48,6 @@ CREATE TABLE IF NOT EXISTS loops (
     inliers INTEGER NOT NULL
 );
 """
-
-
-class PoseGraphStoreError(RuntimeError):
-    """Raised when a pose-graph file cannot be opened or read."""
 
 
 def _blob(array: np.ndarray, shape: tuple[int, ...]) -> bytes:

@@ -8,7 +8,7 @@ import gtsam
 import numpy as np
 import numpy.typing as npt
 
-from loopgnn_ros.core.posegraph_config import PoseGraphConfig
+from loopgnn_ros.core.posegraph.config import PoseGraphConfig
 from loopgnn_ros.core.types import Keyframe
 
 __all__ = ["covariance_valid", "key", "loop_factors", "odometry_noise", "pose3", "robust", "ros_to_gtsam_cov"]

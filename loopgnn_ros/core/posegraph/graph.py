@@ -39,32 +39,18 @@ import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.geometry import invert, is_valid_pose, matrix_to_quaternion
-from loopgnn_ros.core.posegraph_config import (
-    OUTLIER_GUARDS,
-    ROBUST_KERNELS,
-    InvalidInputError,
-    LoopEdge,
-    PoseGraphConfig,
-)
-from loopgnn_ros.core.posegraph_gnc import GuardedLoop, classify_loops, guard_consistent
-from loopgnn_ros.core.posegraph_noise import key as _key
-from loopgnn_ros.core.posegraph_noise import loop_factors, odometry_noise
-from loopgnn_ros.core.posegraph_noise import pose3 as _pose3
-from loopgnn_ros.core.posegraph_scale import best_triangulation, triangulate_loop_scale
-from loopgnn_ros.core.posegraph_store import PoseGraphStore, PoseGraphStoreError
+from loopgnn_ros.core.posegraph.config import PoseGraphConfig
+from loopgnn_ros.core.posegraph.errors import InvalidInputError
+from loopgnn_ros.core.posegraph.gnc import GuardedLoop, classify_loops, guard_consistent
+from loopgnn_ros.core.posegraph.noise import key as _key
+from loopgnn_ros.core.posegraph.noise import loop_factors, odometry_noise
+from loopgnn_ros.core.posegraph.noise import pose3 as _pose3
+from loopgnn_ros.core.posegraph.results import LoopEdge, LoopOutcome, PoseGraphStats
+from loopgnn_ros.core.posegraph.scale import best_triangulation
+from loopgnn_ros.core.posegraph.store import PoseGraphStore
 from loopgnn_ros.core.types import Keyframe, LoopClosure, StampedPose
 
-__all__ = [
-    "OUTLIER_GUARDS",
-    "ROBUST_KERNELS",
-    "InvalidInputError",
-    "LoopEdge",
-    "PoseGraph",
-    "PoseGraphConfig",
-    "PoseGraphStoreError",
-    "triangulate_loop_scale",
-    "write_tum",
-]
+__all__ = ["PoseGraph", "write_tum"]
 
 _LOG = logging.getLogger(__name__)
 
@@ -110,17 +96,7 @@ class PoseGraph:
         self._loop_pairs: set[tuple[int, int]] = set()
         self._pending: deque[LoopClosure] = deque()
         self._estimate: gtsam.Values | None = None
-        self.stats: dict[str, int] = {
-            "keyframes": 0,
-            "loops": 0,
-            "loops_metric": 0,
-            "loops_triangulated": 0,
-            "loops_rejected": 0,
-            "pending_dropped": 0,
-            "duplicates": 0,
-            "gnc_runs": 0,
-            "gnc_failures": 0,
-        }
+        self.stats = PoseGraphStats()
 
     @property
     def body_t_camera(self) -> FloatArray:
@@ -210,7 +186,7 @@ class PoseGraph:
         """
         kid = int(keyframe.id)
         if kid in self._nodes:
-            self.stats["duplicates"] += 1
+            self.stats.duplicates += 1
             return False
         if kid < 0:
             raise InvalidInputError(f"keyframe id {kid} is negative")
@@ -245,7 +221,7 @@ class PoseGraph:
         self._base_factors.append(factor)
         self._nodes[kid] = node
         self._order.append(kid)
-        self.stats["keyframes"] += 1
+        self.stats.keyframes += 1
         self._records.append(keyframe)
         if self._store is not None:
             self._store.append_keyframe(keyframe)
@@ -258,11 +234,11 @@ class PoseGraph:
         """Return the number of loops waiting for their keyframes."""
         return len(self._pending)
 
-    def add_loop(self, closure: LoopClosure) -> str:
+    def add_loop(self, closure: LoopClosure) -> LoopOutcome:
         """Add a loop closure (metric or scale-free); buffer it while a keyframe is unknown.
 
         Returns:
-            ``"added"``, ``"pending"`` (waiting for a keyframe) or ``"duplicate"`` (same pair seen before).
+            ``ADDED``, ``PENDING`` (waiting for a keyframe) or ``DUPLICATE`` (same pair seen before).
 
         Raises:
             InvalidInputError: for a non-finite/non-rigid transform, a zero translation on a scale-free loop
@@ -277,19 +253,19 @@ class PoseGraph:
         if not closure.metric_scale and float(np.linalg.norm(T[:3, 3])) < 1e-9:
             raise InvalidInputError(f"loop {q}->{m}: scale-free loop with a zero translation direction")
         if (q, m) in self._loop_pairs:
-            self.stats["duplicates"] += 1
-            return "duplicate"
+            self.stats.duplicates += 1
+            return LoopOutcome.DUPLICATE
         if q not in self._nodes or m not in self._nodes:
             if self.config.max_pending_loops == 0:
-                self.stats["pending_dropped"] += 1
-                return "pending"
+                self.stats.pending_dropped += 1
+                return LoopOutcome.PENDING
             if len(self._pending) >= self.config.max_pending_loops:
                 self._pending.popleft()
-                self.stats["pending_dropped"] += 1
+                self.stats.pending_dropped += 1
             self._pending.append(closure)
-            return "pending"
+            return LoopOutcome.PENDING
         self._insert_loop(closure)
-        return "added"
+        return LoopOutcome.ADDED
 
     def _flush_pending(self) -> None:
         if not self._pending:
@@ -335,9 +311,9 @@ class PoseGraph:
         loop = GuardedLoop(closure=closure, factor=factor, gaussian=gaussian, metric=metric, scale=scale)
         self._loops.append(loop)
         self._loop_pairs.add((q, m))
-        self.stats["loops"] += 1
-        self.stats["loops_metric"] += int(metric)
-        self.stats["loops_triangulated"] += int(scale is not None)
+        self.stats.loops += 1
+        self.stats.loops_metric += int(metric)
+        self.stats.loops_triangulated += int(scale is not None)
         self._records.append(closure)
         if self._store is not None:
             self._store.append_loop(closure)
@@ -381,14 +357,14 @@ class PoseGraph:
                 self._base_factors, self._loops, self._values(), self.config.gnc_inlier_probability
             )
         except RuntimeError as exc:  # keep the current decision when GNC cannot run
-            self.stats["gnc_failures"] += 1
+            self.stats.gnc_failures += 1
             _LOG.warning("GNC failed (%s): keeping the current loop set", exc)
             return
-        self.stats["gnc_runs"] += 1
+        self.stats.gnc_runs += 1
         if add or remove:
             _LOG.info("outlier guard: %d loops accepted, %d rejected", len(add), len(remove))
             self._activate(add, remove)
-        self.stats["loops_rejected"] = sum(1 for lp in self._loops if not lp.active)
+        self.stats.loops_rejected = sum(1 for lp in self._loops if not lp.active)
 
     # ------------------------------------------------------------------ results
     def _values(self) -> gtsam.Values:
@@ -407,11 +383,6 @@ class PoseGraph:
         """Return the optimised keyframe poses sorted by stamp."""
         est = self.estimate()
         poses = [StampedPose(self._nodes[k].keyframe.stamp_ns, est[k]) for k in self._order]
-        return sorted(poses, key=lambda p: p.stamp_ns)
-
-    def odometry_trajectory(self) -> list[StampedPose]:
-        """Return the raw odometry keyframe poses sorted by stamp."""
-        poses = [StampedPose(n.keyframe.stamp_ns, np.asarray(n.keyframe.pose)) for n in self._nodes.values()]
         return sorted(poses, key=lambda p: p.stamp_ns)
 
     def odometry_edges(self) -> list[tuple[int, int]]:

@@ -1,4 +1,4 @@
-"""Settings of the pose graph, its errors and the loop edges it reports."""
+"""Settings of the pose graph and the choices of its robust kernel and outlier guard."""
 
 from __future__ import annotations
 
@@ -9,18 +9,13 @@ import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.geometry import BODY_T_OPTICAL, is_valid_pose
-from loopgnn_ros.core.types import LoopClosure
 
-__all__ = ["OUTLIER_GUARDS", "ROBUST_KERNELS", "InvalidInputError", "LoopEdge", "PoseGraphConfig"]
+__all__ = ["OUTLIER_GUARDS", "ROBUST_KERNELS", "PoseGraphConfig"]
 
 FloatArray = npt.NDArray[np.float64]
 
 ROBUST_KERNELS: tuple[str, ...] = ("huber", "cauchy", "dcs", "none")
 OUTLIER_GUARDS: tuple[str, ...] = ("gnc", "none")
-
-
-class InvalidInputError(ValueError):
-    """Raised for a keyframe or loop closure that cannot enter the graph (NaN, not rigid, out of order)."""
 
 
 @dataclass(frozen=True)
@@ -82,13 +77,3 @@ class PoseGraphConfig:
     def extrinsic(self) -> FloatArray:
         """Return ``T_body_camera`` as a 4x4 matrix."""
         return np.asarray(self.body_t_camera, dtype=np.float64).reshape(4, 4)
-
-
-@dataclass(frozen=True)
-class LoopEdge:
-    """A loop closure in the graph: its measurement, how it entered and whether the guard accepts it."""
-
-    closure: LoopClosure
-    metric: bool  # inserted as a metric BetweenFactorPose3 (measured or triangulated scale)
-    scale: float | None  # the triangulated distance when the scale came from triangulation
-    active: bool  # currently in iSAM2 (False: rejected by the outlier guard)

@@ -1,0 +1,55 @@
+"""What the pose graph reports: the outcome of a loop closure, its loop edges and its counters."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+from loopgnn_ros.core.types import LoopClosure
+
+__all__ = ["LoopEdge", "LoopOutcome", "PoseGraphStats"]
+
+
+class LoopOutcome(Enum):
+    """What :meth:`~loopgnn_ros.core.posegraph.PoseGraph.add_loop` did with a loop closure."""
+
+    ADDED = "added"  # inserted into the graph now
+    PENDING = "pending"  # a keyframe is unknown: buffered (or dropped when no buffer is configured)
+    DUPLICATE = "duplicate"  # the same (query, match) pair is already in the graph
+
+
+@dataclass(frozen=True)
+class LoopEdge:
+    """A loop closure in the graph: its measurement, how it entered and whether the guard accepts it."""
+
+    closure: LoopClosure
+    metric: bool  # inserted as a metric BetweenFactorPose3 (measured or triangulated scale)
+    scale: float | None  # the triangulated distance when the scale came from triangulation
+    active: bool  # currently in iSAM2 (False: rejected by the outlier guard)
+
+
+@dataclass
+class PoseGraphStats:
+    """Counters of a pose graph.
+
+    Attributes:
+        keyframes: keyframes added.
+        loops: loop closures inserted (whatever the guard decides later).
+        loops_metric: inserted loops with a metric scale (measured or triangulated).
+        loops_triangulated: inserted loops whose scale came from triangulation.
+        loops_rejected: inserted loops the outlier guard currently rejects.
+        pending_dropped: loops dropped while waiting for their keyframes (buffer full or disabled).
+        duplicates: keyframes and loops ignored because they were already in the graph.
+        gnc_runs: GNC runs of the outlier guard.
+        gnc_failures: GNC runs that failed (the loop set was kept).
+    """
+
+    keyframes: int = 0
+    loops: int = 0
+    loops_metric: int = 0
+    loops_triangulated: int = 0
+    loops_rejected: int = 0
+    pending_dropped: int = 0
+    duplicates: int = 0
+    gnc_runs: int = 0
+    gnc_failures: int = 0
