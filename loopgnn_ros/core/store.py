@@ -1,8 +1,9 @@
 """Persistent keyframe map in SQLite: keyframes, local features, VLAD descriptors, embeddings, closures.
 
-Arrays are stored as raw bytes next to their dtype and shape (no pickle); every statement uses bound
-parameters. Local features stay on disk and are read back only for verification, through a small
-LRU cache. A file map runs in WAL mode; an empty path keeps the map in memory.
+Arrays are stored as raw bytes next to their dtype and shape (no pickle, see :mod:`loopgnn_ros.core.sqlite`);
+every statement uses bound parameters. Local features stay on disk and are read back only for verification,
+through a small LRU cache. A file map runs in WAL mode; an empty path keeps the map in memory. A file that is
+not a loopgnn map of this schema is refused before anything is written to it.
 """
 
 from __future__ import annotations
@@ -19,6 +20,19 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from loopgnn_ros.core.sqlite import (
+    BlobError,
+    connect,
+    decode_array,
+    enable_wal,
+    encode_array,
+    float64_array,
+    float64_blob,
+    integrity_problem,
+    read_version,
+    table_names,
+    version_text,
+)
 from loopgnn_ros.core.types import Features, Keyframe, LoopClosure
 
 __all__ = ["SCHEMA_VERSION", "MapMetadata", "MapStore", "MapStoreError"]
@@ -27,8 +41,6 @@ _LOG = logging.getLogger(__name__)
 
 #: bumped whenever the table layout changes; an older map must be rebuilt
 SCHEMA_VERSION = 1
-
-_ALLOWED_DTYPES = frozenset({"float16", "float32", "float64", "uint8", "int64", "int32", "uint16"})
 
 #: how float local descriptors may be stored (``MapStore(descriptor_dtype=...)``); read back as float32
 DESCRIPTOR_DTYPES = ("float32", "float16")
@@ -69,26 +81,11 @@ class MapMetadata:
     descriptor_dim: int = 0
 
 
-def _shape_text(shape: tuple[int, ...]) -> str:
-    return ",".join(str(int(n)) for n in shape)
-
-
-def _encode(array: npt.NDArray[np.generic]) -> tuple[bytes, str, str]:
-    arr = np.ascontiguousarray(array)
-    dtype = arr.dtype.name
-    if dtype not in _ALLOWED_DTYPES:
-        raise ValueError(f"cannot store arrays of dtype {dtype}: use one of {sorted(_ALLOWED_DTYPES)}")
-    return arr.tobytes(), dtype, _shape_text(arr.shape)
-
-
 def _decode(data: bytes, dtype: str, shape: str) -> npt.NDArray[np.generic]:
-    if dtype not in _ALLOWED_DTYPES:
-        raise MapStoreError(f"map holds an array of unsupported dtype {dtype!r}: the file is corrupt")
-    dims = tuple(int(n) for n in shape.split(",")) if shape else ()
-    arr = np.frombuffer(data, dtype=np.dtype(dtype))
-    if arr.size != int(np.prod(dims, dtype=np.int64)):
-        raise MapStoreError(f"map holds an array of {arr.size} values where shape {dims} says otherwise")
-    return arr.reshape(dims).copy()
+    try:
+        return decode_array(data, dtype, shape)
+    except BlobError as exc:
+        raise MapStoreError(f"map holds {exc}") from exc
 
 
 def _float32_if_half(array: npt.NDArray[np.generic]) -> npt.NDArray[np.generic]:
@@ -96,10 +93,11 @@ def _float32_if_half(array: npt.NDArray[np.generic]) -> npt.NDArray[np.generic]:
 
 
 def _matrix(data: bytes, n: int) -> npt.NDArray[np.float64]:
-    arr = np.frombuffer(data, dtype=np.float64)
-    if arr.size != n * n:
-        raise MapStoreError(f"map holds a {n}x{n} matrix of {arr.size} values: the file is corrupt")
-    return arr.reshape(n, n).copy()
+    arr = float64_array(data, (n, n))
+    if arr is None:
+        values = len(data) // 8 if isinstance(data, bytes) else 0
+        raise MapStoreError(f"map holds a {n}x{n} matrix of {values} values: the file is corrupt")
+    return arr
 
 
 class MapStore:
@@ -138,10 +136,7 @@ class MapStore:
         self._cache_size = max(0, int(cache_size))
         self._lock = threading.RLock()
         existed = self.path is not None and self.path.exists() and self.path.stat().st_size > 0
-        if self.path is not None:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-        target = str(self.path) if self.path is not None else ":memory:"
-        self._conn = sqlite3.connect(target, check_same_thread=False)
+        self._conn = connect(self.path, check_same_thread=False)
         try:
             self._open(existed, metadata)
         except sqlite3.DatabaseError as exc:
@@ -157,37 +152,38 @@ class MapStore:
     def _open(self, existed: bool, metadata: MapMetadata | None) -> None:
         conn = self._conn
         if existed:
-            status = conn.execute("PRAGMA quick_check").fetchone()
-            if status is None or status[0] != "ok":
-                raise MapStoreError(f"map file {self.path} failed its integrity check: {status}")
-            tables = {row[0] for row in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")}
-            if "metadata" not in tables:
-                raise MapStoreError(
-                    f"{self.path} is an SQLite file but not a loopgnn map (no metadata table): "
-                    "point map_path at a new file"
-                )
+            self._check_existing()
         if self.path is not None:
-            conn.execute("PRAGMA journal_mode=WAL")
-            conn.execute("PRAGMA synchronous=NORMAL")
+            enable_wal(conn)
         conn.executescript(_SCHEMA)
-        stored = dict(conn.execute("SELECT key, value FROM metadata").fetchall())
         if existed:
-            version = stored.get("schema_version")
-            if version != str(SCHEMA_VERSION):
-                raise MapStoreError(
-                    f"map {self.path} has schema version {version}, this build reads {SCHEMA_VERSION}: "
-                    "rebuild the map (point map_path at a new file)"
-                )
             if metadata is not None:
                 self.check_metadata(metadata)
+            _LOG.info("reopened map %s with %d keyframes", self.path, len(self))
         else:
             self._write_metadata(metadata or MapMetadata(extractor="", vocabulary_sha=""))
-        if existed:
-            _LOG.info("reopened map %s with %d keyframes", self.path, len(self))
+
+    def _check_existing(self) -> None:
+        """Refuse a corrupt, foreign or other-schema file before anything is written to it."""
+        conn = self._conn
+        problem = integrity_problem(conn)
+        if problem is not None:
+            raise MapStoreError(f"map file {self.path} failed its integrity check: {problem}")
+        if "metadata" not in table_names(conn):
+            raise MapStoreError(
+                f"{self.path} is an SQLite file but not a loopgnn map (no metadata table): "
+                "point map_path at a new file"
+            )
+        version = dict(conn.execute("SELECT key, value FROM metadata").fetchall()).get("schema_version")
+        if read_version(version) != SCHEMA_VERSION:
+            raise MapStoreError(
+                f"map {self.path} has schema version {version}, this build reads {SCHEMA_VERSION}: "
+                "rebuild the map (point map_path at a new file)"
+            )
 
     def _write_metadata(self, meta: MapMetadata) -> None:
         rows = [
-            ("schema_version", str(SCHEMA_VERSION)),
+            ("schema_version", version_text(SCHEMA_VERSION)),
             ("extractor", meta.extractor),
             ("vocabulary_sha", meta.vocabulary_sha),
             ("descriptor_dim", str(meta.descriptor_dim)),
@@ -244,33 +240,33 @@ class MapStore:
         if last is not None and keyframe.id <= last:
             raise ValueError(f"keyframe id {keyframe.id} must be greater than the last stored id {last}")
         conn = self._conn
-        pose = np.asarray(keyframe.pose, dtype=np.float64).reshape(4, 4)
-        cov = np.asarray(keyframe.covariance, dtype=np.float64).reshape(6, 6)
+        pose = float64_blob(keyframe.pose, (4, 4))
+        cov = float64_blob(keyframe.covariance, (6, 6))
         with conn:
             conn.execute(
                 "INSERT INTO keyframes (id, stamp_ns, pose, covariance) VALUES (?, ?, ?, ?)",
-                (int(keyframe.id), int(keyframe.stamp_ns), pose.tobytes(), cov.tobytes()),
+                (int(keyframe.id), int(keyframe.stamp_ns), pose, cov),
             )
             kp, desc, sc = (
-                _encode(features.keypoints),
-                _encode(self._stored_descriptors(features.descriptors)),
-                _encode(features.scores),
+                encode_array(features.keypoints),
+                encode_array(self._stored_descriptors(features.descriptors)),
+                encode_array(features.scores),
             )
             conn.execute(
                 "INSERT INTO features VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (int(keyframe.id), int(features.image_size[0]), int(features.image_size[1]), *kp, *desc, *sc),
             )
-            conn.execute("INSERT INTO vlad VALUES (?, ?, ?, ?)", (int(keyframe.id), *_encode(vlad)))
+            conn.execute("INSERT INTO vlad VALUES (?, ?, ?, ?)", (int(keyframe.id), *encode_array(vlad)))
             if embedding is not None:
                 conn.execute(
-                    "INSERT INTO embeddings VALUES (?, ?, ?, ?)", (int(keyframe.id), *_encode(embedding))
+                    "INSERT INTO embeddings VALUES (?, ?, ?, ?)", (int(keyframe.id), *encode_array(embedding))
                 )
         self._remember(int(keyframe.id), features)
 
     def add_closure(self, closure: LoopClosure) -> None:
         """Store (or replace) one loop closure."""
-        t = np.asarray(closure.T_query_match, dtype=np.float64).reshape(4, 4)
-        cov = np.asarray(closure.covariance, dtype=np.float64).reshape(6, 6)
+        t = float64_blob(closure.T_query_match, (4, 4))
+        cov = float64_blob(closure.covariance, (6, 6))
         with self._lock, self._conn:
             self._conn.execute(
                 "INSERT OR REPLACE INTO closures VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
@@ -279,9 +275,9 @@ class MapStore:
                     int(closure.match_id),
                     int(closure.query_stamp_ns),
                     int(closure.match_stamp_ns),
-                    t.tobytes(),
+                    t,
                     int(bool(closure.metric_scale)),
-                    cov.tobytes(),
+                    cov,
                     float(closure.score),
                     float(closure.inlier_ratio),
                     int(closure.inliers),

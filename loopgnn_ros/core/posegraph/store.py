@@ -2,7 +2,9 @@
 
 The log holds measurements, not estimates: replaying it through :class:`~loopgnn_ros.core.posegraph.PoseGraph`
 rebuilds the same graph. Arrays are stored as little-endian float64 blobs (no pickle); every statement uses
-bound parameters; the database runs in WAL mode so a reader never blocks the writer.
+bound parameters; the database runs in WAL mode so a reader never blocks the writer (the shared layer is
+:mod:`loopgnn_ros.core.sqlite`). A file of another kind or version is refused before anything is
+written to it.
 """
 
 from __future__ import annotations
@@ -15,15 +17,24 @@ from pathlib import Path
 import numpy as np
 
 from loopgnn_ros.core.posegraph.errors import PoseGraphStoreError
+from loopgnn_ros.core.sqlite import (
+    connect,
+    enable_wal,
+    float64_array,
+    float64_blob,
+    read_version,
+    table_names,
+    version_text,
+)
 from loopgnn_ros.core.types import Keyframe, LoopClosure
 
-__all__ = ["PoseGraphStore"]
+__all__ = ["SCHEMA_VERSION", "PoseGraphStore"]
 
 _LOG = logging.getLogger(__name__)
 
 _FORMAT = "loopgnn_posegraph"
-_VERSION = "1"
-_F8 = np.dtype("<f8")
+#: bumped whenever the table layout changes (stored as the text ``"1"``, as it always was)
+SCHEMA_VERSION = 1
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -50,18 +61,15 @@ CREATE TABLE IF NOT EXISTS loops (
 """
 
 
-def _blob(array: np.ndarray, shape: tuple[int, ...]) -> bytes:
-    return np.ascontiguousarray(np.asarray(array, dtype=_F8).reshape(shape)).tobytes()
-
-
 def _array(blob: bytes, shape: tuple[int, ...], path: Path, what: str) -> np.ndarray:
-    expected = int(np.prod(shape)) * _F8.itemsize
-    if not isinstance(blob, bytes) or len(blob) != expected:
+    array = float64_array(blob, shape)
+    if array is None:
+        expected = int(np.prod(shape)) * 8
         raise PoseGraphStoreError(
             f"{path}: corrupt {what} record ({len(blob) if isinstance(blob, bytes) else type(blob)} bytes, "
             f"expected {expected}); delete the file to start a new graph"
         )
-    return np.frombuffer(blob, dtype=_F8).reshape(shape).astype(np.float64)
+    return array
 
 
 class PoseGraphStore:
@@ -70,43 +78,46 @@ class PoseGraphStore:
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
         try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._conn = sqlite3.connect(str(self.path))
+            self._conn = connect(self.path)
         except (OSError, sqlite3.Error) as exc:
             raise PoseGraphStoreError(f"cannot open pose-graph file {self.path}: {exc}") from exc
         try:
-            self._conn.execute("PRAGMA journal_mode=WAL")
-            self._conn.execute("PRAGMA synchronous=NORMAL")
-            self._check_or_init()
+            fresh = self._check()
+            enable_wal(self._conn)
+            self._init(fresh)
         except sqlite3.DatabaseError as exc:
             self._conn.close()
             raise PoseGraphStoreError(
                 f"{self.path} is not a readable pose-graph database ({exc}); delete it or pass another path"
             ) from exc
+        except PoseGraphStoreError:
+            self._conn.close()
+            raise
         self._next_seq = self._max_seq() + 1
 
-    def _check_or_init(self) -> None:
-        tables = {
-            row[0]
-            for row in self._conn.execute("SELECT name FROM sqlite_master WHERE type='table'").fetchall()
-        }
+    def _check(self) -> bool:
+        """Refuse a file of another kind or version before anything is written to it; True if it is new."""
+        tables = table_names(self._conn)
         if tables and "meta" not in tables:
             raise PoseGraphStoreError(
                 f"{self.path} is an SQLite file of another kind (tables {sorted(tables)}); "
                 "pass a new path for the pose graph"
             )
+        meta = dict(self._conn.execute("SELECT key, value FROM meta").fetchall()) if tables else {}
+        if meta and (meta.get("format") != _FORMAT or read_version(meta.get("version")) != SCHEMA_VERSION):
+            raise PoseGraphStoreError(
+                f"{self.path} has format {meta.get('format')!r} version {meta.get('version')!r}, "
+                f"expected {_FORMAT!r} version {version_text(SCHEMA_VERSION)!r}; pass a new path"
+            )
+        return not meta
+
+    def _init(self, fresh: bool) -> None:
         with self._conn:
             self._conn.executescript(_SCHEMA)
-            meta = dict(self._conn.execute("SELECT key, value FROM meta").fetchall())
-            if not meta:
+            if fresh:
                 self._conn.executemany(
                     "INSERT INTO meta (key, value) VALUES (?, ?)",
-                    [("format", _FORMAT), ("version", _VERSION)],
-                )
-            elif meta.get("format") != _FORMAT or meta.get("version") != _VERSION:
-                raise PoseGraphStoreError(
-                    f"{self.path} has format {meta.get('format')!r} version {meta.get('version')!r}, "
-                    f"expected {_FORMAT!r} version {_VERSION!r}; pass a new path"
+                    [("format", _FORMAT), ("version", version_text(SCHEMA_VERSION))],
                 )
 
     def _max_seq(self) -> int:
@@ -147,8 +158,8 @@ class PoseGraphStore:
                     self._next_seq,
                     int(keyframe.id),
                     int(keyframe.stamp_ns),
-                    _blob(keyframe.pose, (4, 4)),
-                    _blob(keyframe.covariance, (6, 6)),
+                    float64_blob(keyframe.pose, (4, 4)),
+                    float64_blob(keyframe.covariance, (6, 6)),
                 ),
             )
         self._next_seq += 1
@@ -166,9 +177,9 @@ class PoseGraphStore:
                     int(closure.match_id),
                     int(closure.query_stamp_ns),
                     int(closure.match_stamp_ns),
-                    _blob(closure.T_query_match, (4, 4)),
+                    float64_blob(closure.T_query_match, (4, 4)),
                     int(bool(closure.metric_scale)),
-                    _blob(closure.covariance, (6, 6)),
+                    float64_blob(closure.covariance, (6, 6)),
                     float(closure.score),
                     float(closure.inlier_ratio),
                     int(closure.inliers),

@@ -1,0 +1,135 @@
+"""The SQLite layer shared by the map store and the pose-graph store.
+
+Both stores open a file (or memory), refuse a file of another kind before writing anything to it, run in
+WAL mode so a reader never blocks the writer, keep an integer schema version as text in a key/value table,
+and store numpy arrays as raw bytes. No pickle is involved: a blob is read back with ``np.frombuffer``
+against a whitelisted dtype and a known shape, so it can only ever be numbers.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+__all__ = [
+    "ARRAY_DTYPES",
+    "BlobError",
+    "connect",
+    "decode_array",
+    "enable_wal",
+    "encode_array",
+    "float64_array",
+    "float64_blob",
+    "integrity_problem",
+    "read_version",
+    "table_names",
+    "version_text",
+]
+
+#: dtypes a typed array blob may hold (anything else, ``object`` above all, is refused both ways)
+ARRAY_DTYPES = frozenset({"float16", "float32", "float64", "uint8", "int64", "int32", "uint16"})
+
+_F8 = np.dtype("<f8")
+
+
+class BlobError(ValueError):
+    """Raised for a stored array whose dtype is not allowed or whose size disagrees with its shape."""
+
+
+# ---------------------------------------------------------------------- connections
+def connect(path: Path | None, *, check_same_thread: bool = True) -> sqlite3.Connection:
+    """Open the database at ``path`` (creating its folder), or an in-memory one for None.
+
+    Raises:
+        OSError: if the folder cannot be created.
+        sqlite3.Error: if SQLite cannot open the file.
+    """
+    if path is None:
+        return sqlite3.connect(":memory:", check_same_thread=check_same_thread)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return sqlite3.connect(str(path), check_same_thread=check_same_thread)
+
+
+def enable_wal(conn: sqlite3.Connection) -> None:
+    """Switch a file database to WAL mode with ``synchronous=NORMAL`` (the first write to the file)."""
+    conn.execute("PRAGMA journal_mode=WAL")
+    conn.execute("PRAGMA synchronous=NORMAL")
+
+
+def table_names(conn: sqlite3.Connection) -> set[str]:
+    """Return the names of the tables in the database (read only)."""
+    return {str(row[0]) for row in conn.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+
+
+def integrity_problem(conn: sqlite3.Connection) -> str | None:
+    """Return what ``PRAGMA quick_check`` found wrong with the database, or None if it is ``ok``."""
+    row = conn.execute("PRAGMA quick_check").fetchone()
+    if row is not None and row[0] == "ok":
+        return None
+    return "no answer" if row is None else str(row[0])
+
+
+# ---------------------------------------------------------------------- schema versions
+def version_text(version: int) -> str:
+    """Return a schema version as the text stored in a key/value table."""
+    return str(int(version))
+
+
+def read_version(value: object) -> int | None:
+    """Return the schema version a stored value holds, or None if it is missing or not a plain integer.
+
+    Versions are stored as decimal text (``"1"``), which is what both stores have always written.
+    """
+    if isinstance(value, str) and value.isascii() and value.isdigit() and value == str(int(value)):
+        return int(value)
+    return None
+
+
+# ---------------------------------------------------------------------- arrays
+def encode_array(array: npt.NDArray[np.generic]) -> tuple[bytes, str, str]:
+    """Return an array as ``(raw bytes, dtype name, comma-separated shape)``.
+
+    Raises:
+        ValueError: if the dtype is not one of :data:`ARRAY_DTYPES`.
+    """
+    arr = np.ascontiguousarray(array)
+    dtype = arr.dtype.name
+    if dtype not in ARRAY_DTYPES:
+        raise ValueError(f"cannot store arrays of dtype {dtype}: use one of {sorted(ARRAY_DTYPES)}")
+    return arr.tobytes(), dtype, ",".join(str(int(n)) for n in arr.shape)
+
+
+def decode_array(data: bytes, dtype: str, shape: str) -> npt.NDArray[np.generic]:
+    """Return the array that :func:`encode_array` stored (a copy, not a view on ``data``).
+
+    Raises:
+        BlobError: if the dtype is not one of :data:`ARRAY_DTYPES`, the shape is not integers or the data
+            does not fill the shape.
+    """
+    if dtype not in ARRAY_DTYPES:
+        raise BlobError(f"an array of unsupported dtype {dtype!r}: the file is corrupt")
+    try:
+        dims = tuple(int(n) for n in shape.split(",")) if shape else ()
+    except (AttributeError, ValueError):
+        raise BlobError(f"an array of shape {shape!r}: the file is corrupt") from None
+    kind = np.dtype(dtype)
+    expected = int(np.prod(dims, dtype=np.int64))
+    if not isinstance(data, bytes) or len(data) != expected * kind.itemsize:
+        values = len(data) // kind.itemsize if isinstance(data, bytes) else 0
+        raise BlobError(f"an array of {values} values where shape {dims} says otherwise")
+    return np.frombuffer(data, dtype=kind).reshape(dims).copy()
+
+
+def float64_blob(array: npt.ArrayLike, shape: tuple[int, ...]) -> bytes:
+    """Return an array of the given shape as little-endian float64 bytes."""
+    return np.ascontiguousarray(np.asarray(array, dtype=_F8).reshape(shape)).tobytes()
+
+
+def float64_array(blob: object, shape: tuple[int, ...]) -> npt.NDArray[np.float64] | None:
+    """Return the float64 array :func:`float64_blob` stored, or None if ``blob`` is not exactly that size."""
+    if not isinstance(blob, bytes) or len(blob) != int(np.prod(shape)) * _F8.itemsize:
+        return None
+    return np.frombuffer(blob, dtype=_F8).reshape(shape).astype(np.float64)
