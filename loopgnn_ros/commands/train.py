@@ -100,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from loopgnn_ros.core.features import create_extractor
+    from loopgnn_ros.core.index import RetrievalConfig
     from loopgnn_ros.core.model import LoopGNN, ModelConfig, save_checkpoint
     from loopgnn_ros.core.model.checkpoint import file_sha256
     from loopgnn_ros.core.vlad import VladVocabulary, shipped_vocabulary_path
@@ -146,14 +147,14 @@ def run(args: argparse.Namespace) -> int:
             extractor=extractor.name,
         )
         vocabulary.save(vocab_path)
-    retrieval = {
-        "ratio": args.retrieval_ratio,
-        "min_neighbours": args.min_neighbours,
-        "max_neighbours": args.max_neighbours,
-        "exclude_recent": args.exclude_recent,
-    }
-    train_pools = build_pools(train, vocabulary, inter_sequence=not args.intra_only, **retrieval)
-    val_pools = build_pools(val, vocabulary, inter_sequence=False, **retrieval)
+    retrieval = RetrievalConfig(
+        retrieval_ratio=args.retrieval_ratio,
+        min_neighbours=args.min_neighbours,
+        max_neighbours=args.max_neighbours,
+        exclude_recent=args.exclude_recent,
+    )
+    train_pools = build_pools(train, vocabulary, retrieval=retrieval, inter_sequence=not args.intra_only)
+    val_pools = build_pools(val, vocabulary, retrieval=retrieval, inter_sequence=False)
     n_cliques = sum(len(p.cliques) for p in train_pools)
     _LOG.info(
         "training on %d keyframes (%d sequences, %d worlds), %d cliques; validating on %d keyframes",
@@ -202,7 +203,12 @@ def run(args: argparse.Namespace) -> int:
     result = train_model(model, train_pools, val_pools, config)
     out = args.out or Path(f"{model_config.name}.pt")
     meta = result.meta(config)
-    meta["retrieval"] = retrieval
+    meta["retrieval"] = {
+        "ratio": retrieval.retrieval_ratio,
+        "min_neighbours": retrieval.min_neighbours,
+        "max_neighbours": retrieval.max_neighbours,
+        "exclude_recent": retrieval.exclude_recent,
+    }
     meta["inter_sequence"] = not args.intra_only
     meta["train_sequences"] = [c.name for c in train]
     meta["val_sequences"] = [c.name for c in val]

@@ -12,11 +12,12 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from loopgnn_ros.core.index import DEFAULT_RETRIEVAL, RetrievalConfig
+
 __all__ = [
     "Clique",
     "build_clique",
     "cosine_similarity",
-    "neighbourhood_size",
     "retrieval_cliques",
     "top_k",
 ]
@@ -56,24 +57,17 @@ class Clique:
         return int(self.nodes.shape[0])
 
 
-def neighbourhood_size(
-    n_database: int, ratio: float, min_neighbours: int = 5, max_neighbours: int = 100
-) -> int:
-    """Return ``clip(round(ratio * n_database), min, max)``, never more than ``n_database``."""
-    k = int(np.clip(round(ratio * n_database), min_neighbours, max_neighbours))
-    return max(0, min(k, n_database))
-
-
 def cosine_similarity(a: npt.ArrayLike, b: npt.ArrayLike | None = None) -> FloatArray:
     """Return the ``[N x M]`` cosine similarity of the rows of ``a`` and ``b`` (``b = a`` if None).
 
-    Zero rows have similarity 0 to everything.
+    Zero rows have similarity 0 to everything; values are clipped to ``[-1, 1]``. The one cosine of the
+    detector, training and evaluation.
     """
     x = np.asarray(a, dtype=np.float32)
     y = x if b is None else np.asarray(b, dtype=np.float32)
     xn = x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
     yn = xn if b is None else y / np.maximum(np.linalg.norm(y, axis=1, keepdims=True), 1e-12)
-    return np.asarray(xn @ yn.T, dtype=np.float32)
+    return np.clip(xn @ yn.T, -1.0, 1.0).astype(np.float32)
 
 
 def top_k(
@@ -108,49 +102,66 @@ def build_clique(
 
 def retrieval_cliques(
     descriptors: npt.ArrayLike,
+    retrieval: RetrievalConfig = DEFAULT_RETRIEVAL,
     *,
-    ratio: float = 0.01,
-    min_neighbours: int = 5,
-    max_neighbours: int = 100,
-    exclude_recent: int = 20,
     sequence_ids: npt.ArrayLike | None = None,
+    stamps_ns: npt.ArrayLike | None = None,
     inter_sequence: bool = True,
     labels: npt.ArrayLike | None = None,
     queries: Sequence[int] | None = None,
     causal: bool = False,
+    block: int = 256,
 ) -> list[Clique]:
-    """Build one clique per query by retrieval among all other keyframes (past and future).
+    """Build one clique per query by retrieval among the other keyframes of a pool (past and future).
+
+    Eligibility and the neighbourhood size follow ``retrieval`` (:meth:`RetrievalConfig.eligible`
+    within the query's own sequence, :meth:`RetrievalConfig.neighbour_count` of the searched database:
+    the pool, or its sequence without ``inter_sequence``, or only the earlier keyframes when ``causal``).
 
     Args:
         descriptors: ``[N x V]`` global (VLAD) descriptors of a pool of keyframes, in time order per sequence.
-        ratio: neighbourhood size as a fraction of the eligible database.
-        min_neighbours: floor of the neighbourhood size.
-        max_neighbours: cap of the neighbourhood size.
-        exclude_recent: keyframes of the same sequence within this many indices of the query are never
-            candidates.
+        retrieval: the retrieval rule (ratio, floor, cap, recent window).
         sequence_ids: ``[N]`` sequence of each keyframe (all one sequence if None).
+        stamps_ns: ``[N]`` keyframe stamps for the recent window in seconds (ignored if None).
         inter_sequence: allow candidates from other sequences of the pool.
         labels: ``[N x N]`` ground-truth loop matrix to attach to the cliques.
         queries: keyframe indices to build cliques for (all if None).
         causal: only earlier keyframes of the query's sequence are candidates (the online protocol).
+        block: queries whose similarity rows are computed at once (bounds memory to ``block x N``).
     """
-    sim = cosine_similarity(descriptors)
-    n = sim.shape[0]
+    x = np.asarray(descriptors, dtype=np.float32)
+    unit = x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-12)
+    n = unit.shape[0]
     seq = np.zeros(n, dtype=np.int64) if sequence_ids is None else np.asarray(sequence_ids, dtype=np.int64)
+    stamps = None if stamps_ns is None else np.asarray(stamps_ns, dtype=np.int64)
     position = np.zeros(n, dtype=np.int64)
     for s in np.unique(seq):
         members = np.flatnonzero(seq == s)
         position[members] = np.arange(members.shape[0])
+    wanted = np.arange(n) if queries is None else np.asarray(queries, dtype=np.int64)
     cliques = []
-    for q in range(n) if queries is None else queries:
-        same = seq == seq[q]
-        exclude = same & (np.abs(position - position[q]) <= exclude_recent)
-        if not inter_sequence:
-            exclude |= ~same
-        if causal:
-            exclude |= same & (position > position[q])
-        k = neighbourhood_size(int((~exclude).sum()), ratio, min_neighbours, max_neighbours)
-        ids, _ = top_k(sim[q], k, exclude)
-        if ids.shape[0]:
-            cliques.append(build_clique(q, ids, sim, labels))
+    for start in range(0, wanted.shape[0], max(block, 1)):
+        chunk = wanted[start : start + max(block, 1)]
+        rows = np.clip(unit[chunk] @ unit.T, -1.0, 1.0)
+        for q, sims in zip(chunk.tolist(), rows, strict=True):
+            same = seq == seq[q]
+            database = same.copy() if not inter_sequence else np.ones(n, dtype=bool)
+            if causal:
+                database &= ~same | (position < position[q])
+            stamp = None if stamps is None else stamps[same]
+            query_stamp = None if stamps is None else int(stamps[q])
+            eligible = database.copy()
+            eligible[same] &= retrieval.eligible(position[q], position[same], stamp, query_stamp)
+            k = retrieval.neighbour_count(int(database.sum()), int(eligible.sum()))
+            ids, _ = top_k(sims, k, ~eligible)
+            if ids.shape[0]:
+                cliques.append(_clique(q, ids, unit, labels))
     return cliques
+
+
+def _clique(query: int, candidates: IntArray, unit: FloatArray, labels: npt.ArrayLike | None) -> Clique:
+    """Build a clique from L2-normalised descriptors (edge features: their clipped cosine)."""
+    nodes = np.concatenate([[query], candidates]).astype(np.int64)
+    sim = np.clip(unit[nodes] @ unit[nodes].T, -1.0, 1.0).astype(np.float32)
+    lab = None if labels is None else np.asarray(labels, dtype=bool)[np.ix_(nodes, nodes)]
+    return Clique(nodes=nodes, similarity=sim, labels=lab)

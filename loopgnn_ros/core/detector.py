@@ -18,6 +18,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import numpy.typing as npt
 
+from loopgnn_ros.core.clique import cosine_similarity
 from loopgnn_ros.core.features import Extractor, extractor_metric
 from loopgnn_ros.core.geometry import rotation_angle_deg
 from loopgnn_ros.core.index import RetrievalConfig, VladIndex
@@ -129,12 +130,6 @@ def closure_covariance(inliers: int) -> npt.NDArray[np.float64]:
     sigma_dir = 3.0 / np.sqrt(n)
     sigma_rot = 1.0 / np.sqrt(n)
     return np.diag([sigma_dir**2] * 3 + [sigma_rot**2] * 3).astype(np.float64)
-
-
-def _cosine_matrix(rows: npt.NDArray[np.float32]) -> npt.NDArray[np.float32]:
-    norms = np.linalg.norm(rows, axis=1, keepdims=True)
-    unit = rows / np.maximum(norms, 1e-12)
-    return np.clip(unit @ unit.T, -1.0, 1.0).astype(np.float32)
 
 
 class LoopDetector:
@@ -285,7 +280,7 @@ class LoopDetector:
         embedding: npt.NDArray[np.float32] | None,
     ) -> npt.NDArray[np.float32]:
         rows = np.vstack([vlad[None, :], self.index.descriptors(ids.tolist())]).astype(np.float32)
-        similarity = _cosine_matrix(rows)
+        similarity = cosine_similarity(rows)
         embeddings = None
         if self.scorer.needs_embedding:
             if embedding is None:

@@ -16,10 +16,11 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["RetrievalConfig", "VladIndex", "neighbour_count"]
+__all__ = ["DEFAULT_RETRIEVAL", "RetrievalConfig", "VladIndex", "neighbourhood"]
 
 I64 = npt.NDArray[np.int64]
 F32 = npt.NDArray[np.float32]
+BOOL = npt.NDArray[np.bool_]
 
 
 @dataclass(frozen=True)
@@ -52,11 +53,69 @@ class RetrievalConfig:
         if self.exclude_recent < 0 or self.exclude_recent_s < 0:
             raise ValueError("exclude_recent and exclude_recent_s must be >= 0")
 
+    def eligible(
+        self,
+        query: int,
+        candidates: npt.ArrayLike,
+        candidate_stamps_ns: npt.ArrayLike | None = None,
+        query_stamp_ns: int | None = None,
+    ) -> BOOL:
+        """Return the mask of ``candidates`` outside the recent window of ``query``.
 
-def neighbour_count(n_keyframes: int, config: RetrievalConfig) -> int:
-    """Return ``clip(round(ratio * n), min, max)``: the neighbourhood size for a map of ``n`` keyframes."""
-    wanted = round(config.retrieval_ratio * n_keyframes)
-    return int(min(max(wanted, config.min_neighbours), config.max_neighbours))
+        The one rule of the index, training and evaluation: a candidate more than ``exclude_recent``
+        positions from the query (positions count keyframes of one sequence in time order) and, when both
+        stamps are given and ``exclude_recent_s > 0``, at least ``exclude_recent_s`` seconds from it.
+        """
+        positions = np.asarray(candidates, dtype=np.int64)
+        mask = np.abs(positions - int(query)) > self.exclude_recent
+        if candidate_stamps_ns is not None and query_stamp_ns is not None and self.exclude_recent_s > 0:
+            stamps = np.asarray(candidate_stamps_ns, dtype=np.int64)
+            mask &= np.abs(stamps - int(query_stamp_ns)) >= round(self.exclude_recent_s * 1e9)
+        return mask
+
+    def neighbour_count(self, n_database: int, n_eligible: int | None = None) -> int:
+        """Return ``clip(round(ratio * n_database), min, max)``, never more than ``n_eligible``.
+
+        ``n_database`` is the size of the database the query searches: the map (the node, the online
+        protocol) or the whole sequence or training pool (the paper protocol, training).
+        """
+        wanted = round(self.retrieval_ratio * n_database)
+        count = int(min(max(wanted, self.min_neighbours), self.max_neighbours))
+        return count if n_eligible is None else max(0, min(count, int(n_eligible)))
+
+
+def neighbourhood(
+    similarities: npt.ArrayLike,
+    query: int,
+    config: RetrievalConfig,
+    *,
+    stamps_ns: npt.ArrayLike | None = None,
+    causal: bool = True,
+) -> I64:
+    """Return the positions one query of a sequence retrieves, best first (ties: the older keyframe).
+
+    Args:
+        similarities: ``[N]`` similarity of the query to every keyframe of its sequence.
+        query: the query's position in the sequence.
+        config: the retrieval rule.
+        stamps_ns: ``[N]`` keyframe stamps (for ``exclude_recent_s``), or None.
+        causal: search the earlier keyframes only, ``K`` from their number (the node's rule, as
+            :class:`VladIndex`); else all keyframes, ``K`` from the sequence length (the paper protocol).
+    """
+    sims = np.asarray(similarities).reshape(-1)
+    size = query if causal else sims.shape[0]
+    pool = np.arange(size, dtype=np.int64)
+    if pool.size:
+        stamps = None if stamps_ns is None else np.asarray(stamps_ns, dtype=np.int64)
+        query_stamp = None if stamps is None else int(stamps[query])
+        pool = pool[config.eligible(query, pool, None if stamps is None else stamps[pool], query_stamp)]
+    k = config.neighbour_count(size, pool.size)
+    if k <= 0:
+        return np.zeros(0, dtype=np.int64)
+    return pool[np.lexsort((pool, -sims[pool]))[:k]]
+
+
+DEFAULT_RETRIEVAL = RetrievalConfig()
 
 
 class VladIndex:
@@ -65,7 +124,7 @@ class VladIndex:
     def __init__(
         self,
         dim: int,
-        config: RetrievalConfig = RetrievalConfig(),
+        config: RetrievalConfig = DEFAULT_RETRIEVAL,
         initial_capacity: int = 1024,
         *,
         coarse_dim: int = 0,
@@ -147,45 +206,50 @@ class VladIndex:
         self._stamps[self._size] = stamp_ns
         self._size += 1
 
-    def _searchable(self, stamp_ns: int | None) -> int:
-        """Return how many of the oldest keyframes lie outside the recent window of the query."""
-        end = max(self._size - self.config.exclude_recent, 0)
-        if stamp_ns is not None and self.config.exclude_recent_s > 0.0 and end > 0:
-            limit = stamp_ns - round(self.config.exclude_recent_s * 1e9)
-            # stamps need not be sorted strictly: count the prefix that is old enough
-            end = min(end, int(np.searchsorted(np.maximum.accumulate(self._stamps[:end]), limit, "right")))
-        return end
+    def _eligible(self, stamp_ns: int | None) -> BOOL:
+        """Return the mask of stored keyframes outside the recent window of a query added next."""
+        rows = np.arange(self._size, dtype=np.int64)
+        return self.config.eligible(self._size, rows, self._stamps[: self._size], stamp_ns)
 
     def query(
         self, descriptor: np.ndarray, *, stamp_ns: int | None = None, k: int | None = None
     ) -> tuple[I64, F32]:
         """Return the ids and cosine similarities of the most similar past keyframes, best first.
 
-        The most recent ``exclude_recent`` keyframes, and those within ``exclude_recent_s`` seconds before
-        ``stamp_ns``, are never returned. ``K = clip(round(ratio * len), min, max)`` unless ``k`` is given;
-        fewer are returned when fewer are searchable.
+        Keyframes inside the recent window (:meth:`RetrievalConfig.eligible`: the last ``exclude_recent``
+        added, and those within ``exclude_recent_s`` seconds of ``stamp_ns``) are never returned.
+        ``K = RetrievalConfig.neighbour_count(len)`` unless ``k`` is given; fewer are returned when fewer
+        are eligible.
         """
         vec = np.asarray(descriptor, dtype=np.float32).reshape(-1)
         if vec.shape[0] != self.dim:
             raise ValueError(f"query has dimension {vec.shape[0]}, the index holds {self.dim}")
-        end = self._searchable(stamp_ns)
-        count = neighbour_count(self._size, self.config) if k is None else int(k)
-        count = min(count, end)
+        eligible = self._eligible(stamp_ns)
+        n_eligible = int(eligible.sum())
+        count = self.config.neighbour_count(self._size) if k is None else int(k)
+        count = min(count, n_eligible)
         if count <= 0:
             return np.zeros(0, np.int64), np.zeros(0, np.float32)
-        rows, sims = self._candidates(vec, end, count)
+        rows, sims = self._candidates(vec, eligible, count)
         top = np.argpartition(-sims, count - 1)[:count] if count < len(rows) else np.arange(len(rows))
         # best first; ties broken by the older keyframe
         top = top[np.lexsort((rows[top], -sims[top]))]
         return self._ids[rows[top]].copy(), sims[top].astype(np.float32)
 
-    def _candidates(self, vec: F32, end: int, count: int) -> tuple[I64, F32]:
-        """Return candidate rows among the first ``end`` and their exact cosine similarities."""
+    def _candidates(self, vec: F32, eligible: BOOL, count: int) -> tuple[I64, F32]:
+        """Return eligible candidate rows and their exact cosine similarities.
+
+        The recent window is a suffix of the map when stamps increase, so the scan stops at the last
+        eligible row.
+        """
+        end = int(np.flatnonzero(eligible)[-1]) + 1
+        rows = np.flatnonzero(eligible[:end]).astype(np.int64)
         shortlist = max(self._shortlist, 10 * count)
-        if self._projection is None or end <= shortlist:
-            return np.arange(end, dtype=np.int64), self._matrix[:end] @ vec
-        coarse = self._coarse[:end] @ (vec @ self._projection)
-        rows = np.sort(np.argpartition(-coarse, shortlist - 1)[:shortlist]).astype(np.int64)
+        if self._projection is None or rows.size <= shortlist:
+            sims = self._matrix[:end] @ vec
+            return rows, sims[rows] if rows.size < end else sims
+        coarse = (self._coarse[:end] @ (vec @ self._projection))[rows]
+        rows = np.sort(rows[np.argpartition(-coarse, shortlist - 1)[:shortlist]]).astype(np.int64)
         return rows, self._matrix[rows] @ vec
 
     def _rows(self, ids: Sequence[int]) -> I64:

@@ -20,6 +20,7 @@ import numpy.typing as npt
 
 from loopgnn_ros.core.clique import Clique, retrieval_cliques
 from loopgnn_ros.core.features import Extractor
+from loopgnn_ros.core.index import DEFAULT_RETRIEVAL, RetrievalConfig
 from loopgnn_ros.core.vlad import VladVocabulary
 
 __all__ = [
@@ -333,10 +334,7 @@ def build_pools(
     caches: Sequence[DescriptorCache],
     vocabulary: VladVocabulary,
     *,
-    ratio: float = 0.01,
-    min_neighbours: int = 20,
-    max_neighbours: int = 100,
-    exclude_recent: int = 20,
+    retrieval: RetrievalConfig = DEFAULT_RETRIEVAL,
     inter_sequence: bool = True,
 ) -> list[CliquePool]:
     """Group sequences by world and build one labelled retrieval clique per keyframe.
@@ -356,11 +354,9 @@ def build_pools(
         labels = _pool_labels(members)
         cliques = retrieval_cliques(
             vlad,
-            ratio=ratio,
-            min_neighbours=min_neighbours,
-            max_neighbours=max_neighbours,
-            exclude_recent=exclude_recent,
+            retrieval,
             sequence_ids=seq_ids,
+            stamps_ns=np.concatenate([c.stamps_ns for c in members]),
             inter_sequence=inter_sequence,
             labels=labels,
         )

@@ -3,19 +3,20 @@ import numpy as np
 from loopgnn_ros.core.clique import (
     build_clique,
     cosine_similarity,
-    neighbourhood_size,
     retrieval_cliques,
     top_k,
 )
+from loopgnn_ros.core.index import RetrievalConfig
 
 
-def test_neighbourhood_size_clips() -> None:
-    assert neighbourhood_size(10_000, 0.01) == 100
-    assert neighbourhood_size(100_000, 0.01) == 100
-    assert neighbourhood_size(300, 0.01) == 5
-    assert neighbourhood_size(3, 0.01) == 3
-    assert neighbourhood_size(2000, 0.01, max_neighbours=10) == 10
-    assert neighbourhood_size(0, 0.01) == 0
+def test_neighbour_count_clips_to_eligible() -> None:
+    cfg = RetrievalConfig(retrieval_ratio=0.01, min_neighbours=5)
+    assert cfg.neighbour_count(10_000, 10_000) == 100
+    assert cfg.neighbour_count(100_000, 100_000) == 100
+    assert cfg.neighbour_count(300, 300) == 5
+    assert cfg.neighbour_count(3, 3) == 3
+    assert RetrievalConfig(min_neighbours=5, max_neighbours=10).neighbour_count(2000, 2000) == 10
+    assert cfg.neighbour_count(0, 0) == 0
 
 
 def test_cosine_similarity_known_values() -> None:
@@ -46,7 +47,8 @@ def test_retrieval_cliques_respect_recent_window_and_sequences() -> None:
     rng = np.random.default_rng(0)
     desc = rng.normal(size=(40, 8))
     seq = np.repeat([0, 1], 20)
-    cliques = retrieval_cliques(desc, ratio=0.1, min_neighbours=3, exclude_recent=5, sequence_ids=seq)
+    rule = RetrievalConfig(retrieval_ratio=0.1, min_neighbours=3, max_neighbours=3, exclude_recent=5)
+    cliques = retrieval_cliques(desc, rule, sequence_ids=seq)
     assert len(cliques) == 40
     for clique in cliques:
         q = clique.query
@@ -56,14 +58,14 @@ def test_retrieval_cliques_respect_recent_window_and_sequences() -> None:
         sims = cosine_similarity(desc[[q]], desc[clique.candidates])[0]
         assert np.all(np.diff(sims) <= 1e-6)  # best first
     intra = retrieval_cliques(
-        desc, min_neighbours=3, exclude_recent=5, sequence_ids=seq, inter_sequence=False
+        desc, RetrievalConfig(min_neighbours=3, exclude_recent=5), sequence_ids=seq, inter_sequence=False
     )
     assert all(np.all(seq[c.nodes] == seq[c.query]) for c in intra)
 
 
 def test_causal_cliques_only_look_back() -> None:
     desc = np.random.default_rng(1).normal(size=(30, 8))
-    cliques = retrieval_cliques(desc, min_neighbours=4, exclude_recent=3, causal=True)
+    cliques = retrieval_cliques(desc, RetrievalConfig(min_neighbours=4, exclude_recent=3), causal=True)
     assert [c.query for c in cliques] == list(range(4, 30))
     assert all(np.all(c.candidates < c.query - 3) for c in cliques)
     assert len(cliques[0]) == 2 and len(cliques[-1]) == 5

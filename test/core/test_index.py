@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from loopgnn_ros.core.index import RetrievalConfig, VladIndex, neighbour_count
+from loopgnn_ros.core.index import RetrievalConfig, VladIndex
 
 
 def _unit(rng, n, d):
@@ -11,9 +11,9 @@ def _unit(rng, n, d):
 
 def test_neighbour_count_floor_and_cap():
     cfg = RetrievalConfig(retrieval_ratio=0.01, min_neighbours=5, max_neighbours=100)
-    assert neighbour_count(100, cfg) == 5
-    assert neighbour_count(1000, cfg) == 10
-    assert neighbour_count(50_000, cfg) == 100
+    assert cfg.neighbour_count(100) == 5
+    assert cfg.neighbour_count(1000) == 10
+    assert cfg.neighbour_count(50_000) == 100
 
 
 def test_query_orders_by_cosine_and_returns_ids():

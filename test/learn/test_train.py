@@ -3,11 +3,13 @@ import pytest
 import torch
 
 from loopgnn_ros.core.clique import build_clique, cosine_similarity
+from loopgnn_ros.core.index import RetrievalConfig
 from loopgnn_ros.core.model import LoopGNN, ModelConfig
 from loopgnn_ros.core.vlad import VladVocabulary
 from loopgnn_ros.learn.dataset import DescriptorCache, build_pools
 from loopgnn_ros.learn.train import TrainConfig, clique_loss, evaluate_pools, pool_query_scores, train_model
 
+POOL_RETRIEVAL = RetrievalConfig(min_neighbours=5, exclude_recent=2)
 SMALL = ModelConfig(
     descriptor_dim=16, n_clusters=8, node_dim=32, edge_dim=8, depth=2, heads=4, head_hidden=16
 )
@@ -70,7 +72,7 @@ def test_pools_hold_intra_and_inter_sequence_cliques() -> None:
     world = ToyWorld()
     vocab = world.vocabulary()
     caches = [world.sequence("a", 3), world.sequence("b", 3)]
-    (pool,) = build_pools(caches, vocab, min_neighbours=5, exclude_recent=2)
+    (pool,) = build_pools(caches, vocab, retrieval=POOL_RETRIEVAL)
     assert pool.offsets.tolist() == [0, 15, 30] and len(pool.cliques) == 30
     inter = [c for c in pool.cliques if any((c.query < 15) != (n < 15) for n in c.candidates)]
     assert inter
@@ -78,7 +80,7 @@ def test_pools_hold_intra_and_inter_sequence_cliques() -> None:
     assert cache.name == "b" and i == 2
     # labels: same place is a loop, the alias place is not
     assert pool.labels[0, 5] and not pool.labels[0, 4] and pool.labels[4, 19]
-    separate = build_pools(caches, vocab, min_neighbours=5, exclude_recent=2, inter_sequence=False)
+    separate = build_pools(caches, vocab, retrieval=POOL_RETRIEVAL, inter_sequence=False)
     assert len(separate) == 2
 
 
@@ -86,12 +88,8 @@ def test_pools_hold_intra_and_inter_sequence_cliques() -> None:
 def test_alias_scores_lower_after_training() -> None:
     world = ToyWorld()
     vocab = world.vocabulary()
-    train = build_pools(
-        [world.sequence("a", 4), world.sequence("b", 4)], vocab, min_neighbours=5, exclude_recent=2
-    )
-    val = build_pools(
-        [world.sequence("v", 3)], vocab, min_neighbours=5, exclude_recent=2, inter_sequence=False
-    )
+    train = build_pools([world.sequence("a", 4), world.sequence("b", 4)], vocab, retrieval=POOL_RETRIEVAL)
+    val = build_pools([world.sequence("v", 3)], vocab, retrieval=POOL_RETRIEVAL, inter_sequence=False)
     torch.manual_seed(0)
     model = LoopGNN(SMALL)
     model.encoder.netvlad.init_from_centers(vocab.centers)
@@ -126,7 +124,7 @@ def test_training_is_reproducible() -> None:
     def run() -> np.ndarray:
         world = ToyWorld(seed=1)
         vocab = world.vocabulary()
-        pools = build_pools([world.sequence("a", 2)], vocab, min_neighbours=5, exclude_recent=2)
+        pools = build_pools([world.sequence("a", 2)], vocab, retrieval=POOL_RETRIEVAL)
         torch.manual_seed(0)
         model = LoopGNN(SMALL)
         train_model(model, pools, [], TrainConfig(epochs=1, lr=1e-3, seed=3), progress=False)
@@ -153,7 +151,7 @@ def test_descriptor_cache_round_trip(tmp_path) -> None:
 def test_frozen_netvlad_stays_at_initialisation() -> None:
     world = ToyWorld(seed=2)
     vocab = world.vocabulary()
-    pools = build_pools([world.sequence("a", 2)], vocab, min_neighbours=5, exclude_recent=2)
+    pools = build_pools([world.sequence("a", 2)], vocab, retrieval=POOL_RETRIEVAL)
     torch.manual_seed(0)
     model = LoopGNN(SMALL)
     model.encoder.netvlad.init_from_centers(vocab.centers)

@@ -18,7 +18,8 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from loopgnn_ros.core.index import RetrievalConfig, neighbour_count
+from loopgnn_ros.core.clique import cosine_similarity
+from loopgnn_ros.core.index import RetrievalConfig, neighbourhood
 from loopgnn_ros.core.types import Features
 from loopgnn_ros.learn.baselines.feature_cache import load_features, safe_name, save_features
 from loopgnn_ros.learn.baselines.runners import cliques_to_pairs, run_detector, verified_score
@@ -41,7 +42,6 @@ __all__ = [
     "SequenceLike",
     "Verified",
     "cliques_to_pairs",
-    "neighbour_count",
     "run_detector",
     "verified_score",
 ]
@@ -116,10 +116,7 @@ class SequenceData:
         """Return the mask of ``candidates`` outside the recent window of ``query`` (frames, seconds)."""
         cfg = config or self.settings.retrieval
         cand = np.asarray(candidates, dtype=np.int64)
-        mask = np.abs(cand - query) > cfg.exclude_recent
-        if cfg.exclude_recent_s > 0:
-            mask &= np.abs(self.stamps[cand] - self.stamps[query]) >= round(cfg.exclude_recent_s * 1e9)
-        return mask
+        return cfg.eligible(query, cand, self.stamps[cand], int(self.stamps[query]))
 
     def positive_pairs(self, config: RetrievalConfig | None = None) -> set[tuple[int, int]]:
         """Return every ground-truth loop ``(query, match)``, ``query > match``, outside the recent window."""
@@ -240,9 +237,7 @@ class SequenceData:
         """Return the ``[N x N]`` VLAD cosine similarity matrix."""
         key = ("similarity", extractor)
         if key not in self.memo:
-            v = self.vlad(extractor)
-            unit = v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
-            self.memo[key] = np.clip(unit @ unit.T, -1.0, 1.0).astype(np.float32)
+            self.memo[key] = cosine_similarity(self.vlad(extractor))
         result: np.ndarray = self.memo[key]
         return result
 
@@ -256,19 +251,11 @@ class SequenceData:
         recent window.
         """
         cfg = config or self.settings.retrieval
-        n = len(self)
-        result: list[npt.NDArray[np.int64]] = []
-        for q in range(n):
-            pool = np.arange(q, dtype=np.int64) if self.settings.protocol == "online" else np.arange(n)
-            pool = pool[self.eligible(q, pool, cfg)] if pool.size else pool
-            k = min(neighbour_count(q if self.settings.protocol == "online" else n, cfg), pool.size)
-            if k <= 0:
-                result.append(np.zeros(0, dtype=np.int64))
-                continue
-            sims = similarity[q, pool]
-            order = np.lexsort((pool, -sims))[:k]
-            result.append(pool[order])
-        return result
+        causal = self.settings.protocol == "online"
+        return [
+            neighbourhood(similarity[q], q, cfg, stamps_ns=self.stamps, causal=causal)
+            for q in range(len(self))
+        ]
 
     # -------------------------------------------------------------------------------- verification
     def verify(self, extractor: str, query: int, match: int) -> Verified:
