@@ -27,16 +27,6 @@ class KeyframeSelector:
         self._accumulated = 0.0
         self.count = 0
 
-    @property
-    def accumulated_m(self) -> float:
-        """Return the path length travelled since the last keyframe."""
-        return self._accumulated
-
-    @property
-    def last_stamp_ns(self) -> int | None:
-        """Return the stamp of the last pose offered, or None before the first one."""
-        return self._last_stamp
-
     def reset(self) -> None:
         """Forget all history: the next pose offered is a keyframe again."""
         self._last_stamp = None

@@ -60,15 +60,21 @@ def _check_similarity(similarity: npt.NDArray[np.float32]) -> None:
         raise ValueError(f"similarity must be a square [K+1 x K+1] matrix, got shape {similarity.shape}")
 
 
-class VladScorer:
-    """Score each query edge by its VLAD cosine similarity (the ``vlad`` baseline)."""
+class _SimilarityOnlyScorer:
+    """A scorer that reads only the clique's similarity matrix: no node embedding."""
 
-    name = "vlad"
+    name: str
     needs_embedding = False
 
     def embed(self, features: Features) -> npt.NDArray[np.float32] | None:
         """Return None: this scorer uses no node embedding."""
         return None
+
+
+class VladScorer(_SimilarityOnlyScorer):
+    """Score each query edge by its VLAD cosine similarity (the ``vlad`` baseline)."""
+
+    name = "vlad"
 
     def score(
         self, embeddings: npt.NDArray[np.float32] | None, similarity: npt.NDArray[np.float32]
@@ -78,15 +84,10 @@ class VladScorer:
         return np.clip(np.asarray(similarity[0, 1:], dtype=np.float32), 0.0, 1.0)
 
 
-class VerifyAllScorer:
+class VerifyAllScorer(_SimilarityOnlyScorer):
     """Score every retrieved pair 1.0 so that all of them are verified (the ``xfeat-ransac`` baseline)."""
 
     name = "xfeat-ransac"
-    needs_embedding = False
-
-    def embed(self, features: Features) -> npt.NDArray[np.float32] | None:
-        """Return None: this scorer uses no node embedding."""
-        return None
 
     def score(
         self, embeddings: npt.NDArray[np.float32] | None, similarity: npt.NDArray[np.float32]
