@@ -200,7 +200,7 @@ def _dataset_ratio(name: str | None) -> float | None:
 
 def run(args: argparse.Namespace) -> int:
     """Evaluate the methods on every input; print the table, write JSON and plots."""
-    from loopgnn_ros.data.sequence import load_sequence
+    from loopgnn_ros.data.sources import SourceSpec, load_sequence
     from loopgnn_ros.learn import report
     from loopgnn_ros.learn.baselines import Method, create_method
     from loopgnn_ros.learn.evaluate import EvaluationResult, SequenceResult, evaluate_sequence
@@ -222,8 +222,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             sequence = load_sequence(
                 path,
-                dataset=args.dataset,
-                loop_gt=args.loop_gt,
+                SourceSpec(dataset=args.dataset, loop_gt=args.loop_gt),
                 cache_dir=args.cache,
                 progress=not args.no_progress,
             )

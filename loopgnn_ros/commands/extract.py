@@ -26,7 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Extract (or find cached) keyframes of every input; return the exit code."""
     from loopgnn_ros.data.labels import loop_pairs
-    from loopgnn_ros.data.sequence import load_sequence
+    from loopgnn_ros.data.sources import SourceSpec, load_sequence
 
     if args.loop_gt is not None and len(args.input) != 1:
         _LOG.error("--loop-gt belongs to one image folder: give a single input")
@@ -35,9 +35,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             sequence = load_sequence(
                 source,
-                dataset=args.dataset,
-                loop_gt=args.loop_gt,
-                keyframe_distance_m=args.keyframe_distance,
+                SourceSpec(args.dataset, args.loop_gt, args.keyframe_distance),
                 cache_dir=args.out,
                 progress=not args.no_progress,
             )

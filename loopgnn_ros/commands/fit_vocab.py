@@ -77,9 +77,9 @@ def _synthetic_images(dataset: str, seeds: list[int], n_frames: int, stride: int
 
 def _sequence_images(path: Path, dataset: str | None, stride: int) -> Iterator[np.ndarray]:
     """Yield the prepared keyframe images of one input sequence."""
-    from loopgnn_ros.data.sequence import load_sequence
+    from loopgnn_ros.data.sources import SourceSpec, load_sequence
 
-    sequence = load_sequence(path, dataset=dataset)
+    sequence = load_sequence(path, SourceSpec(dataset=dataset))
     _LOG.info("%s: %d keyframes", path, len(sequence))
     for i in range(0, len(sequence), stride):
         yield sequence.image(i)

@@ -103,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
     from loopgnn_ros.core.model import LoopGNN, ModelConfig, save_checkpoint
     from loopgnn_ros.core.model.checkpoint import file_sha256
     from loopgnn_ros.core.vlad import VladVocabulary, shipped_vocabulary_path
+    from loopgnn_ros.data.sources import SourceSpec
     from loopgnn_ros.learn.dataset import build_pools, sequence_cache, synthetic_cache
     from loopgnn_ros.learn.train import TrainConfig, train_model
 
@@ -113,12 +114,13 @@ def run(args: argparse.Namespace) -> int:
         torch.set_num_threads(args.threads)
     extractor = create_extractor(args.extractor, max_keypoints=args.max_keypoints, device=args.device)
     cache_dir = args.cache_dir
+    spec = SourceSpec(dataset=args.dataset)
     train, val = [], []
     for path in args.inputs:
         world = "shared" if args.same_world else None
-        train.append(sequence_cache(path, extractor, dataset=args.dataset, world=world, cache_dir=cache_dir))
+        train.append(sequence_cache(path, extractor, spec, world=world, cache_dir=cache_dir))
     for path in args.val:
-        val.append(sequence_cache(path, extractor, dataset=args.dataset, cache_dir=cache_dir))
+        val.append(sequence_cache(path, extractor, spec, cache_dir=cache_dir))
     if args.synthetic:
         spacing = args.keyframe_distance
         for split, seeds, target in (("train", args.train_seeds, train), ("val", args.val_seeds, val)):

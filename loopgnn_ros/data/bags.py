@@ -24,9 +24,8 @@ from loopgnn_ros.core.image import prepare_image
 from loopgnn_ros.core.keyframes import KeyframeSelector
 from loopgnn_ros.core.sync import ApproximateTimePairer, PairerStats
 from loopgnn_ros.core.types import CameraIntrinsics, Keyframe, StampedPose
-from loopgnn_ros.data.cache import KeyframeRecord
 from loopgnn_ros.data.datasets import DATASET_NAMES, DatasetConfig, load_dataset_config
-from loopgnn_ros.data.sequence import KeyframeSequence
+from loopgnn_ros.data.sequence import KeyframeRecord, KeyframeSequence
 
 __all__ = [
     "BAG_FORMATS",
@@ -391,7 +390,7 @@ def load_bag_sequence(
     keyframe_distance_m: float | None = None,
     progress: bool = False,
 ) -> KeyframeSequence:
-    """Read the keyframes of a bag into memory (use `load_sequence` with ``cache_dir`` for big bags)."""
+    """Read the keyframes of a bag into memory (big bags: `sources.load_sequence` with ``cache_dir``)."""
     reader = BagKeyframeReader(path, dataset=dataset, keyframe_distance_m=keyframe_distance_m)
     records = list(reader.records(progress=progress))
     has_gt = bool(records) and all(r.gt_pose is not None for r in records)

@@ -11,6 +11,8 @@ One entry per (source, parameters) under the cache root::
 so a changed bag (size or mtime) invalidates the entry and it is extracted again. Later stages may
 add their own files inside an entry (e.g. ``features/<extractor>.npz``, see `KeyframeSequence.cache_path`);
 they go away with the entry. Nothing is pickled: arrays are read with ``allow_pickle=False``.
+The parameters come from `loopgnn_ros.data.sources.SourceSpec.cache_parameters`, and
+`loopgnn_ros.data.sources.load_cached` reads an entry or extracts it on a miss.
 """
 
 from __future__ import annotations
@@ -30,9 +32,9 @@ import numpy.typing as npt
 
 from loopgnn_ros.core.types import CameraIntrinsics, Keyframe
 from loopgnn_ros.data.folders import read_rgb, write_rgb
-from loopgnn_ros.data.sequence import KeyframeSequence, is_bag, read_source
+from loopgnn_ros.data.sequence import KeyframeRecord, KeyframeSequence
 
-__all__ = ["CACHE_FORMAT", "CACHE_VERSION", "CachedImages", "KeyframeCache", "KeyframeRecord", "fingerprint"]
+__all__ = ["CACHE_FORMAT", "CACHE_VERSION", "CachedImages", "KeyframeCache", "fingerprint"]
 
 _LOG = logging.getLogger(__name__)
 
@@ -41,15 +43,6 @@ CACHE_VERSION = 1
 _META = "meta.json"
 _ARRAYS = "keyframes.npz"
 _IMAGES = "images"
-
-
-@dataclass(frozen=True)
-class KeyframeRecord:
-    """One extracted keyframe on its way into a cache entry."""
-
-    keyframe: Keyframe
-    image: npt.NDArray[np.uint8]
-    gt_pose: npt.NDArray[np.float64] | None = None
 
 
 def fingerprint(path: Path) -> dict[str, Any]:
@@ -89,22 +82,6 @@ class KeyframeCache:
 
     def __init__(self, root: Path) -> None:
         self.root = Path(root)
-
-    def parameters(
-        self,
-        source: Path,
-        *,
-        dataset: str | None = None,
-        loop_gt: Path | None = None,
-        keyframe_distance_m: float | None = None,
-    ) -> dict[str, Any]:
-        """Return the parameters that select a cache entry for ``source``."""
-        return {
-            "source": str(Path(source).resolve()),
-            "dataset": dataset,
-            "keyframe_distance_m": None if keyframe_distance_m is None else float(keyframe_distance_m),
-            "loop_gt": None if loop_gt is None else fingerprint(loop_gt),
-        }
 
     def entry_path(self, source: Path, parameters: Mapping[str, Any]) -> Path:
         """Return the entry folder for ``source`` and its parameters (it may not exist yet)."""
@@ -225,37 +202,3 @@ class KeyframeCache:
             raise
         _LOG.info("cached %d keyframes of %s in %s", len(keyframes), source, entry)
         return self._read_entry(entry, meta)
-
-    def load_or_extract(
-        self,
-        source: Path,
-        *,
-        dataset: str | None = None,
-        loop_gt: Path | None = None,
-        keyframe_distance_m: float | None = None,
-        progress: bool = False,
-    ) -> KeyframeSequence:
-        """Return the cached keyframes of ``source``, extracting them first on a miss."""
-        source = Path(source)
-        params = self.parameters(
-            source, dataset=dataset, loop_gt=loop_gt, keyframe_distance_m=keyframe_distance_m
-        )
-        cached = self.load(source, params)
-        if cached is not None:
-            _LOG.info("cache hit: %d keyframes of %s from %s", len(cached), source, cached.cache_path)
-            return cached
-        if is_bag(source):
-            from loopgnn_ros.data.bags import BagKeyframeReader
-
-            reader = BagKeyframeReader(source, dataset=dataset, keyframe_distance_m=keyframe_distance_m)
-            template = reader.template()
-            return self.store(source, params, template, reader.records(progress=progress))
-        sequence = read_source(
-            source, dataset=dataset, loop_gt=loop_gt, keyframe_distance_m=keyframe_distance_m
-        )
-        gt = sequence.gt_poses
-        records = (
-            KeyframeRecord(k, sequence.image(i), None if gt is None else gt[i])
-            for i, k in enumerate(sequence.keyframes)
-        )
-        return self.store(source, params, sequence, records)

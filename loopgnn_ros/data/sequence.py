@@ -1,8 +1,7 @@
-"""A sequence of keyframes with prepared images, poses and ground truth, and `load_sequence` to read one.
+"""The sequence types every reader produces: `KeyframeSequence` and the streamed `KeyframeRecord`.
 
-`load_sequence` accepts a ROS 1 ``.bag``, a ROS 2 bag folder or its ``.mcap``/``.db3`` file, a keyframe
-folder in the released LoopGNN layout, or an image folder with a loop matrix. With ``cache_dir`` the
-prepared keyframes are stored once (`loopgnn_ros.data.cache`) and read back on later calls.
+The readers (`loopgnn_ros.data.bags`, `loopgnn_ros.data.folders`) and the keyframe cache
+(`loopgnn_ros.data.cache`) build these; `loopgnn_ros.data.sources.load_sequence` picks the reader.
 """
 
 from __future__ import annotations
@@ -17,11 +16,10 @@ import numpy.typing as npt
 from loopgnn_ros.core.types import CameraIntrinsics, Keyframe
 from loopgnn_ros.data.labels import loop_label_matrix
 
-__all__ = ["BAG_SUFFIXES", "ImageSource", "KeyframeSequence", "is_bag", "load_sequence", "read_source"]
+__all__ = ["ImageSource", "KeyframeRecord", "KeyframeSequence"]
 
 #: image loader of a sequence: keyframe index -> prepared uint8 RGB image
 ImageSource = Callable[[int], npt.NDArray[np.uint8]]
-BAG_SUFFIXES = (".bag", ".mcap", ".db3")
 
 
 @dataclass(frozen=True)
@@ -139,79 +137,10 @@ class KeyframeSequence:
         )
 
 
-def is_bag(path: Path) -> bool:
-    """Return True if ``path`` looks like a ROS 1 or ROS 2 bag."""
-    path = Path(path)
-    if path.is_dir():
-        return (path / "metadata.yaml").is_file()
-    return path.suffix.lower() in BAG_SUFFIXES
+@dataclass(frozen=True)
+class KeyframeRecord:
+    """One extracted keyframe on its way into a sequence or a cache entry."""
 
-
-def load_sequence(
-    path: Path,
-    *,
-    dataset: str | None = None,
-    loop_gt: Path | None = None,
-    keyframe_distance_m: float | None = None,
-    cache_dir: Path | None = None,
-    progress: bool = False,
-) -> KeyframeSequence:
-    """Load the keyframes of a bag, a keyframe folder or an image folder.
-
-    Args:
-        path: ROS 1 ``.bag``, ROS 2 bag folder / ``.mcap`` / ``.db3``, keyframe folder or image folder.
-        dataset: dataset config name or YAML path; detected from the topics or file names if None.
-        loop_gt: loop ground-truth matrix of an image folder.
-        keyframe_distance_m: keyframe spacing for bags (default: the dataset config's).
-        cache_dir: store prepared keyframes here and reuse them while the source is unchanged.
-        progress: show a progress bar while reading a bag.
-
-    Raises:
-        FileNotFoundError: if ``path`` does not exist.
-        ValueError: if the source cannot be read (missing topics, bad folder layout, ...).
-    """
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(
-            f"{path} does not exist: expected a bag, a keyframe folder or an image folder"
-        )
-    if cache_dir is not None:
-        from loopgnn_ros.data.cache import KeyframeCache
-
-        return KeyframeCache(cache_dir).load_or_extract(
-            path,
-            dataset=dataset,
-            loop_gt=loop_gt,
-            keyframe_distance_m=keyframe_distance_m,
-            progress=progress,
-        )
-    return read_source(
-        path, dataset=dataset, loop_gt=loop_gt, keyframe_distance_m=keyframe_distance_m, progress=progress
-    )
-
-
-def read_source(
-    path: Path,
-    *,
-    dataset: str | None = None,
-    loop_gt: Path | None = None,
-    keyframe_distance_m: float | None = None,
-    progress: bool = False,
-) -> KeyframeSequence:
-    """Read a source without any cache (see `load_sequence`); bag images are held in memory."""
-    from loopgnn_ros.data import folders
-
-    path = Path(path)
-    if is_bag(path):
-        from loopgnn_ros.data.bags import load_bag_sequence
-
-        return load_bag_sequence(
-            path, dataset=dataset, keyframe_distance_m=keyframe_distance_m, progress=progress
-        )
-    if not path.is_dir():
-        raise ValueError(
-            f"{path}: not a bag ({', '.join(BAG_SUFFIXES)} or a folder with metadata.yaml) or a folder"
-        )
-    if folders.is_keyframe_folder(path):
-        return folders.load_keyframe_folder(path, dataset=dataset)
-    return folders.load_image_folder(path, loop_gt=loop_gt, dataset=dataset)
+    keyframe: Keyframe
+    image: npt.NDArray[np.uint8]
+    gt_pose: npt.NDArray[np.float64] | None = None

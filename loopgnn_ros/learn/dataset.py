@@ -14,6 +14,7 @@ import zipfile
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -21,6 +22,9 @@ import numpy.typing as npt
 from loopgnn_ros.core.clique import Clique, retrieval_cliques
 from loopgnn_ros.core.features import Extractor
 from loopgnn_ros.core.vlad import VladVocabulary
+
+if TYPE_CHECKING:
+    from loopgnn_ros.data.sources import SourceSpec
 
 __all__ = [
     "CliquePool",
@@ -260,14 +264,13 @@ def synthetic_cache(
 def sequence_cache(
     path: Path,
     extractor: Extractor,
+    spec: SourceSpec | None = None,
     *,
-    dataset: str | None = None,
-    loop_gt: Path | None = None,
     world: str | None = None,
     cache_dir: Path | None = None,
 ) -> DescriptorCache:
     """Return the keyframe cache of a bag, keyframe folder or image folder (``load_sequence`` input)."""
-    from loopgnn_ros.data.sequence import load_sequence
+    from loopgnn_ros.data.sources import load_sequence
 
     path = Path(path)
     name = path.stem if path.is_file() else path.name
@@ -275,7 +278,7 @@ def sequence_cache(
     if cached is not None and cached.is_file():
         cache = DescriptorCache.load(cached)
     else:
-        seq = load_sequence(path, dataset=dataset, loop_gt=loop_gt, cache_dir=cache_dir)
+        seq = load_sequence(path, spec, cache_dir=cache_dir)
         gt = seq.gt_poses
         frames = (
             (kf.stamp_ns, seq.image(i), None if gt is None else gt[i]) for i, kf in enumerate(seq.keyframes)

@@ -6,7 +6,7 @@ import pytest
 
 from loopgnn_ros.cli import main
 from loopgnn_ros.data.bags import bag_topics
-from loopgnn_ros.data.sequence import load_sequence
+from loopgnn_ros.data.sources import load_sequence
 
 pytestmark = pytest.mark.slow
 

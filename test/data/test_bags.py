@@ -16,7 +16,7 @@ from loopgnn_ros.data.bags import (
 )
 from loopgnn_ros.data.datasets import load_dataset_config
 from loopgnn_ros.data.labels import is_loop, loop_label_matrix, loop_pairs
-from loopgnn_ros.data.sequence import load_sequence
+from loopgnn_ros.data.sources import SourceSpec, load_sequence
 from loopgnn_ros.data.synth.bagwriter import GT_OFFSET_NS, ODOM_OFFSET_NS, write_synth_bag
 from msg_adapters import TypestoreFactory, array_to_compressed_msg, stamped_pose_to_odometry
 
@@ -143,7 +143,7 @@ def test_nclt_ros2_sqlite3_round_trip(nclt_bag) -> None:
     assert np.array_equal(seq.image(0), prepare_image(nclt_bag.sequence.first_image, 512, 512))
     # the storage file alone reads the same
     db3 = next(nclt_bag.path.glob("*.db3"))
-    assert np.array_equal(load_sequence(db3, dataset="nclt").stamps_ns, seq.stamps_ns)
+    assert np.array_equal(load_sequence(db3, SourceSpec(dataset="nclt")).stamps_ns, seq.stamps_ns)
 
 
 def test_nclt_ros2_mcap_and_ros1_round_trips(tmp_path: Path, nclt_sequence, nclt_bag) -> None:
@@ -200,7 +200,7 @@ def _pose_bag(path: Path, fmt: str, topics: dict[str, str], n: int = 30) -> Path
 def test_missing_image_topic_is_a_clear_error(tmp_path: Path) -> None:
     bag = _pose_bag(tmp_path / "poses.bag", "ros1", {TD2.topics.odometry: "nav_msgs/msg/Odometry"})
     with pytest.raises(BagError, match=r"no image topic '/multisense/left/image_rect_color'.*filtered_odom"):
-        load_sequence(bag, dataset="td2")
+        load_sequence(bag, SourceSpec(dataset="td2"))
     with pytest.raises(BagError, match="cannot tell the dataset"):
         load_sequence(bag)
 
@@ -209,7 +209,7 @@ def test_missing_pose_topics_is_a_clear_error(tmp_path: Path) -> None:
     topic = TD2.topics.image + "/compressed"
     bag = _pose_bag(tmp_path / "images.bag", "ros1", {topic: "sensor_msgs/msg/CompressedImage"})
     with pytest.raises(BagError, match="neither the odometry topic"):
-        load_sequence(bag, dataset="td2")
+        load_sequence(bag, SourceSpec(dataset="td2"))
 
 
 def test_compressed_images_and_ground_truth_only(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
@@ -232,6 +232,6 @@ def test_compressed_images_and_ground_truth_only(tmp_path: Path, caplog: pytest.
 def test_wrong_topic_type_and_missing_bag(tmp_path: Path) -> None:
     bag = _pose_bag(tmp_path / "wrong.bag", "ros1", {NCLT.topics.image: "nav_msgs/msg/Odometry"})
     with pytest.raises(BagError):
-        load_sequence(bag, dataset="nclt")
+        load_sequence(bag, SourceSpec(dataset="nclt"))
     with pytest.raises(FileNotFoundError):
         load_sequence(tmp_path / "absent.bag")

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from loopgnn_ros.core.geometry import make_pose
-from loopgnn_ros.data import sequence as sequence_module
+from loopgnn_ros.data import sources as sources_module
 from loopgnn_ros.data.cache import KeyframeCache, fingerprint
 from loopgnn_ros.data.folders import write_keyframe_folder, write_rgb
-from loopgnn_ros.data.sequence import load_sequence
+from loopgnn_ros.data.sources import SourceSpec, load_cached, load_sequence
 
 
 def _folder(tmp_path: Path, n: int = 5) -> Path:
@@ -23,13 +23,13 @@ def _folder(tmp_path: Path, n: int = 5) -> Path:
 
 def _count_reads(monkeypatch: pytest.MonkeyPatch) -> list[Path]:
     calls: list[Path] = []
-    real = sequence_module.read_source
+    real = sources_module.stream_source
 
     def spy(path: Path, **kwargs):
         calls.append(path)
         return real(path, **kwargs)
 
-    monkeypatch.setattr("loopgnn_ros.data.cache.read_source", spy)
+    monkeypatch.setattr("loopgnn_ros.data.sources.stream_source", spy)
     return calls
 
 
@@ -68,17 +68,17 @@ def test_parameters_select_entries_and_damage_is_repaired(
 ) -> None:
     source = _folder(tmp_path, 3)
     cache = KeyframeCache(tmp_path / "cache")
-    a = cache.load_or_extract(source)
-    b = cache.load_or_extract(source, dataset="td2")
+    a = load_cached(cache, source)
+    b = load_cached(cache, source, SourceSpec(dataset="td2"))
     assert a.cache_path != b.cache_path
     assert a.cache_path is not None
     (a.cache_path / "images" / "000001.png").unlink()
     reads = _count_reads(monkeypatch)
-    repaired = cache.load_or_extract(source)
+    repaired = load_cached(cache, source)
     assert len(reads) == 1 and (a.cache_path / "images" / "000001.png").is_file()
     assert np.array_equal(repaired.image(1), load_sequence(source).image(1))
     (a.cache_path / "meta.json").write_text("{not json")
-    assert cache.load(source, cache.parameters(source)) is None
+    assert cache.load(source, SourceSpec().cache_parameters(source)) is None
 
 
 def test_image_folder_loop_matrix_is_cached_and_tracked(tmp_path: Path) -> None:
@@ -90,13 +90,13 @@ def test_image_folder_loop_matrix_is_cached_and_tracked(tmp_path: Path) -> None:
     matrix[3, 0] = 1
     np.save(tmp_path / "gt.npy", matrix)
     cache_dir = tmp_path / "cache"
-    seq = load_sequence(folder, loop_gt=tmp_path / "gt.npy", cache_dir=cache_dir)
+    seq = load_sequence(folder, SourceSpec(loop_gt=tmp_path / "gt.npy"), cache_dir=cache_dir)
     assert seq.loop_gt is not None and seq.loop_gt[0, 3] and seq.gt_poses is None
     with np.load(seq.cache_path / "keyframes.npz", allow_pickle=False) as arrays:
         assert "loop_gt" in arrays.files and "gt_poses" not in arrays.files
     matrix[2, 1] = 1
     np.save(tmp_path / "gt.npy", matrix)
-    again = load_sequence(folder, loop_gt=tmp_path / "gt.npy", cache_dir=cache_dir)
+    again = load_sequence(folder, SourceSpec(loop_gt=tmp_path / "gt.npy"), cache_dir=cache_dir)
     assert again.loop_gt is not None and again.loop_gt[1, 2]
 
 

@@ -17,7 +17,7 @@ from loopgnn_ros.data.folders import (
     write_keyframe_folder,
     write_rgb,
 )
-from loopgnn_ros.data.sequence import load_sequence
+from loopgnn_ros.data.sources import SourceSpec, load_sequence
 
 TD2 = load_dataset_config("td2")
 
@@ -125,7 +125,7 @@ def test_image_folder_with_loop_matrix(tmp_path: Path, suffix: str) -> None:
         cv2.imwrite(str(matrix_path), m * 255)
     else:
         savemat(matrix_path, {"truth": m.astype(float)})
-    seq = load_sequence(folder, loop_gt=matrix_path)
+    seq = load_sequence(folder, SourceSpec(loop_gt=matrix_path))
     assert len(seq) == n and seq.gt_poses is None
     assert seq.loop_gt is not None and seq.loop_gt.dtype == bool
     assert {(int(i), int(j)) for i, j in zip(*np.nonzero(np.triu(seq.loop_gt)), strict=True)} == {
@@ -143,7 +143,7 @@ def test_image_folder_errors(tmp_path: Path) -> None:
     folder, _ = _image_folder(tmp_path, 5)
     np.save(tmp_path / "wrong.npy", np.zeros((4, 4)))
     with pytest.raises(FolderError, match="4x4 for 5 images"):
-        load_sequence(folder, loop_gt=tmp_path / "wrong.npy")
+        load_sequence(folder, SourceSpec(loop_gt=tmp_path / "wrong.npy"))
     np.save(tmp_path / "rect.npy", np.zeros((5, 4)))
     with pytest.raises(FolderError, match="square"):
         read_loop_matrix(tmp_path / "rect.npy")
@@ -161,5 +161,5 @@ def test_image_folder_errors(tmp_path: Path) -> None:
 
 def test_image_folder_with_dataset_uses_its_camera(tmp_path: Path) -> None:
     folder, _ = _image_folder(tmp_path, 3)
-    seq = load_sequence(folder, dataset="td2")
+    seq = load_sequence(folder, SourceSpec(dataset="td2"))
     assert seq.intrinsics == TD2.prepared_intrinsics and seq.dataset == "td2"

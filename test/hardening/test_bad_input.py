@@ -158,7 +158,7 @@ def _filtered_copy(src: Path, dst: Path, drop: set[str]) -> Path:
 def test_bags_missing_topics_give_clear_errors(tmp_path: Path) -> None:
     from loopgnn_ros.data.bags import BagError
     from loopgnn_ros.data.datasets import load_dataset_config
-    from loopgnn_ros.data.sequence import load_sequence
+    from loopgnn_ros.data.sources import SourceSpec, load_sequence
     from loopgnn_ros.data.synth import make_sequence
     from loopgnn_ros.data.synth.bagwriter import write_synth_bag
     from loopgnn_ros.learn.bench import scaled_dataset
@@ -172,15 +172,17 @@ def test_bags_missing_topics_give_clear_errors(tmp_path: Path) -> None:
     ).path
     no_image = _filtered_copy(bag, tmp_path / "no_image", {topics.image})
     with pytest.raises(BagError, match=topics.image):
-        load_sequence(no_image, dataset="td2", cache_dir=tmp_path / "c1")
+        load_sequence(no_image, SourceSpec(dataset="td2"), cache_dir=tmp_path / "c1")
     no_poses = _filtered_copy(bag, tmp_path / "no_poses", {topics.odometry, topics.ground_truth})
     with pytest.raises(BagError, match="odometry"):
-        load_sequence(no_poses, dataset="td2", cache_dir=tmp_path / "c2")
+        load_sequence(no_poses, SourceSpec(dataset="td2"), cache_dir=tmp_path / "c2")
     no_odom = _filtered_copy(bag, tmp_path / "no_odom", {topics.odometry, topics.camera_info})
-    fallback = load_sequence(no_odom, dataset="td2", cache_dir=tmp_path / "c3", keyframe_distance_m=0.01)
+    fallback = load_sequence(
+        no_odom, SourceSpec(dataset="td2", keyframe_distance_m=0.01), cache_dir=tmp_path / "c3"
+    )
     assert len(fallback) >= 2  # ground truth stands in for odometry, config intrinsics for camera_info
     with pytest.raises(FileNotFoundError):
-        load_sequence(tmp_path / "missing.bag", dataset="td2")
+        load_sequence(tmp_path / "missing.bag", SourceSpec(dataset="td2"))
 
 
 # ----------------------------------------------------------------------------- the node

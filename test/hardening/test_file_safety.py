@@ -176,7 +176,7 @@ def _digest(folder: Path) -> dict[str, tuple[str, int, int]]:
 
 @pytest.mark.parametrize("fmt", ["ros1", "ros2-sqlite3"])
 def test_bags_are_opened_read_only(tmp_path: Path, fmt: str) -> None:
-    from loopgnn_ros.data.sequence import load_sequence
+    from loopgnn_ros.data.sources import SourceSpec, load_sequence
     from loopgnn_ros.data.synth import make_sequence
     from loopgnn_ros.data.synth.bagwriter import write_synth_bag
     from loopgnn_ros.learn.bench import scaled_dataset
@@ -189,7 +189,9 @@ def test_bags_are_opened_read_only(tmp_path: Path, fmt: str) -> None:
         os.chmod(target, 0o555 if target.is_dir() else 0o444)
     before = _digest(bag)
     listing = sorted(p.name for p in bag.parent.iterdir())
-    loaded = load_sequence(bag, dataset="td2", cache_dir=tmp_path / "cache", keyframe_distance_m=0.01)
+    loaded = load_sequence(
+        bag, SourceSpec(dataset="td2", keyframe_distance_m=0.01), cache_dir=tmp_path / "cache"
+    )
     assert len(loaded) >= 2
     assert _digest(bag) == before  # same bytes, mode and mtime
     assert sorted(p.name for p in bag.parent.iterdir()) == listing  # no journal or index files left
