@@ -31,7 +31,6 @@ import shutil
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -42,9 +41,10 @@ from loopgnn_ros.core.detector import STAGES, DetectorConfig, LoopDetector
 from loopgnn_ros.core.index import VladIndex
 from loopgnn_ros.core.scoring import CliqueScorer
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
-from loopgnn_ros.core.store import DESCRIPTOR_DTYPES, MapStore
+from loopgnn_ros.core.store import MapStore
 from loopgnn_ros.core.types import Keyframe
 from loopgnn_ros.core.vlad import VladVocabulary
+from loopgnn_ros.learn.bench_config import BenchConfig
 from loopgnn_ros.learn.bench_live import LiveConfig, run_live
 from loopgnn_ros.learn.bench_maps import (
     MAP_START_NS,
@@ -55,7 +55,6 @@ from loopgnn_ros.learn.bench_maps import (
     scaled_dataset,
 )
 from loopgnn_ros.learn.bench_report import TARGETS, Target, evaluate_targets, format_report
-from loopgnn_ros.nodes.detector_config import DetectorNodeConfig
 
 __all__ = [
     "BENCH_SCHEMA_VERSION",
@@ -78,86 +77,6 @@ _LOG = logging.getLogger(__name__)
 
 #: version of the JSON layout written by ``loopgnn bench --json``
 BENCH_SCHEMA_VERSION = 1
-
-
-@dataclass(frozen=True)
-class BenchConfig:
-    """What to benchmark and how.
-
-    Attributes:
-        sizes: map sizes (keyframes) at which latency is measured.
-        extractor: local feature extractor.
-        max_keypoints: keypoints per image.
-        scorer: clique scorer (``loopgnn`` uses the shipped checkpoint, else a randomly initialised
-            network of the same architecture: the same cost, meaningless scores).
-        base_frames: distinct rendered frames the map entries are derived from.
-        queries: query keyframes processed per map size.
-        seed: seed of the synthetic drive and the augmentation.
-        render_scale: raw render size as a fraction of TD2's 1024x544 (the pipeline always extracts
-            from the prepared 512x512 image; this only speeds up rendering).
-        keep_fraction: range of the fraction of keypoints an entry keeps.
-        keypoint_jitter_px: standard deviation of the keypoint jitter.
-        descriptor_noise: standard deviation of the descriptor noise (before re-normalising).
-        full_features_max: maps up to this size store full feature sets; larger ones light ones.
-        light_keypoints: keypoints stored per entry of a light map.
-        pool_size: entries with their own augmented features; later ones perturb a pooled entry.
-        vlad_noise: per-dimension noise on a pooled VLAD descriptor (0.0075: cosine about 0.9).
-        exact_retrieval_queries: extra retrieval-only queries timed per size (exact and two-stage).
-        coarse_dim: projected dimension of the two-stage retrieval compared with the exact one.
-        shortlist: shortlist of the two-stage retrieval.
-        sequence_depth: the detector's ``sequence.depth`` (following confirmed loops; 0 = off).
-        verification_threads: the detector's ``verification_threads``.
-        descriptor_dtype: precision of the map's local descriptors (the node's default: float32).
-        num_threads: torch and BLAS threads (0 = library defaults).
-        workdir: where map files go (a temporary folder when None); removed unless ``keep_maps``.
-        keep_maps: keep the map files.
-        progress: show progress bars.
-    """
-
-    sizes: tuple[int, ...] = (1000, 10000, 50000)
-    extractor: str = "xfeat"
-    max_keypoints: int = 2048
-    scorer: str = "loopgnn"
-    base_frames: int = 120
-    queries: int = 30
-    seed: int = 0
-    render_scale: float = 0.5
-    keep_fraction: tuple[float, float] = (0.4, 0.8)
-    keypoint_jitter_px: float = 0.5
-    descriptor_noise: float = 0.05
-    full_features_max: int = 10000
-    light_keypoints: int = 128
-    pool_size: int = 4000
-    vlad_noise: float = 0.0075
-    exact_retrieval_queries: int = 50
-    coarse_dim: int = 256
-    shortlist: int = 1000
-    sequence_depth: int = SequenceGuideConfig().depth
-    verification_threads: int = 1
-    descriptor_dtype: str = DetectorNodeConfig().map_descriptor_dtype
-    num_threads: int = 1
-    workdir: Path | None = None
-    keep_maps: bool = False
-    progress: bool = True
-
-    def __post_init__(self) -> None:
-        if not self.sizes or min(self.sizes) < 1:
-            raise ValueError(f"sizes must be positive map sizes, got {self.sizes}")
-        if self.base_frames < 2 or self.queries < 1:
-            raise ValueError("need at least 2 base frames and 1 query")
-        if self.sequence_depth < 0:
-            raise ValueError(f"sequence_depth must be >= 0, got {self.sequence_depth}")
-        if self.verification_threads < 1:
-            raise ValueError(f"verification_threads must be >= 1, got {self.verification_threads}")
-        if self.descriptor_dtype not in DESCRIPTOR_DTYPES:
-            raise ValueError(
-                f"descriptor_dtype must be one of {DESCRIPTOR_DTYPES}, got {self.descriptor_dtype}"
-            )
-        lo, hi = self.keep_fraction
-        if not 0.0 < lo <= hi <= 1.0:
-            raise ValueError(f"keep_fraction must satisfy 0 < low <= high <= 1, got {self.keep_fraction}")
-        if not 0.1 <= self.render_scale <= 1.0:
-            raise ValueError(f"render_scale must be in [0.1, 1], got {self.render_scale}")
 
 
 def rss_bytes(*, trim: bool = True) -> int:

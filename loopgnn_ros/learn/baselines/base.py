@@ -21,7 +21,6 @@ import numpy.typing as npt
 from loopgnn_ros.core.index import RetrievalConfig, neighbour_count
 from loopgnn_ros.core.types import Features
 from loopgnn_ros.learn.baselines.feature_cache import load_features, safe_name, save_features
-from loopgnn_ros.learn.baselines.runners import cliques_to_pairs, run_detector, verified_score
 from loopgnn_ros.learn.baselines.types import (
     PROTOCOLS,
     EvalSettings,
@@ -40,10 +39,6 @@ __all__ = [
     "SequenceData",
     "SequenceLike",
     "Verified",
-    "cliques_to_pairs",
-    "neighbour_count",
-    "run_detector",
-    "verified_score",
 ]
 
 _LOG = logging.getLogger(__name__)

@@ -17,12 +17,8 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from loopgnn_ros.learn.baselines.base import (
-    MethodUnavailableError,
-    PairScores,
-    SequenceData,
-    cliques_to_pairs,
-)
+from loopgnn_ros.learn.baselines.base import MethodUnavailableError, PairScores, SequenceData
+from loopgnn_ros.learn.baselines.runners import cliques_to_pairs
 
 __all__ = ["BowMethod", "BowVocabulary", "bow_similarity", "hamming_distances", "shipped_bow_path"]
 

@@ -18,14 +18,8 @@ import numpy as np
 
 from loopgnn_ros.core.index import RetrievalConfig
 from loopgnn_ros.core.sequence_guide import SequenceGuide, SequenceGuideConfig
-from loopgnn_ros.learn.baselines.base import (
-    MethodUnavailableError,
-    PairScores,
-    SequenceData,
-    cliques_to_pairs,
-    run_detector,
-    verified_score,
-)
+from loopgnn_ros.learn.baselines.base import MethodUnavailableError, PairScores, SequenceData
+from loopgnn_ros.learn.baselines.runners import cliques_to_pairs, run_detector, verified_score
 
 __all__ = ["GnnMethod", "GnnRansacMethod", "checkpoint_path", "load_gnn_scorer"]
 

@@ -6,7 +6,8 @@ import time
 
 import numpy as np
 
-from loopgnn_ros.learn.baselines.base import PairScores, SequenceData, cliques_to_pairs, run_detector
+from loopgnn_ros.learn.baselines.base import PairScores, SequenceData
+from loopgnn_ros.learn.baselines.runners import cliques_to_pairs, run_detector
 
 __all__ = ["VladMethod"]
 

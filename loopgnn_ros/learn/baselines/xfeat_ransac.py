@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import time
 
-from loopgnn_ros.learn.baselines.base import PairScores, SequenceData, run_detector, verified_score
+from loopgnn_ros.learn.baselines.base import PairScores, SequenceData
+from loopgnn_ros.learn.baselines.runners import run_detector, verified_score
 
 __all__ = ["XFeatRansacMethod"]
 
