@@ -31,7 +31,7 @@ from typing import Any
 
 import pytest
 
-from loopgnn_ros.learn.bench_live import free_domain  # one domain-lock scheme for tests and bench
+from loopgnn_ros.learn.bench import free_domain  # one domain-lock scheme for tests and bench
 
 
 @pytest.fixture

@@ -70,8 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark, print the tables with the targets, optionally write JSON; return the exit code."""
-    from loopgnn_ros.learn.bench import BenchConfig, format_report, run_bench
-    from loopgnn_ros.learn.bench_live import LiveConfig
+    from loopgnn_ros.learn.bench import BenchConfig, LiveConfig, format_report, run_bench
 
     sizes = args.sizes or (QUICK_SIZES if args.quick else (1000, 10000, 50000))
     base_frames = args.base_frames or (_QUICK_BASE if args.quick else 120)

@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING, Any
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
 
 if TYPE_CHECKING:
-    from loopgnn_ros.learn.baselines.base import EvalSettings
+    from loopgnn_ros.learn.methods import EvalSettings
 
 __all__ = ["add_arguments", "run"]
 
@@ -151,7 +151,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _settings(args: argparse.Namespace) -> EvalSettings:
     from loopgnn_ros.core.index import RetrievalConfig
-    from loopgnn_ros.learn.baselines.base import EvalSettings
+    from loopgnn_ros.learn.methods import EvalSettings
 
     if args.weights_dir is not None and not args.weights_dir.is_dir():
         raise ValueError(f"--weights-dir {args.weights_dir} is not a folder")
@@ -202,9 +202,9 @@ def run(args: argparse.Namespace) -> int:
     """Evaluate the methods on every input; print the table, write JSON and plots."""
     from loopgnn_ros.data.sources import SourceSpec, load_sequence
     from loopgnn_ros.learn import report
-    from loopgnn_ros.learn.baselines import Method, create_method
     from loopgnn_ros.learn.evaluate import EvaluationResult, SequenceResult, evaluate_sequence
     from loopgnn_ros.learn.experiments import efficiency_curve, experiment_methods
+    from loopgnn_ros.learn.methods import Method, create_method
 
     try:
         methods: list[Method] = experiment_methods(args.experiment) if args.experiment else []

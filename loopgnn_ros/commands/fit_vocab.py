@@ -128,7 +128,7 @@ def run(args: argparse.Namespace) -> int:
         _LOG.error("the inputs hold no images")
         return 1
     if args.bow:
-        from loopgnn_ros.learn.baselines.bow import BowVocabulary
+        from loopgnn_ros.learn.methods.bow import BowVocabulary
 
         tree = BowVocabulary.fit(descriptors, seed=args.seed, max_descriptors=args.max_descriptors)
         tree.save(args.out)

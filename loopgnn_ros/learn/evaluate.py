@@ -1,7 +1,7 @@
 """The evaluation protocol: run methods on sequences and measure AP, MR, RPE and ATE.
 
 Per sequence the local features and VLAD descriptors are computed once and shared by every method
-(:class:`~loopgnn_ros.learn.baselines.base.SequenceData`). Metrics come both over the scored pairs
+(:class:`~loopgnn_ros.learn.methods.sequence_data.SequenceData`). Metrics come both over the scored pairs
 (the paper's protocol: ``ap``, ``mr``) and over all ground-truth loops outside the recent window
 (``ap_all``, ``mr_all``: unscored loops count as missed). RPE/ATE are averaged over the verified pairs
 that are ground-truth loops, comparing the estimated ``T_query_match`` with the ground-truth relative
@@ -22,14 +22,10 @@ import numpy.typing as npt
 
 from loopgnn_ros.core import metrics
 from loopgnn_ros.core.geometry import camera_relative_pose
-from loopgnn_ros.learn.baselines.base import (
-    EvalSettings,
-    Method,
-    MethodUnavailableError,
-    PairScores,
-    SequenceData,
-    SequenceLike,
-)
+from loopgnn_ros.learn.methods.protocol import Method
+from loopgnn_ros.learn.methods.scores import PairScores
+from loopgnn_ros.learn.methods.sequence_data import MethodUnavailableError, SequenceData, SequenceLike
+from loopgnn_ros.learn.methods.settings import EvalSettings
 
 __all__ = [
     "METRIC_KEYS",
@@ -145,7 +141,7 @@ def evaluate_sequence(
 
     Args:
         sequence: the keyframes with ground truth.
-        methods: the rows to evaluate (see :func:`loopgnn_ros.learn.baselines.create_method`).
+        methods: the rows to evaluate (see :func:`loopgnn_ros.learn.methods.create_method`).
         settings: protocol, retrieval, verification and paths.
         keep_data: keep the shared :class:`SequenceData` on the result (experiments reuse it).
     """

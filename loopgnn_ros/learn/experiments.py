@@ -7,11 +7,11 @@ from typing import Any
 
 import numpy as np
 
-from loopgnn_ros.learn.baselines import Method, create_method
-from loopgnn_ros.learn.baselines.base import SequenceData
-from loopgnn_ros.learn.baselines.gnn import GnnMethod, GnnRansacMethod
-from loopgnn_ros.learn.baselines.vlad import VladMethod
 from loopgnn_ros.learn.evaluate import pair_metrics
+from loopgnn_ros.learn.methods import Method, create_method
+from loopgnn_ros.learn.methods.gnn import GnnMethod, GnnRansacMethod
+from loopgnn_ros.learn.methods.sequence_data import SequenceData
+from loopgnn_ros.learn.methods.vlad import VladMethod
 
 __all__ = [
     "EXPERIMENTS",

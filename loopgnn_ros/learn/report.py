@@ -9,8 +9,8 @@ from pathlib import Path
 from typing import Any
 
 from loopgnn_ros.core import metrics
-from loopgnn_ros.learn.baselines.feature_cache import safe_name
 from loopgnn_ros.learn.evaluate import EvaluationResult, Metrics, SequenceResult
+from loopgnn_ros.learn.methods.feature_cache import safe_name
 
 __all__ = ["format_table", "plot_efficiency", "plot_pr_curves", "write_json"]
 

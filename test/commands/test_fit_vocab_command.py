@@ -45,7 +45,7 @@ def test_fit_vocab_without_inputs_fails(tmp_path):
 
 def test_fit_vocab_bow_writes_a_tree_the_bow_baseline_loads(tmp_path):
     from loopgnn_ros.core.features import create_extractor
-    from loopgnn_ros.learn.baselines.bow import BowVocabulary
+    from loopgnn_ros.learn.methods.bow import BowVocabulary
 
     _write_images(tmp_path / "imgs")
     out = tmp_path / "bow.npz"

@@ -124,8 +124,7 @@ def test_live_run_reports_processed_keyframes(ros_domain: int, tmp_path: Path) -
 
     from loopgnn_ros.core.scoring import VerifyAllScorer
     from loopgnn_ros.data.synth import make_sequence
-    from loopgnn_ros.learn.bench import scaled_dataset
-    from loopgnn_ros.learn.bench_live import LiveConfig, run_live
+    from loopgnn_ros.learn.bench import LiveConfig, run_live, scaled_dataset
 
     torch.set_num_threads(1)
     dataset = scaled_dataset(0.5)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from loopgnn_ros.learn.baselines.bow import BowVocabulary, bow_similarity, hamming_distances
+from loopgnn_ros.learn.methods.bow import BowVocabulary, bow_similarity, hamming_distances
 
 
 def _noisy(proto: np.ndarray, n: int, flips: int, rng: np.random.Generator) -> np.ndarray:

@@ -16,9 +16,6 @@ from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
 from loopgnn_ros.core.types import CameraIntrinsics, Keyframe
 from loopgnn_ros.core.vlad import VladVocabulary
 from loopgnn_ros.data.sequence import KeyframeSequence
-from loopgnn_ros.learn.baselines import METHOD_NAMES, create_method
-from loopgnn_ros.learn.baselines.base import EvalSettings, PairScores, SequenceData
-from loopgnn_ros.learn.baselines.gnn import GnnRansacMethod, select_for_verification
 from loopgnn_ros.learn.evaluate import (
     METRIC_KEYS,
     EvaluationResult,
@@ -26,6 +23,8 @@ from loopgnn_ros.learn.evaluate import (
     evaluate_sequence,
     sequence_labels,
 )
+from loopgnn_ros.learn.methods import METHOD_NAMES, EvalSettings, PairScores, SequenceData, create_method
+from loopgnn_ros.learn.methods.gnn import GnnRansacMethod, select_for_verification
 
 SIZE = 160
 
@@ -472,8 +471,8 @@ def test_efficiency_curve_and_experiment_rows(sequence, checkpoints, feature_cac
 def test_neighbourhood_rows_scale_the_clique_floor_with_the_ratio():
     from types import SimpleNamespace
 
-    from loopgnn_ros.learn.baselines.gnn import GnnMethod
     from loopgnn_ros.learn.experiments import NEIGHBOURHOOD_RATIOS, experiment_methods
+    from loopgnn_ros.learn.methods.gnn import GnnMethod
 
     base = RetrievalConfig(retrieval_ratio=0.01, min_neighbours=20, max_neighbours=100, exclude_recent=20)
     data = SimpleNamespace(settings=SimpleNamespace(retrieval=base))

@@ -3,8 +3,8 @@ import json
 import numpy as np
 import pytest
 
-from loopgnn_ros.learn.baselines.base import PairScores
 from loopgnn_ros.learn.evaluate import METRIC_KEYS, EvaluationResult, MethodRun, SequenceResult, mean_metrics
+from loopgnn_ros.learn.methods import PairScores
 from loopgnn_ros.learn.report import format_table, plot_efficiency, plot_pr_curves, write_json
 
 

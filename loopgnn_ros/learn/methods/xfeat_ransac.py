@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import time
 
-from loopgnn_ros.learn.baselines.base import PairScores, SequenceData
-from loopgnn_ros.learn.baselines.runners import run_detector, verified_score
+from loopgnn_ros.learn.methods.runners import run_detector, verified_score
+from loopgnn_ros.learn.methods.scores import PairScores
+from loopgnn_ros.learn.methods.sequence_data import SequenceData
 
 __all__ = ["XFeatRansacMethod"]
 

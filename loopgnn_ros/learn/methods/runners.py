@@ -10,10 +10,10 @@ import numpy.typing as npt
 
 from loopgnn_ros.core.index import RetrievalConfig
 from loopgnn_ros.core.types import Keyframe
-from loopgnn_ros.learn.baselines.types import PairScores, Verified
+from loopgnn_ros.learn.methods.scores import PairScores, Verified
 
 if TYPE_CHECKING:
-    from loopgnn_ros.learn.baselines.base import SequenceData
+    from loopgnn_ros.learn.methods.sequence_data import SequenceData
 
 __all__ = ["cliques_to_pairs", "run_detector", "verified_score"]
 

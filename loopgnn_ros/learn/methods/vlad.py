@@ -6,8 +6,9 @@ import time
 
 import numpy as np
 
-from loopgnn_ros.learn.baselines.base import PairScores, SequenceData
-from loopgnn_ros.learn.baselines.runners import cliques_to_pairs, run_detector
+from loopgnn_ros.learn.methods.runners import cliques_to_pairs, run_detector
+from loopgnn_ros.learn.methods.scores import PairScores
+from loopgnn_ros.learn.methods.sequence_data import SequenceData
 
 __all__ = ["VladMethod"]
 

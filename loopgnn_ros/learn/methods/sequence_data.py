@@ -1,9 +1,8 @@
-"""What every evaluated method shares: settings, the per-sequence data cache and the scored-pairs result.
+"""The per-sequence context every evaluated method reads: :class:`SequenceData` over a :class:`SequenceLike`.
 
-A method turns one sequence into :class:`PairScores`: unordered keyframe pairs ``(query, match)`` with
-``query > match``, one score each, and for verifying methods the verification outcome and relative
-pose. Local features, VLAD descriptors, neighbourhoods and verifications are computed once per
-sequence in :class:`SequenceData` and shared by all methods.
+Local features, VLAD descriptors, neighbourhoods and verifications are computed once per sequence in
+:class:`SequenceData` and shared by all methods; a shared resource that is missing (extractor,
+vocabulary) raises :class:`MethodUnavailableError`, which skips the row and not the run.
 """
 
 from __future__ import annotations
@@ -19,47 +18,36 @@ import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.index import RetrievalConfig, neighbour_count
-from loopgnn_ros.core.types import Features
-from loopgnn_ros.learn.baselines.feature_cache import load_features, safe_name, save_features
-from loopgnn_ros.learn.baselines.types import (
-    PROTOCOLS,
-    EvalSettings,
-    MethodUnavailableError,
-    PairScores,
-    SequenceLike,
-    Verified,
-)
+from loopgnn_ros.core.types import CameraIntrinsics, Features, Keyframe
+from loopgnn_ros.learn.methods.feature_cache import load_features, safe_name, save_features
+from loopgnn_ros.learn.methods.scores import Verified
+from loopgnn_ros.learn.methods.settings import EvalSettings
 
-__all__ = [
-    "PROTOCOLS",
-    "EvalSettings",
-    "Method",
-    "MethodUnavailableError",
-    "PairScores",
-    "SequenceData",
-    "SequenceLike",
-    "Verified",
-]
+__all__ = ["MethodUnavailableError", "SequenceData", "SequenceLike"]
 
 _LOG = logging.getLogger(__name__)
 
 
-class Method(Protocol):
-    """An evaluated method: one row of the table.
+class MethodUnavailableError(RuntimeError):
+    """A method cannot run (missing checkpoint, vocabulary or optional extractor); others still can."""
 
-    New rows (``calc``, ``loopcnn``: a global CNN descriptor scored by cosine) implement this and
-    register in :data:`loopgnn_ros.learn.baselines.METHODS`.
-    """
+
+class SequenceLike(Protocol):
+    """What the evaluator needs of a sequence (``loopgnn_ros.data.sequence.KeyframeSequence``)."""
 
     name: str
-    verifies: bool  # has a relative pose (RPE/ATE apply)
+    intrinsics: CameraIntrinsics
+    body_t_camera: np.ndarray
+    keyframes: list[Keyframe]
+    gt_poses: np.ndarray | None
+    loop_gt: np.ndarray | None
 
-    def run(self, data: SequenceData) -> PairScores:
-        """Score the pairs of one sequence.
+    def image(self, i: int) -> np.ndarray:
+        """Return the prepared image of keyframe ``i``."""
+        ...
 
-        Raises:
-            MethodUnavailableError: when a checkpoint, vocabulary or extractor is missing.
-        """
+    def __len__(self) -> int:
+        """Return the number of keyframes."""
         ...
 
 

@@ -1,21 +1,6 @@
-"""Benchmark the loop detector: per-stage latency at growing map sizes, memory and disk per keyframe.
+"""Run the offline benchmark (per-stage latency at growing map sizes, memory, disk) and the live one.
 
-How the maps are built (fast, yet with real descriptors): a synthetic TD2-style drive is rendered
-(``make_sequence``) and XFeat features of ``base_frames`` distinct frames of its first laps are
-extracted. Each map entry is one base frame's feature set augmented at random: a random 40-80% of its
-keypoints kept, keypoints jittered by 0.5 px, descriptors perturbed by Gaussian noise and
-re-normalised. Its real VLAD descriptor and node embedding are computed, and the entries are written
-in bulk through :class:`~loopgnn_ros.core.store.MapStore` (beyond the first ``pool_size`` entries an
-entry perturbs a pooled entry's VLAD descriptor and reuses its embedding and features, so 50k maps
-build in minutes); the detector then loads the map into its
-index the way the node reloads a map file. Query keyframes are later frames of the same drive (a
-revisit of the mapped places), processed through the real :class:`LoopDetector` from the prepared
-image, so every stage (extract, VLAD, embedding, retrieval, clique + GNN, verification) is timed by
-the detector itself (``DetectionResult.timings_ms``); ``total_cpu`` is the CPU time of the thread
-that ran the keyframe (with one thread, the cost without the other processes' contention). To keep
-disk use bounded, maps larger than ``full_features_max`` store only ``light_keypoints`` keypoints per
-entry (their retrieval, embedding and GNN costs are unchanged; their verification figures are flagged
-as not representative).
+How the maps are built and queried is described in :mod:`loopgnn_ros.learn.bench`.
 """
 
 from __future__ import annotations
@@ -44,34 +29,12 @@ from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
 from loopgnn_ros.core.store import MapStore
 from loopgnn_ros.core.types import Keyframe
 from loopgnn_ros.core.vlad import VladVocabulary
-from loopgnn_ros.learn.bench_config import BenchConfig
-from loopgnn_ros.learn.bench_live import LiveConfig, run_live
-from loopgnn_ros.learn.bench_maps import (
-    MAP_START_NS,
-    SourceFrames,
-    augment_features,
-    build_map,
-    render_source,
-    scaled_dataset,
-)
-from loopgnn_ros.learn.bench_report import TARGETS, Target, evaluate_targets, format_report
+from loopgnn_ros.learn.bench.config import BenchConfig
+from loopgnn_ros.learn.bench.live import LiveConfig, run_live
+from loopgnn_ros.learn.bench.maps import MAP_START_NS, SourceFrames, build_map, render_source
+from loopgnn_ros.learn.bench.report import evaluate_targets
 
-__all__ = [
-    "BENCH_SCHEMA_VERSION",
-    "TARGETS",
-    "BenchConfig",
-    "SourceFrames",
-    "Target",
-    "augment_features",
-    "build_map",
-    "evaluate_targets",
-    "format_report",
-    "latency_stats",
-    "render_source",
-    "rss_bytes",
-    "run_bench",
-    "scaled_dataset",
-]
+__all__ = ["BENCH_SCHEMA_VERSION", "latency_stats", "rss_bytes", "run_bench"]
 
 _LOG = logging.getLogger(__name__)
 

@@ -18,8 +18,9 @@ import numpy as np
 
 from loopgnn_ros.core.index import RetrievalConfig
 from loopgnn_ros.core.sequence_guide import SequenceGuide, SequenceGuideConfig
-from loopgnn_ros.learn.baselines.base import MethodUnavailableError, PairScores, SequenceData
-from loopgnn_ros.learn.baselines.runners import cliques_to_pairs, run_detector, verified_score
+from loopgnn_ros.learn.methods.runners import cliques_to_pairs, run_detector, verified_score
+from loopgnn_ros.learn.methods.scores import PairScores
+from loopgnn_ros.learn.methods.sequence_data import MethodUnavailableError, SequenceData
 
 __all__ = ["GnnMethod", "GnnRansacMethod", "checkpoint_path", "load_gnn_scorer"]
 

@@ -17,8 +17,9 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from loopgnn_ros.learn.baselines.base import MethodUnavailableError, PairScores, SequenceData
-from loopgnn_ros.learn.baselines.runners import cliques_to_pairs
+from loopgnn_ros.learn.methods.runners import cliques_to_pairs
+from loopgnn_ros.learn.methods.scores import PairScores
+from loopgnn_ros.learn.methods.sequence_data import MethodUnavailableError, SequenceData
 
 __all__ = ["BowMethod", "BowVocabulary", "bow_similarity", "hamming_distances", "shipped_bow_path"]
 

@@ -1,46 +1,17 @@
-"""Types every evaluated method shares: settings, the sequence it reads and the scored-pairs result."""
+"""Settings of one evaluation run, shared by every evaluated method."""
 
 from __future__ import annotations
 
-from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Protocol
-
-import numpy as np
-import numpy.typing as npt
 
 from loopgnn_ros.core.index import RetrievalConfig
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
-from loopgnn_ros.core.types import CameraIntrinsics, Keyframe
 from loopgnn_ros.core.verify import VerificationConfig
 
-__all__ = ["PROTOCOLS", "EvalSettings", "MethodUnavailableError", "PairScores", "SequenceLike", "Verified"]
+__all__ = ["PROTOCOLS", "EvalSettings"]
 
 PROTOCOLS = ("online", "paper")
-
-
-class MethodUnavailableError(RuntimeError):
-    """A method cannot run (missing checkpoint, vocabulary or optional extractor); others still can."""
-
-
-class SequenceLike(Protocol):
-    """What the evaluator needs of a sequence (``loopgnn_ros.data.sequence.KeyframeSequence``)."""
-
-    name: str
-    intrinsics: CameraIntrinsics
-    body_t_camera: np.ndarray
-    keyframes: list[Keyframe]
-    gt_poses: np.ndarray | None
-    loop_gt: np.ndarray | None
-
-    def image(self, i: int) -> np.ndarray:
-        """Return the prepared image of keyframe ``i``."""
-        ...
-
-    def __len__(self) -> int:
-        """Return the number of keyframes."""
-        ...
 
 
 @dataclass(frozen=True)
@@ -107,69 +78,3 @@ class EvalSettings:
             return None
         path = Path(self.weights_dir) / filename
         return path if path.is_file() else None
-
-
-@dataclass
-class PairScores:
-    """Scored unordered pairs of one sequence, ``query > match``.
-
-    Attributes:
-        query, match: ``[P]`` int64 keyframe indices.
-        score: ``[P]`` float64 scores (higher = more likely a loop).
-        verified: ``[P]`` bool, geometric verification was run.
-        poses: pair index -> estimated ``T_query_match`` (accepted verifications only).
-        seconds: wall time of scoring and verification (shared feature extraction excluded).
-    """
-
-    query: npt.NDArray[np.int64]
-    match: npt.NDArray[np.int64]
-    score: npt.NDArray[np.float64]
-    verified: npt.NDArray[np.bool_]
-    poses: dict[int, npt.NDArray[np.float64]] = field(default_factory=dict)
-    seconds: float = 0.0
-
-    def __len__(self) -> int:
-        """Return the number of scored pairs."""
-        return int(self.query.shape[0])
-
-    @classmethod
-    def from_records(
-        cls,
-        records: Iterable[tuple[int, int, float]],
-        *,
-        verified: dict[tuple[int, int], bool] | None = None,
-        poses: dict[tuple[int, int], np.ndarray] | None = None,
-    ) -> PairScores:
-        """Build from ``(a, b, score)`` records; a pair scored several times gets its mean score."""
-        sums: dict[tuple[int, int], list[float]] = {}
-        for a, b, s in records:
-            if a == b:
-                continue
-            key = (max(a, b), min(a, b))
-            entry = sums.setdefault(key, [0.0, 0.0])
-            entry[0] += float(s)
-            entry[1] += 1.0
-        keys = sorted(sums)
-        verified = verified or {}
-        poses = poses or {}
-        index = {k: i for i, k in enumerate(keys)}
-        return cls(
-            query=np.array([k[0] for k in keys], dtype=np.int64),
-            match=np.array([k[1] for k in keys], dtype=np.int64),
-            score=np.array([sums[k][0] / sums[k][1] for k in keys], dtype=np.float64),
-            verified=np.array([verified.get(k, False) for k in keys], dtype=bool),
-            poses={index[k]: np.asarray(T, dtype=np.float64) for k, T in poses.items() if k in index},
-        )
-
-    def keys(self) -> list[tuple[int, int]]:
-        """Return the ``(query, match)`` pairs."""
-        return list(zip(self.query.tolist(), self.match.tolist(), strict=True))
-
-
-@dataclass(frozen=True)
-class Verified:
-    """A cached verification outcome of one pair."""
-
-    accepted: bool
-    inlier_ratio: float
-    T_query_match: npt.NDArray[np.float64] | None

@@ -22,7 +22,7 @@ from loopgnn_ros.core.types import CameraIntrinsics, Features, Keyframe
 from loopgnn_ros.core.vlad import VladVocabulary
 
 if TYPE_CHECKING:
-    from loopgnn_ros.learn.bench_config import BenchConfig
+    from loopgnn_ros.learn.bench.config import BenchConfig
 
 __all__ = ["MAP_START_NS", "SourceFrames", "augment_features", "build_map", "render_source", "scaled_dataset"]
 
