@@ -67,11 +67,6 @@ class TextureFamily:
     texel_m: float = 0.03
     details: bool = True
 
-    @property
-    def has_alpha(self) -> bool:
-        """Return whether the family's textures have transparent parts."""
-        return self.kind in ("treeline", "person")
-
 
 FAMILIES: tuple[TextureFamily, ...] = (
     TextureFamily("brick_red", "brick", (150, 62, 45), (190, 180, 165), 0.40),

@@ -313,6 +313,36 @@ def _random_object(rng: np.random.Generator, kind: str) -> tuple[str, tuple[floa
     return fam, (float(rng.uniform(*wr)), float(rng.uniform(*dr)), float(rng.uniform(*hr)))
 
 
+@dataclass
+class _Placer:
+    """Objects placed so far on a layout, each only where its footprint fits."""
+
+    layout: _Layout
+    objects: list[WorldObject] = field(default_factory=list)
+
+    def place(
+        self,
+        kind: str,
+        fam: str,
+        center: F64,
+        yaw: float,
+        size: tuple[float, float, float],
+        *,
+        motif: int = -1,
+        commit: bool = True,
+    ) -> bool:
+        """Place an object if its footprint fits (only test the fit when ``commit`` is False)."""
+        poly = self.layout.footprint(center, yaw, size[0], size[1])
+        if not self.layout.fits(poly, _KINDS[kind][4]):
+            return False
+        if commit:
+            self.layout.occupy(poly)
+            self.objects.append(
+                WorldObject(len(self.objects), kind, fam, np.asarray(center, np.float64), yaw, size, motif)
+            )
+        return True
+
+
 def build_world(
     network: tuple[F64, ...],
     rng: np.random.Generator,
@@ -325,56 +355,63 @@ def build_world(
     layout = _Layout(network, margin=35.0)
     sun_az = rng.uniform(0, 2 * np.pi)
     sun = np.array([np.cos(sun_az) * 0.77, np.sin(sun_az) * 0.77, 0.64])
-    objects: list[WorldObject] = []
+    placer = _Placer(layout)
+    for m in range(n_motifs):
+        _place_motif(placer, m, network, rng)
+    _place_singles(placer, network, rng, density)
+    lo, hi = layout.bounds()
+    for _ in range(int(density * 60)):  # background
+        kind = str(rng.choice(["building", "trees", "container", "hedge"], p=[0.45, 0.3, 0.15, 0.1]))
+        fam, size = _random_object(rng, kind)
+        placer.place(kind, fam, rng.uniform(lo + 5, hi - 5), float(rng.uniform(0, np.pi)), size)
+    objects = placer.objects
+    faces = [f for obj in objects for f in _object_faces(obj, int(rng.integers(2**31)), sun)]
+    faces += _treeline(lo, hi, rng)
+    ground = _ground_map(layout, rng)
+    occluders = _occluders(layout, network, rng, n_occluders)
+    return World(
+        faces=faces,
+        objects=objects,
+        ground=ground,
+        occluders=occluders,
+        sky_zenith=_rgb(rng.uniform([55, 100, 180], [90, 140, 220])),
+        sky_horizon=_rgb(rng.uniform([190, 200, 215], [215, 225, 240])),
+    )
 
-    def place(
-        kind: str,
-        fam: str,
-        center: F64,
-        yaw: float,
-        size: tuple[float, float, float],
-        *,
-        motif: int = -1,
-        commit: bool = True,
-    ) -> bool:
-        poly = layout.footprint(center, yaw, size[0], size[1])
-        if not layout.fits(poly, _KINDS[kind][4]):
-            return False
-        if commit:
-            layout.occupy(poly)
-            objects.append(
-                WorldObject(len(objects), kind, fam, np.asarray(center, np.float64), yaw, size, motif)
-            )
-        return True
 
+def _place_motif(placer: _Placer, motif: int, network: tuple[F64, ...], rng: np.random.Generator) -> None:
+    """Place one motif: the same arrangement of families at up to three distinct places (aliasing)."""
+    members = []
+    u = 0.0
+    side_gap = float(rng.uniform(4.5, 7.0))
+    for _ in range(int(rng.integers(2, 4))):
+        kind = str(rng.choice(["building", "container", "hedge", "wall"]))
+        fam, size = _random_object(rng, kind)
+        members.append((kind, fam, size, u + size[0] / 2, side_gap + max(size[1], 0.4) / 2))
+        u += size[0] + float(rng.uniform(1.5, 4.0))
+    placed: list[F64] = []
+    for _ in range(60):
+        if len(placed) >= 3:
+            break
+        origin, tangent = _road_frame(rng, network)
+        if any(np.linalg.norm(origin - p) < 30.0 for p in placed):
+            continue
+        side = float(rng.choice([-1.0, 1.0]))
+        normal = side * np.array([-tangent[1], tangent[0]])
+        yaw = float(np.arctan2(tangent[1], tangent[0]))
+        spots = [(k, f, s, origin + tangent * (a - u / 2) + normal * b) for k, f, s, a, b in members]
+        if all(placer.place(k, f, c, yaw, s, commit=False) for k, f, s, c in spots):
+            for k, f, s, c in spots:
+                placer.place(k, f, c, yaw, s, motif=motif)
+            placed.append(origin)
+
+
+def _place_singles(
+    placer: _Placer, network: tuple[F64, ...], rng: np.random.Generator, density: float
+) -> None:
+    """Place single objects along the road, about one per ``2 / density`` metres of centreline."""
     kinds = list(_KIND_WEIGHTS)
     weights = np.array([_KIND_WEIGHTS[k] for k in kinds])
-    # motifs: the same arrangement of families at several distinct places (aliasing by construction)
-    for m in range(n_motifs):
-        members = []
-        u = 0.0
-        side_gap = float(rng.uniform(4.5, 7.0))
-        for _ in range(int(rng.integers(2, 4))):
-            kind = str(rng.choice(["building", "container", "hedge", "wall"]))
-            fam, size = _random_object(rng, kind)
-            members.append((kind, fam, size, u + size[0] / 2, side_gap + max(size[1], 0.4) / 2))
-            u += size[0] + float(rng.uniform(1.5, 4.0))
-        placed: list[F64] = []
-        for _ in range(60):
-            if len(placed) >= 3:
-                break
-            origin, tangent = _road_frame(rng, network)
-            if any(np.linalg.norm(origin - p) < 30.0 for p in placed):
-                continue
-            side = float(rng.choice([-1.0, 1.0]))
-            normal = side * np.array([-tangent[1], tangent[0]])
-            yaw = float(np.arctan2(tangent[1], tangent[0]))
-            spots = [(k, f, s, origin + tangent * (a - u / 2) + normal * b) for k, f, s, a, b in members]
-            if all(place(k, f, c, yaw, s, commit=False) for k, f, s, c in spots):
-                for k, f, s, c in spots:
-                    place(k, f, c, yaw, s, motif=m)
-                placed.append(origin)
-    # singles along the road, then background
     total_len = sum(float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum()) for p in network)
     for _ in range(int(density * total_len / 2.0)):
         kind = str(rng.choice(kinds, p=weights / weights.sum()))
@@ -386,14 +423,12 @@ def build_world(
         yaw = float(np.arctan2(tangent[1], tangent[0])) + float(rng.normal(0, 0.12))
         if rng.random() < 0.15:
             yaw += np.pi / 2
-        place(kind, fam, origin + normal * dist + tangent * rng.uniform(-3, 3), yaw, size)
-    lo, hi = layout.bounds()
-    for _ in range(int(density * 60)):
-        kind = str(rng.choice(["building", "trees", "container", "hedge"], p=[0.45, 0.3, 0.15, 0.1]))
-        fam, size = _random_object(rng, kind)
-        place(kind, fam, rng.uniform(lo + 5, hi - 5), float(rng.uniform(0, np.pi)), size)
-    faces = [f for obj in objects for f in _object_faces(obj, int(rng.integers(2**31)), sun)]
-    # tree line around the world closes the horizon
+        placer.place(kind, fam, origin + normal * dist + tangent * rng.uniform(-3, 3), yaw, size)
+
+
+def _treeline(lo: F64, hi: F64, rng: np.random.Generator) -> list[Face]:
+    """Return the tree line around the world that closes the horizon."""
+    faces: list[Face] = []
     corners = [lo + 2, np.array([hi[0] - 2, lo[1] + 2]), hi - 2, np.array([lo[0] + 2, hi[1] - 2])]
     for a, b in zip(corners, corners[1:] + corners[:1], strict=True):
         length = float(np.linalg.norm(b - a))
@@ -410,16 +445,7 @@ def build_world(
                     int(rng.integers(2**31)),
                 )
             )
-    ground = _ground_map(layout, rng)
-    occluders = _occluders(layout, network, rng, n_occluders)
-    return World(
-        faces=faces,
-        objects=objects,
-        ground=ground,
-        occluders=occluders,
-        sky_zenith=_rgb(rng.uniform([55, 100, 180], [90, 140, 220])),
-        sky_horizon=_rgb(rng.uniform([190, 200, 215], [215, 225, 240])),
-    )
+    return faces
 
 
 def _rgb(values: F64) -> tuple[int, int, int]:
