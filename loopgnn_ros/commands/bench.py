@@ -7,7 +7,6 @@ import json
 import logging
 from pathlib import Path
 
-from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
 from loopgnn_ros.core.store import DESCRIPTOR_DTYPES
 
 __all__ = ["QUICK_SIZES", "add_arguments", "run"]
@@ -16,7 +15,7 @@ _LOG = logging.getLogger(__name__)
 
 #: map sizes of ``--quick`` (CI), with few frames and a short live run
 QUICK_SIZES = (200, 1000)
-_QUICK_BASE, _QUICK_QUERIES, _QUICK_LIVE_FRAMES, _QUICK_LIVE_RUNS = 12, 6, 10, 2
+_QUICK_BASE, _QUICK_QUERIES, _QUICK_EXACT_QUERIES, _QUICK_LIVE_FRAMES, _QUICK_LIVE_RUNS = 12, 6, 20, 10, 2
 
 
 def _sizes(text: str) -> tuple[int, ...]:
@@ -31,33 +30,45 @@ def _sizes(text: str) -> tuple[int, ...]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the bench options to ``parser``."""
+    from loopgnn_ros.learn.bench import BenchConfig
+
+    defaults = BenchConfig()
+    sizes = ",".join(str(n) for n in defaults.sizes)
     parser.add_argument("--quick", action="store_true", help="small sizes and a short live run (CI)")
     parser.add_argument("--json", type=Path, default=None, metavar="OUT", help="write all figures as JSON")
     parser.add_argument(
-        "--sizes", type=_sizes, default=None, help="map sizes in keyframes (default 1000,10000,50000)"
+        "--sizes", type=_sizes, default=None, help=f"map sizes in keyframes (default {sizes})"
     )
-    parser.add_argument("--extractor", default="xfeat", help="local feature extractor (default xfeat)")
-    parser.add_argument("--scorer", default="loopgnn", help="clique scorer (default loopgnn)")
+    parser.add_argument(
+        "--extractor", default=defaults.extractor, help="local feature extractor (default %(default)s)"
+    )
+    parser.add_argument("--scorer", default=defaults.scorer, help="clique scorer (default %(default)s)")
     parser.add_argument("--base-frames", type=int, default=None, help="distinct rendered map frames")
     parser.add_argument("--queries", type=int, default=None, help="query keyframes per map size")
-    parser.add_argument("--threads", type=int, default=1, help="torch/BLAS threads (0 = library default)")
+    parser.add_argument(
+        "--threads",
+        type=int,
+        default=defaults.num_threads,
+        help="torch/BLAS threads (0 = library default)",
+    )
     parser.add_argument(
         "--sequence-depth",
         type=int,
-        default=SequenceGuideConfig().depth,
+        default=defaults.sequence_depth,
         help="the detector's sequence.depth: follow loops confirmed for this many keyframes (0 = off)",
     )
     parser.add_argument(
         "--verification-threads",
         type=int,
-        default=1,
+        default=defaults.verification_threads,
         help="the detector's verification_threads: verify a keyframe's candidates on this many threads",
     )
     parser.add_argument(
         "--map-descriptor-dtype",
         choices=DESCRIPTOR_DTYPES,
-        default="float32",
-        help="precision of the map's local descriptors (the node's map_descriptor_dtype; default float32)",
+        default=defaults.descriptor_dtype,
+        help="precision of the map's local descriptors (the node's map_descriptor_dtype; "
+        "default %(default)s)",
     )
     parser.add_argument(
         "--live", action=argparse.BooleanOptionalAction, default=True, help="run the live replay benchmark"
@@ -72,9 +83,10 @@ def run(args: argparse.Namespace) -> int:
     """Run the benchmark, print the tables with the targets, optionally write JSON; return the exit code."""
     from loopgnn_ros.learn.bench import BenchConfig, LiveConfig, format_report, run_bench
 
-    sizes = args.sizes or (QUICK_SIZES if args.quick else (1000, 10000, 50000))
-    base_frames = args.base_frames or (_QUICK_BASE if args.quick else 120)
-    queries = args.queries or (_QUICK_QUERIES if args.quick else 30)
+    defaults, live_defaults = BenchConfig(), LiveConfig()
+    sizes = args.sizes or (QUICK_SIZES if args.quick else defaults.sizes)
+    base_frames = args.base_frames or (_QUICK_BASE if args.quick else defaults.base_frames)
+    queries = args.queries or (_QUICK_QUERIES if args.quick else defaults.queries)
     try:
         config = BenchConfig(
             sizes=tuple(sizes),
@@ -89,15 +101,15 @@ def run(args: argparse.Namespace) -> int:
             workdir=args.workdir,
             keep_maps=args.keep_maps,
             progress=not args.no_progress,
-            exact_retrieval_queries=20 if args.quick else 50,
+            exact_retrieval_queries=_QUICK_EXACT_QUERIES if args.quick else defaults.exact_retrieval_queries,
         )
     except ValueError as exc:
         _LOG.error("%s", exc)
         return 2
     live = None
     if args.live:
-        frames = args.live_frames or (_QUICK_LIVE_FRAMES if args.quick else 30)
-        live = LiveConfig(frames=frames, max_runs=_QUICK_LIVE_RUNS if args.quick else 5)
+        frames = args.live_frames or (_QUICK_LIVE_FRAMES if args.quick else live_defaults.frames)
+        live = LiveConfig(frames=frames, max_runs=_QUICK_LIVE_RUNS if args.quick else live_defaults.max_runs)
     results = run_bench(config, live)
     report = format_report(results)
     for line in report.splitlines():

@@ -9,10 +9,15 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from loopgnn_ros.commands.sources import SourceError, add_source_arguments, iter_sequences
+from loopgnn_ros.core.index import RetrievalConfig
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
 
 if TYPE_CHECKING:
-    from loopgnn_ros.learn.methods import EvalSettings
+    from loopgnn_ros.data.sequence import KeyframeSequence
+    from loopgnn_ros.learn.evaluate import SequenceResult
+    from loopgnn_ros.learn.methods import Method
+    from loopgnn_ros.learn.methods.settings import EvalSettings
 
 __all__ = ["add_arguments", "run"]
 
@@ -23,12 +28,11 @@ DEFAULT_METHODS = "vlad,bow,xfeat-ransac"
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the command line of ``loopgnn evaluate``."""
-    parser.add_argument(
-        "inputs",
-        nargs="+",
-        type=Path,
-        metavar="INPUT",
-        help="bag with ground truth, keyframe folder, or image folder (with --loop-gt)",
+    from loopgnn_ros.learn.methods.settings import PROTOCOLS, EvalSettings
+
+    defaults = EvalSettings()
+    add_source_arguments(
+        parser, inputs_help="bag with ground truth, keyframe folder, or image folder (with --loop-gt)"
     )
     parser.add_argument(
         "--methods",
@@ -37,38 +41,67 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         f"loopgnn-ransac (default {DEFAULT_METHODS}; with --experiment: its rows)",
     )
     parser.add_argument(
-        "--dataset", default=None, help="dataset config (td2, nclt or a YAML); default: detect"
-    )
-    parser.add_argument(
         "--protocol",
-        choices=("online", "paper"),
-        default="online",
+        choices=PROTOCOLS,
+        default=defaults.protocol,
         help="online: each keyframe queries its past (as the node); "
         "paper: each keyframe queries all others, edge scores averaged over cliques",
     )
+    _add_retrieval_arguments(parser, defaults.retrieval)
+    _add_weights_arguments(parser)
+    _add_verification_arguments(parser, defaults)
+    parser.add_argument(
+        "--experiment",
+        choices=("efficiency", "neighbourhood", "extractor"),
+        default=None,
+        help="efficiency: AP vs verified pairs; neighbourhood: 0.5/1/1.5%% for loopgnn "
+        "(clique floor scaled alike); extractor: pair-netvlad and loopgnn per extractor",
+    )
+    parser.add_argument("--json", type=Path, default=None, help="write the results JSON here")
+    parser.add_argument(
+        "--plots", type=Path, default=None, help="write PR-curve PNGs (one per sequence) here"
+    )
+    parser.add_argument("--cache", type=Path, default=None, help="keyframe and feature cache folder")
+    parser.add_argument(
+        "--no-fit",
+        action="store_true",
+        help="fail a row instead of fitting a missing vocabulary on the evaluated frames",
+    )
+    parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
+
+
+def _add_retrieval_arguments(parser: argparse.ArgumentParser, retrieval: RetrievalConfig) -> None:
+    """Declare the VLAD neighbourhood flags, defaulting to ``RetrievalConfig``'s."""
     parser.add_argument(
         "--retrieval-ratio",
         type=float,
         default=None,
-        help="VLAD neighbourhood as a fraction of the map (default: the dataset's, else 0.01)",
+        help="VLAD neighbourhood as a fraction of the map "
+        f"(default: the dataset's, else {retrieval.retrieval_ratio:g})",
     )
-    parser.add_argument("--neighbours", type=int, default=100, help="cap on the neighbours per query")
+    parser.add_argument(
+        "--neighbours",
+        type=int,
+        default=retrieval.max_neighbours,
+        help="cap on the neighbours per query (default %(default)s)",
+    )
     parser.add_argument(
         "--min-neighbours",
         type=int,
-        default=20,
-        help="floor on the neighbours per query (default 20: our sequences are 10-20x shorter than "
+        default=retrieval.min_neighbours,
+        help="floor on the neighbours per query (default %(default)s: our sequences are 10-20x shorter than "
         "TD2's; the shipped LoopGNN is trained with this clique size)",
     )
     parser.add_argument(
         "--exclude-recent",
         type=int,
-        default=20,
-        help="keyframes either side of a query that are never candidates",
+        default=retrieval.exclude_recent,
+        help="keyframes either side of a query that are never candidates (default %(default)s)",
     )
-    parser.add_argument("--loop-gt", type=Path, default=None, help="loop matrix of an image folder")
-    parser.add_argument("--extractor", default="xfeat", help="local features of the VLAD/GNN/RANSAC rows")
-    parser.add_argument("--max-keypoints", type=int, default=2048, help="keypoints per image")
+
+
+def _add_weights_arguments(parser: argparse.ArgumentParser) -> None:
+    """Declare the vocabulary and checkpoint flags (default: the shipped weights)."""
     parser.add_argument(
         "--vocabulary",
         type=Path,
@@ -92,23 +125,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="folder searched before the shipped weights for vlad_<extractor>.npz and "
         "<model>_<extractor>.pt (the extractor ablation's checkpoints)",
     )
+
+
+def _add_verification_arguments(parser: argparse.ArgumentParser, defaults: EvalSettings) -> None:
+    """Declare which pairs the verifying rows verify, and on how many threads."""
     parser.add_argument(
         "--ransac-fraction",
         type=float,
-        default=0.005,
-        help="loopgnn-ransac verifies this fraction of the scored pairs, best first",
+        default=defaults.ransac_fraction,
+        help="loopgnn-ransac verifies this fraction of the scored pairs, best first (default %(default)s)",
     )
     parser.add_argument(
-        "--ransac-threshold", type=float, default=0.9, help="... and every pair whose GNN score is above this"
+        "--ransac-threshold",
+        type=float,
+        default=defaults.ransac_threshold,
+        help="... and every pair whose GNN score is above this (default %(default)s)",
     )
-    guide = SequenceGuideConfig()
     parser.add_argument(
         "--verification-threads",
         type=int,
-        default=1,
+        default=defaults.verification_threads,
         help="threads the xfeat-ransac and loopgnn-ransac rows verify on (same outcome; the time column "
         "is then wall time on that many threads)",
     )
+    guide = defaults.sequence
     parser.add_argument(
         "--sequence-depth",
         type=int,
@@ -128,30 +168,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=guide.min_inlier_ratio,
         help="... if that loop was accepted with at least this inlier ratio",
     )
-    parser.add_argument(
-        "--experiment",
-        choices=("efficiency", "neighbourhood", "extractor"),
-        default=None,
-        help="efficiency: AP vs verified pairs; neighbourhood: 0.5/1/1.5%% for loopgnn "
-        "(clique floor scaled alike); extractor: pair-netvlad and loopgnn per extractor",
-    )
-    parser.add_argument("--json", type=Path, default=None, help="write the results JSON here")
-    parser.add_argument(
-        "--plots", type=Path, default=None, help="write PR-curve PNGs (one per sequence) here"
-    )
-    parser.add_argument("--cache", type=Path, default=None, help="keyframe and feature cache folder")
-    parser.add_argument(
-        "--no-fit",
-        action="store_true",
-        help="fail a row instead of fitting a missing vocabulary on the evaluated frames",
-    )
-    parser.add_argument("--device", default="cpu", help="torch device of learned models")
-    parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
 
 def _settings(args: argparse.Namespace) -> EvalSettings:
-    from loopgnn_ros.core.index import RetrievalConfig
-    from loopgnn_ros.learn.methods import EvalSettings
+    from loopgnn_ros.learn.methods.settings import EvalSettings
 
     if args.weights_dir is not None and not args.weights_dir.is_dir():
         raise ValueError(f"--weights-dir {args.weights_dir} is not a folder")
@@ -163,7 +183,7 @@ def _settings(args: argparse.Namespace) -> EvalSettings:
     return EvalSettings(
         protocol=args.protocol,
         retrieval=RetrievalConfig(
-            retrieval_ratio=args.retrieval_ratio or 0.01,
+            retrieval_ratio=args.retrieval_ratio or RetrievalConfig().retrieval_ratio,
             min_neighbours=args.min_neighbours,
             max_neighbours=args.neighbours,
             exclude_recent=args.exclude_recent,
@@ -200,11 +220,10 @@ def _dataset_ratio(name: str | None) -> float | None:
 
 def run(args: argparse.Namespace) -> int:
     """Evaluate the methods on every input; print the table, write JSON and plots."""
-    from loopgnn_ros.data.sources import SourceSpec, load_sequence
     from loopgnn_ros.learn import report
-    from loopgnn_ros.learn.evaluate import EvaluationResult, SequenceResult, evaluate_sequence
-    from loopgnn_ros.learn.experiments import efficiency_curve, experiment_methods
-    from loopgnn_ros.learn.methods import Method, create_method
+    from loopgnn_ros.learn.evaluate import EvaluationResult
+    from loopgnn_ros.learn.experiments import experiment_methods
+    from loopgnn_ros.learn.methods import create_method
 
     try:
         methods: list[Method] = experiment_methods(args.experiment) if args.experiment else []
@@ -218,45 +237,15 @@ def run(args: argparse.Namespace) -> int:
     results: list[SequenceResult] = []
     extra: dict[str, dict[str, object]] = {}
     seen: set[str] = set()
-    for path in args.inputs:
-        try:
-            sequence = load_sequence(
-                path,
-                SourceSpec(dataset=args.dataset, loop_gt=args.loop_gt),
-                cache_dir=args.cache,
-                progress=not args.no_progress,
-            )
-        except (FileNotFoundError, ValueError) as exc:
-            sys.stderr.write(f"loopgnn evaluate: cannot read {path}: {exc}\n")
-            return 2
-        if sequence.name in seen:  # two inputs of the same name must not collide in the JSON
-            sequence.name = f"{sequence.name}_{len(seen)}"
-        seen.add(sequence.name)
-        ratio = (
-            args.retrieval_ratio or _dataset_ratio(args.dataset or getattr(sequence, "dataset", None)) or 0.01
-        )
-        settings = dataclasses.replace(
-            base, retrieval=dataclasses.replace(base.retrieval, retrieval_ratio=ratio)
-        )
-        result = evaluate_sequence(sequence, methods, settings, keep_data=args.experiment == "efficiency")
-        if args.experiment == "efficiency" and result.data is not None:
-            if "loopgnn" in result.skipped:
-                sys.stderr.write(f"efficiency: skipped on {sequence.name}: {result.skipped['loopgnn']}\n")
-            else:
-                curve = efficiency_curve(result.data)
-                extra.setdefault("efficiency", {})[sequence.name] = curve
-                folder = args.plots or (args.json.parent if args.json else Path("."))
-                png = report.plot_efficiency(
-                    sequence.name,
-                    {_curve_label(k, curve): v for k, v in curve.items() if k != "xfeat-ransac"},
-                    curve["xfeat-ransac"],
-                    folder / f"efficiency_{sequence.name}.png",
-                )
-                sys.stdout.write(_efficiency_text(sequence.name, curve) + f"  plot: {png}\n")
-        result.data = None
-        if args.plots:
-            report.plot_pr_curves(result, args.plots)
-        results.append(result)
+    try:
+        for _, sequence in iter_sequences(args, cache_dir=args.cache, progress=not args.no_progress):
+            if sequence.name in seen:  # two inputs of the same name must not collide in the JSON
+                sequence.name = f"{sequence.name}_{len(seen)}"
+            seen.add(sequence.name)
+            results.append(_evaluate_input(args, sequence, methods, base, extra))
+    except SourceError as exc:
+        sys.stderr.write(f"loopgnn evaluate: {exc}\n")
+        return 2
     evaluation = EvaluationResult(results, extra)
     sys.stdout.write(report.format_table(evaluation))
     if args.json:
@@ -265,6 +254,45 @@ def run(args: argparse.Namespace) -> int:
     if args.plots:
         sys.stdout.write(f"PR curves: {args.plots}\n")
     return 0 if any(r.runs for r in results) else 1
+
+
+def _evaluate_input(
+    args: argparse.Namespace,
+    sequence: KeyframeSequence,
+    methods: list[Method],
+    base: EvalSettings,
+    extra: dict[str, dict[str, object]],
+) -> SequenceResult:
+    """Evaluate one input sequence (its dataset's retrieval ratio); add its efficiency curve to ``extra``."""
+    from loopgnn_ros.learn import report
+    from loopgnn_ros.learn.evaluate import evaluate_sequence
+    from loopgnn_ros.learn.experiments import efficiency_curve
+
+    ratio = (
+        args.retrieval_ratio
+        or _dataset_ratio(args.dataset or getattr(sequence, "dataset", None))
+        or RetrievalConfig().retrieval_ratio
+    )
+    settings = dataclasses.replace(base, retrieval=dataclasses.replace(base.retrieval, retrieval_ratio=ratio))
+    result = evaluate_sequence(sequence, methods, settings, keep_data=args.experiment == "efficiency")
+    if args.experiment == "efficiency" and result.data is not None:
+        if "loopgnn" in result.skipped:
+            sys.stderr.write(f"efficiency: skipped on {sequence.name}: {result.skipped['loopgnn']}\n")
+        else:
+            curve = efficiency_curve(result.data)
+            extra.setdefault("efficiency", {})[sequence.name] = curve
+            folder = args.plots or (args.json.parent if args.json else Path("."))
+            png = report.plot_efficiency(
+                sequence.name,
+                {_curve_label(k, curve): v for k, v in curve.items() if k != "xfeat-ransac"},
+                curve["xfeat-ransac"],
+                folder / f"efficiency_{sequence.name}.png",
+            )
+            sys.stdout.write(_efficiency_text(sequence.name, curve) + f"  plot: {png}\n")
+    result.data = None
+    if args.plots:
+        report.plot_pr_curves(result, args.plots)
+    return result
 
 
 def _curve_label(key: str, curve: dict[str, Any]) -> str:

@@ -3,8 +3,8 @@
 Examples::
 
     loopgnn fit-vocab train.bag other_train_folder/ --extractor xfeat --out vocab.npz
-    loopgnn fit-vocab --synthetic td2 --seeds 0,1 --frames 300 --out loopgnn_ros/weights/vlad_xfeat.npz
-    loopgnn fit-vocab --bow --synthetic td2 --seeds 0,1 --frames 600 --stride 2 --out bow_orb.npz
+    loopgnn fit-vocab --synthetic td2 --seeds 0 1 --frames 300 --out loopgnn_ros/weights/vlad_xfeat.npz
+    loopgnn fit-vocab --bow --synthetic td2 --seeds 0 1 --frames 600 --stride 2 --out bow_orb.npz
 """
 
 from __future__ import annotations
@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from loopgnn_ros.commands.sources import SourceError, add_seeds_argument, add_source_arguments, iter_sequences
+
 __all__ = ["add_arguments", "iter_images", "run"]
 
 _LOG = logging.getLogger(__name__)
@@ -23,29 +25,24 @@ _LOG = logging.getLogger(__name__)
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the command line of ``loopgnn fit-vocab``."""
-    parser.add_argument(
-        "inputs",
+    add_source_arguments(
+        parser,
         nargs="*",
-        type=Path,
-        metavar="INPUT",
-        help="training sequences: bags, keyframe folders or image folders (*.png, *.jpg)",
+        inputs_help="training sequences: bags, keyframe folders or image folders (*.png, *.jpg)",
+        loop_gt=False,
     )
-    parser.add_argument("--extractor", default="xfeat", help="local feature extractor (default: xfeat)")
     parser.add_argument(
         "--bow",
         action="store_true",
         help="fit the ORB vocabulary tree of the bow baseline (k=10, L=3) instead of VLAD centres",
     )
     parser.add_argument("--out", type=Path, required=True, help="output vocabulary .npz")
-    parser.add_argument("--dataset", default=None, help="dataset config of the inputs (td2, nclt, path)")
     parser.add_argument("--clusters", type=int, default=64, help="number of VLAD centres (default: 64)")
     parser.add_argument("--seed", type=int, default=0, help="k-means seed (default: 0)")
     parser.add_argument(
         "--max-descriptors", type=int, default=200_000, help="descriptors clustered at most (default: 200000)"
     )
-    parser.add_argument("--max-keypoints", type=int, default=2048, help="keypoints per image (default: 2048)")
     parser.add_argument("--stride", type=int, default=1, help="use every N-th keyframe (default: 1)")
-    parser.add_argument("--device", default="cpu", help="torch device of deep extractors (default: cpu)")
     parser.add_argument("--batch-size", type=int, default=8, help="images per extraction batch (default: 8)")
     parser.add_argument(
         "--synthetic",
@@ -53,7 +50,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="DATASET",
         help="also fit on synthetic TRAIN-split frames of this dataset preset (td2, nclt)",
     )
-    parser.add_argument("--seeds", default="0", help="synthetic sequence seeds, comma separated (default: 0)")
+    add_seeds_argument(parser, "--seeds", [0], "synthetic sequence seeds")
     parser.add_argument(
         "--frames", type=int, default=300, help="frames per synthetic sequence (default: 300)"
     )
@@ -75,23 +72,18 @@ def _synthetic_images(dataset: str, seeds: list[int], n_frames: int, stride: int
                 )
 
 
-def _sequence_images(path: Path, dataset: str | None, stride: int) -> Iterator[np.ndarray]:
-    """Yield the prepared keyframe images of one input sequence."""
-    from loopgnn_ros.data.sources import SourceSpec, load_sequence
-
-    sequence = load_sequence(path, SourceSpec(dataset=dataset))
-    _LOG.info("%s: %d keyframes", path, len(sequence))
-    for i in range(0, len(sequence), stride):
-        yield sequence.image(i)
-
-
 def iter_images(args: argparse.Namespace) -> Iterator[np.ndarray]:
-    """Yield every training image the command line names."""
-    for path in args.inputs:
-        yield from _sequence_images(path, args.dataset, args.stride)
+    """Yield every training image the command line names.
+
+    Raises:
+        SourceError: if an input sequence cannot be read.
+    """
+    for path, sequence in iter_sequences(args):
+        _LOG.info("%s: %d keyframes", path, len(sequence))
+        for i in range(0, len(sequence), args.stride):
+            yield sequence.image(i)
     if args.synthetic:
-        seeds = [int(s) for s in str(args.seeds).split(",") if s.strip()]
-        yield from _synthetic_images(args.synthetic, seeds, args.frames, args.stride)
+        yield from _synthetic_images(args.synthetic, args.seeds, args.frames, args.stride)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -112,18 +104,22 @@ def run(args: argparse.Namespace) -> int:
     descriptors: list[np.ndarray] = []
     batch: list[np.ndarray] = []
     n_images = 0
-    with tqdm(desc=f"{extractor.name} features", unit="img") as bar:
-        for image in iter_images(args):
-            batch.append(image)
-            if len(batch) == args.batch_size:
+    try:
+        with tqdm(desc=f"{extractor.name} features", unit="img") as bar:
+            for image in iter_images(args):
+                batch.append(image)
+                if len(batch) == args.batch_size:
+                    descriptors.extend(f.descriptors for f in extractor.extract_batch(batch))
+                    n_images += len(batch)
+                    bar.update(len(batch))
+                    batch = []
+            if batch:
                 descriptors.extend(f.descriptors for f in extractor.extract_batch(batch))
                 n_images += len(batch)
                 bar.update(len(batch))
-                batch = []
-        if batch:
-            descriptors.extend(f.descriptors for f in extractor.extract_batch(batch))
-            n_images += len(batch)
-            bar.update(len(batch))
+    except SourceError as exc:
+        _LOG.error("%s", exc)
+        return 1
     if not descriptors:
         _LOG.error("the inputs hold no images")
         return 1

@@ -12,6 +12,16 @@ from __future__ import annotations
 import argparse
 import logging
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from loopgnn_ros.commands.sources import add_seeds_argument, add_source_arguments, source_spec
+from loopgnn_ros.core.index import RetrievalConfig
+
+if TYPE_CHECKING:
+    from loopgnn_ros.core.features import Extractor
+    from loopgnn_ros.core.model import LoopGNN, ModelConfig
+    from loopgnn_ros.core.vlad import VladVocabulary
+    from loopgnn_ros.learn.dataset import DescriptorCache
 
 __all__ = ["add_arguments", "run"]
 
@@ -20,27 +30,22 @@ _LOG = logging.getLogger(__name__)
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Declare the command line of ``loopgnn train``."""
-    parser.add_argument(
-        "inputs",
-        nargs="*",
-        type=Path,
-        metavar="INPUT",
-        help="training bags, keyframe folders or image folders",
+    add_source_arguments(
+        parser, nargs="*", inputs_help="training bags, keyframe folders or image folders", loop_gt=False
     )
     parser.add_argument(
         "--val", nargs="*", type=Path, default=[], metavar="INPUT", help="validation sequences"
     )
-    parser.add_argument("--dataset", default=None, help="dataset config of the inputs (td2, nclt or a YAML)")
     parser.add_argument(
         "--same-world",
         action="store_true",
         help="all training inputs share one ground-truth frame (NCLT): inter-sequence loops between them",
     )
     parser.add_argument("--synthetic", default=None, metavar="DATASET", help="train on synthetic sequences")
-    parser.add_argument("--train-seeds", nargs="*", type=int, default=[0, 1], help="synthetic train seeds")
-    parser.add_argument("--val-seeds", nargs="*", type=int, default=[100], help="synthetic validation seeds")
+    add_seeds_argument(parser, "--train-seeds", [0, 1], "synthetic train seeds")
+    add_seeds_argument(parser, "--val-seeds", [100], "synthetic validation seeds")
     parser.add_argument(
-        "--frames", type=int, default=600, help="frames per synthetic sequence (default: 600)"
+        "--frames", type=int, default=600, help="frames per synthetic sequence (default: %(default)s)"
     )
     parser.add_argument(
         "--keyframe-distance",
@@ -48,38 +53,59 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="synthetic keyframe spacing (default: dataset's)",
     )
-    parser.add_argument("--extractor", default="xfeat", help="local feature extractor (default: xfeat)")
-    parser.add_argument("--max-keypoints", type=int, default=2048, help="keypoints per image (default: 2048)")
     parser.add_argument("--vocabulary", type=Path, default=None, help="VLAD vocabulary (default: shipped)")
     parser.add_argument("--cache-dir", type=Path, default=Path(".cache/loopgnn"), help="descriptor cache")
-    parser.add_argument("--epochs", type=int, default=10, help="epochs (default: 10)")
-    parser.add_argument("--depth", type=int, default=6, help="GAT layers; 0 = Pair-NetVLAD (default: 6)")
-    parser.add_argument("--retrieval-ratio", type=float, default=0.01, help="clique size as map fraction")
+    _add_clique_arguments(parser, RetrievalConfig())
+    _add_model_arguments(parser)
+    _add_optimiser_arguments(parser)
+    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch default)")
+    parser.add_argument("--half", action="store_true", help="store the weights as float16 (half the size)")
+    parser.add_argument("--out", type=Path, default=None, help="checkpoint path (default: ./<name>.pt)")
+
+
+def _add_clique_arguments(parser: argparse.ArgumentParser, retrieval: RetrievalConfig) -> None:
+    """Declare the clique size flags, defaulting to ``RetrievalConfig``'s (as evaluation and the node)."""
     parser.add_argument(
-        "--min-neighbours", type=int, default=20, help="clique size floor (default: 20, as evaluation)"
+        "--retrieval-ratio",
+        type=float,
+        default=retrieval.retrieval_ratio,
+        help="clique size as map fraction (default: %(default)s)",
     )
-    parser.add_argument("--max-neighbours", type=int, default=100, help="clique size cap (default: 100)")
-    parser.add_argument("--exclude-recent", type=int, default=20, help="recent keyframes never retrieved")
+    parser.add_argument(
+        "--min-neighbours",
+        type=int,
+        default=retrieval.min_neighbours,
+        help="clique size floor (default: %(default)s, as evaluation)",
+    )
+    parser.add_argument(
+        "--max-neighbours",
+        type=int,
+        default=retrieval.max_neighbours,
+        help="clique size cap (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--exclude-recent",
+        type=int,
+        default=retrieval.exclude_recent,
+        help="recent keyframes never retrieved (default: %(default)s)",
+    )
     parser.add_argument("--intra-only", action="store_true", help="no inter-sequence cliques in training")
-    parser.add_argument("--lr", type=float, default=1e-4, help="Adam learning rate (default: 1e-4)")
-    parser.add_argument("--weight-decay", type=float, default=1e-4, help="Adam weight decay (default: 1e-4)")
-    parser.add_argument("--dropout", type=float, default=0.2, help="dropout (default: 0.2)")
+
+
+def _add_model_arguments(parser: argparse.ArgumentParser) -> None:
+    """Declare the architecture flags, defaulting to ``ModelConfig``'s."""
+    from loopgnn_ros.core.model import ModelConfig
+
+    model = ModelConfig()
+    parser.add_argument(
+        "--depth", type=int, default=model.depth, help="GAT layers; 0 = Pair-NetVLAD (default: %(default)s)"
+    )
+    parser.add_argument("--dropout", type=float, default=model.dropout, help="dropout (default: %(default)s)")
     parser.add_argument(
         "--no-appearance",
         action="store_true",
         help="GNN nodes start blank and learn from the clique's similarity structure only "
         "(generalises across worlds from few training sequences; the shipped loopgnn.pt)",
-    )
-    parser.add_argument("--batch-size", type=int, default=2, help="cliques per step (default: 2)")
-    parser.add_argument("--query-weight", type=float, default=1.0, help="extra weight of query edges")
-    parser.add_argument("--patience", type=int, default=3, help="early-stopping patience in epochs")
-    parser.add_argument(
-        "--train-keypoints", type=int, default=1024, help="keypoints sampled per node in training"
-    )
-    parser.add_argument(
-        "--freeze-netvlad",
-        action="store_true",
-        help="keep NetVLAD at its vocabulary initialisation and cache its output (much faster on CPU)",
     )
     parser.add_argument(
         "--init",
@@ -88,33 +114,54 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="CHECKPOINT",
         help="fine-tune this checkpoint (its architecture; --depth/--dropout/--no-appearance are ignored)",
     )
-    parser.add_argument("--seed", type=int, default=0, help="random seed (default: 0)")
-    parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch default)")
-    parser.add_argument("--device", default="cpu", help="torch device (default: cpu)")
-    parser.add_argument("--half", action="store_true", help="store the weights as float16 (half the size)")
-    parser.add_argument("--out", type=Path, default=None, help="checkpoint path (default: ./<name>.pt)")
 
 
-def run(args: argparse.Namespace) -> int:
-    """Build the training data, train, and save the checkpoint; return the exit code."""
-    import torch
+def _add_optimiser_arguments(parser: argparse.ArgumentParser) -> None:
+    """Declare the training-loop flags, defaulting to ``TrainConfig``'s."""
+    from loopgnn_ros.learn.train import TrainConfig
 
-    from loopgnn_ros.core.features import create_extractor
-    from loopgnn_ros.core.model import LoopGNN, ModelConfig, save_checkpoint
-    from loopgnn_ros.core.model.checkpoint import file_sha256
-    from loopgnn_ros.core.vlad import VladVocabulary, shipped_vocabulary_path
-    from loopgnn_ros.data.sources import SourceSpec
-    from loopgnn_ros.learn.dataset import build_pools, sequence_cache, synthetic_cache
-    from loopgnn_ros.learn.train import TrainConfig, train_model
+    train = TrainConfig()
+    parser.add_argument("--epochs", type=int, default=train.epochs, help="epochs (default: %(default)s)")
+    parser.add_argument(
+        "--lr", type=float, default=train.lr, help="Adam learning rate (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--weight-decay",
+        type=float,
+        default=train.weight_decay,
+        help="Adam weight decay (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--batch-size", type=int, default=train.batch_size, help="cliques per step (default: %(default)s)"
+    )
+    parser.add_argument(
+        "--query-weight", type=float, default=train.query_weight, help="extra weight of query edges"
+    )
+    parser.add_argument(
+        "--patience", type=int, default=train.patience, help="early-stopping patience in epochs"
+    )
+    parser.add_argument(
+        "--train-keypoints",
+        type=int,
+        default=train.train_keypoints,
+        help="keypoints sampled per node in training",
+    )
+    parser.add_argument(
+        "--freeze-netvlad",
+        action="store_true",
+        help="keep NetVLAD at its vocabulary initialisation and cache its output (much faster on CPU)",
+    )
+    parser.add_argument("--seed", type=int, default=train.seed, help="random seed (default: %(default)s)")
 
-    if not args.inputs and not args.synthetic:
-        _LOG.error("nothing to train on: give INPUT sequences or --synthetic DATASET")
-        return 2
-    if args.threads > 0:
-        torch.set_num_threads(args.threads)
-    extractor = create_extractor(args.extractor, max_keypoints=args.max_keypoints, device=args.device)
+
+def _sequence_caches(
+    args: argparse.Namespace, extractor: Extractor
+) -> tuple[list[DescriptorCache], list[DescriptorCache]]:
+    """Return the descriptor caches of the training and validation sequences (inputs, then synthetic)."""
+    from loopgnn_ros.learn.dataset import sequence_cache, synthetic_cache
+
     cache_dir = args.cache_dir
-    spec = SourceSpec(dataset=args.dataset)
+    spec = source_spec(args)
     train, val = [], []
     for path in args.inputs:
         world = "shared" if args.same_world else None
@@ -136,18 +183,78 @@ def run(args: argparse.Namespace) -> int:
                         keyframe_distance_m=spacing,
                     )
                 )
-    vocab_path = args.vocabulary or shipped_vocabulary_path(args.extractor)
+    return train, val
+
+
+def _vocabulary(
+    args: argparse.Namespace, extractor: Extractor, train: list[DescriptorCache]
+) -> tuple[VladVocabulary, Path]:
+    """Return the VLAD vocabulary and its path: the given or shipped one, else fitted on ``train``."""
+    from loopgnn_ros.core.vlad import VladVocabulary, shipped_vocabulary_path
+
+    vocab_path: Path = args.vocabulary or shipped_vocabulary_path(args.extractor)
     if vocab_path.is_file():
-        vocabulary = VladVocabulary.load(vocab_path)
-    else:
-        _LOG.warning("no vocabulary at %s: fitting one on the training descriptors", vocab_path)
-        metric = "cosine" if extractor.metric == "cosine" else extractor.metric
-        vocabulary = VladVocabulary.fit(
-            [c.descriptor_set(i) for c in train for i in range(len(c))],
-            metric=metric,
-            extractor=extractor.name,
-        )
-        vocabulary.save(vocab_path)
+        return VladVocabulary.load(vocab_path), vocab_path
+    _LOG.warning("no vocabulary at %s: fitting one on the training descriptors", vocab_path)
+    metric = "cosine" if extractor.metric == "cosine" else extractor.metric
+    vocabulary = VladVocabulary.fit(
+        [c.descriptor_set(i) for c in train for i in range(len(c))],
+        metric=metric,
+        extractor=extractor.name,
+    )
+    vocabulary.save(vocab_path)
+    return vocabulary, vocab_path
+
+
+def _model(
+    args: argparse.Namespace, vocabulary: VladVocabulary, extractor: Extractor
+) -> tuple[LoopGNN, ModelConfig] | None:
+    """Return the network to train (new, or the ``--init`` checkpoint's); None after logging an error."""
+    from loopgnn_ros.core.model import LoopGNN, ModelConfig
+
+    model_config = ModelConfig(
+        descriptor_dim=vocabulary.descriptor_dim,
+        n_clusters=vocabulary.n_clusters,
+        depth=args.depth,
+        dropout=args.dropout,
+        appearance=not args.no_appearance,
+    )
+    if args.init is None:
+        model = LoopGNN(model_config)
+        model.encoder.netvlad.init_from_centers(vocabulary.centers)
+        return model, model_config
+    from loopgnn_ros.core.model.checkpoint import load_checkpoint
+
+    try:
+        model, info = load_checkpoint(args.init, device=args.device)
+    except (OSError, ValueError) as exc:
+        _LOG.error("cannot fine-tune %s: %s", args.init, exc)
+        return None
+    if info.extractor != extractor.name:
+        _LOG.error("%s was trained on %s features, not %s", args.init, info.extractor, extractor.name)
+        return None
+    model = model.float()
+    return model, model.config
+
+
+def run(args: argparse.Namespace) -> int:
+    """Build the training data, train, and save the checkpoint; return the exit code."""
+    import torch
+
+    from loopgnn_ros.core.features import create_extractor
+    from loopgnn_ros.core.model import save_checkpoint
+    from loopgnn_ros.core.model.checkpoint import file_sha256
+    from loopgnn_ros.learn.dataset import build_pools
+    from loopgnn_ros.learn.train import TrainConfig, train_model
+
+    if not args.inputs and not args.synthetic:
+        _LOG.error("nothing to train on: give INPUT sequences or --synthetic DATASET")
+        return 2
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+    extractor = create_extractor(args.extractor, max_keypoints=args.max_keypoints, device=args.device)
+    train, val = _sequence_caches(args, extractor)
+    vocabulary, vocab_path = _vocabulary(args, extractor, train)
     retrieval = {
         "ratio": args.retrieval_ratio,
         "min_neighbours": args.min_neighbours,
@@ -166,29 +273,10 @@ def run(args: argparse.Namespace) -> int:
         sum(len(c) for c in val),
     )
     torch.manual_seed(args.seed)
-    model_config = ModelConfig(
-        descriptor_dim=vocabulary.descriptor_dim,
-        n_clusters=vocabulary.n_clusters,
-        depth=args.depth,
-        dropout=args.dropout,
-        appearance=not args.no_appearance,
-    )
-    if args.init is not None:
-        from loopgnn_ros.core.model.checkpoint import load_checkpoint
-
-        try:
-            model, info = load_checkpoint(args.init, device=args.device)
-        except (OSError, ValueError) as exc:
-            _LOG.error("cannot fine-tune %s: %s", args.init, exc)
-            return 2
-        if info.extractor != extractor.name:
-            _LOG.error("%s was trained on %s features, not %s", args.init, info.extractor, extractor.name)
-            return 2
-        model = model.float()
-        model_config = model.config
-    else:
-        model = LoopGNN(model_config)
-        model.encoder.netvlad.init_from_centers(vocabulary.centers)
+    built = _model(args, vocabulary, extractor)
+    if built is None:
+        return 2
+    model, model_config = built
     config = TrainConfig(
         epochs=args.epochs,
         lr=args.lr,
@@ -204,12 +292,7 @@ def run(args: argparse.Namespace) -> int:
     result = train_model(model, train_pools, val_pools, config)
     out = args.out or Path(f"{model_config.name}.pt")
     meta = result.meta(config)
-    meta["retrieval"] = retrieval
-    meta["inter_sequence"] = not args.intra_only
-    meta["train_sequences"] = [c.name for c in train]
-    meta["val_sequences"] = [c.name for c in val]
-    if args.init is not None:
-        meta["init_from"] = str(args.init)
+    meta.update(_training_record(args, retrieval, train, val))
     save_checkpoint(
         out,
         model,
@@ -229,3 +312,21 @@ def run(args: argparse.Namespace) -> int:
         result.wall_s,
     )
     return 0
+
+
+def _training_record(
+    args: argparse.Namespace,
+    retrieval: dict[str, Any],
+    train: list[DescriptorCache],
+    val: list[DescriptorCache],
+) -> dict[str, Any]:
+    """Return what the checkpoint records of its training: clique sizes, sequences, fine-tuning origin."""
+    record: dict[str, Any] = {
+        "retrieval": retrieval,
+        "inter_sequence": not args.intra_only,
+        "train_sequences": [c.name for c in train],
+        "val_sequences": [c.name for c in val],
+    }
+    if args.init is not None:
+        record["init_from"] = str(args.init)
+    return record

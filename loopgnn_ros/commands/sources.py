@@ -1,0 +1,139 @@
+"""The input flags the data commands share, and the one loop that reads their input sequences.
+
+`add_source_arguments` declares the INPUT sequences, ``--dataset`` (and ``--loop-gt``) and, for the
+commands that extract features, ``--extractor``, ``--max-keypoints`` and ``--device`` with the defaults
+of `EvalSettings`. `iter_sequences` loads the inputs through `loopgnn_ros.data.sources.load_sequence`.
+`add_seeds_argument` gives every command the same seed list: ``--seeds 0 1 2`` (``0,1,2`` is read too).
+"""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from loopgnn_ros.data.sequence import KeyframeSequence
+    from loopgnn_ros.data.sources import SourceSpec
+
+__all__ = ["SourceError", "add_seeds_argument", "add_source_arguments", "iter_sequences", "source_spec"]
+
+_INPUTS_HELP = "bags, keyframe folders or image folders (with --loop-gt)"
+
+
+class SourceError(Exception):
+    """An input sequence cannot be read (it does not exist, or its reader rejects it)."""
+
+    def __init__(self, path: Path, cause: Exception) -> None:
+        super().__init__(f"cannot read {path}: {cause}")
+        self.path = path
+        self.cause = cause
+
+
+def add_source_arguments(
+    parser: argparse.ArgumentParser,
+    *,
+    nargs: str = "+",
+    inputs_help: str = _INPUTS_HELP,
+    loop_gt: bool = True,
+    features: bool = True,
+) -> None:
+    """Declare the INPUT sequences, ``--dataset``, ``--loop-gt`` and the feature-extractor flags.
+
+    Args:
+        parser: the sub-command's parser.
+        nargs: ``+`` (at least one input) or ``*`` (inputs optional, e.g. beside ``--synthetic``).
+        inputs_help: help text of the INPUT positional.
+        loop_gt: declare ``--loop-gt`` (the loop matrix of an image folder).
+        features: declare ``--extractor``, ``--max-keypoints`` and ``--device``.
+    """
+    parser.add_argument("inputs", nargs=nargs, type=Path, metavar="INPUT", help=inputs_help)
+    parser.add_argument(
+        "--dataset", default=None, help="dataset config of the inputs (td2, nclt or a YAML); default: detect"
+    )
+    if loop_gt:
+        parser.add_argument("--loop-gt", type=Path, default=None, help="loop matrix of an image folder")
+    if features:
+        from loopgnn_ros.learn.methods.settings import EvalSettings
+
+        defaults = EvalSettings()
+        parser.add_argument(
+            "--extractor", default=defaults.extractor, help="local feature extractor (default: %(default)s)"
+        )
+        parser.add_argument(
+            "--max-keypoints",
+            type=int,
+            default=defaults.max_keypoints,
+            help="keypoints per image (default: %(default)s)",
+        )
+        parser.add_argument(
+            "--device",
+            default=defaults.device,
+            help="torch device of learned models and deep extractors (default: %(default)s)",
+        )
+
+
+class _Seeds(argparse.Action):
+    """Collect seeds given as ``0 1 2`` (or the older ``0,1,2``) into one list of ints."""
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: str | Sequence[Any] | None,
+        option_string: str | None = None,
+    ) -> None:
+        items = [values] if isinstance(values, str) else list(values or [])
+        try:
+            seeds = [int(part) for item in items for part in str(item).split(",") if part.strip()]
+        except ValueError:
+            parser.error(f"{option_string} takes integer seeds, got {' '.join(map(str, items))!r}")
+        setattr(namespace, self.dest, seeds)
+
+
+def add_seeds_argument(parser: argparse.ArgumentParser, flag: str, default: Sequence[int], text: str) -> None:
+    """Declare a list of synthetic sequence seeds, written ``FLAG 0 1 2``."""
+    shown = " ".join(str(s) for s in default)
+    parser.add_argument(
+        flag,
+        nargs="*",
+        action=_Seeds,
+        default=list(default),
+        metavar="SEED",
+        help=f"{text} (default: {shown})",
+    )
+
+
+def source_spec(args: argparse.Namespace, *, keyframe_distance_m: float | None = None) -> SourceSpec:
+    """Return how to read the inputs named on the command line (``--dataset``, ``--loop-gt``)."""
+    from loopgnn_ros.data.sources import SourceSpec
+
+    return SourceSpec(
+        dataset=args.dataset,
+        loop_gt=getattr(args, "loop_gt", None),
+        keyframe_distance_m=keyframe_distance_m,
+    )
+
+
+def iter_sequences(
+    args: argparse.Namespace,
+    *,
+    cache_dir: Path | None = None,
+    keyframe_distance_m: float | None = None,
+    progress: bool = False,
+) -> Iterator[tuple[Path, KeyframeSequence]]:
+    """Load the INPUT sequences one at a time, yielding each with its path.
+
+    Raises:
+        SourceError: if an input does not exist or cannot be read.
+    """
+    from loopgnn_ros.data.sources import load_sequence
+
+    spec = source_spec(args, keyframe_distance_m=keyframe_distance_m)
+    for path in args.inputs:
+        try:
+            sequence = load_sequence(path, spec, cache_dir=cache_dir, progress=progress)
+        except (FileNotFoundError, ValueError) as exc:
+            raise SourceError(path, exc) from exc
+        yield path, sequence
