@@ -8,8 +8,7 @@ import pytest
 
 from loopgnn_ros.core.clique import cosine_similarity, retrieval_cliques
 from loopgnn_ros.core.index import RetrievalConfig, VladIndex, neighbourhood
-from loopgnn_ros.learn.baselines.base import SequenceData
-from loopgnn_ros.learn.baselines.types import EvalSettings
+from loopgnn_ros.learn.methods import EvalSettings, SequenceData
 
 RULE = RetrievalConfig(
     retrieval_ratio=0.01, min_neighbours=3, max_neighbours=100, exclude_recent=5, exclude_recent_s=0.3
