@@ -14,13 +14,18 @@ import zipfile
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.clique import Clique, retrieval_cliques
 from loopgnn_ros.core.features import Extractor
+from loopgnn_ros.core.index import DEFAULT_RETRIEVAL, RetrievalConfig
 from loopgnn_ros.core.vlad import VladVocabulary
+
+if TYPE_CHECKING:
+    from loopgnn_ros.data.sources import SourceSpec
 
 __all__ = [
     "CliquePool",
@@ -260,14 +265,13 @@ def synthetic_cache(
 def sequence_cache(
     path: Path,
     extractor: Extractor,
+    spec: SourceSpec | None = None,
     *,
-    dataset: str | None = None,
-    loop_gt: Path | None = None,
     world: str | None = None,
     cache_dir: Path | None = None,
 ) -> DescriptorCache:
     """Return the keyframe cache of a bag, keyframe folder or image folder (``load_sequence`` input)."""
-    from loopgnn_ros.data.sequence import load_sequence
+    from loopgnn_ros.data.sources import load_sequence
 
     path = Path(path)
     name = path.stem if path.is_file() else path.name
@@ -275,7 +279,7 @@ def sequence_cache(
     if cached is not None and cached.is_file():
         cache = DescriptorCache.load(cached)
     else:
-        seq = load_sequence(path, dataset=dataset, loop_gt=loop_gt, cache_dir=cache_dir)
+        seq = load_sequence(path, spec, cache_dir=cache_dir)
         gt = seq.gt_poses
         frames = (
             (kf.stamp_ns, seq.image(i), None if gt is None else gt[i]) for i, kf in enumerate(seq.keyframes)
@@ -333,10 +337,7 @@ def build_pools(
     caches: Sequence[DescriptorCache],
     vocabulary: VladVocabulary,
     *,
-    ratio: float = 0.01,
-    min_neighbours: int = 20,
-    max_neighbours: int = 100,
-    exclude_recent: int = 20,
+    retrieval: RetrievalConfig = DEFAULT_RETRIEVAL,
     inter_sequence: bool = True,
 ) -> list[CliquePool]:
     """Group sequences by world and build one labelled retrieval clique per keyframe.
@@ -356,11 +357,9 @@ def build_pools(
         labels = _pool_labels(members)
         cliques = retrieval_cliques(
             vlad,
-            ratio=ratio,
-            min_neighbours=min_neighbours,
-            max_neighbours=max_neighbours,
-            exclude_recent=exclude_recent,
+            retrieval,
             sequence_ids=seq_ids,
+            stamps_ns=np.concatenate([c.stamps_ns for c in members]),
             inter_sequence=inter_sequence,
             labels=labels,
         )

@@ -1,21 +1,6 @@
-"""Benchmark the loop detector: per-stage latency at growing map sizes, memory and disk per keyframe.
+"""Run the offline benchmark (per-stage latency at growing map sizes, memory, disk) and the live one.
 
-How the maps are built (fast, yet with real descriptors): a synthetic TD2-style drive is rendered
-(``make_sequence``) and XFeat features of ``base_frames`` distinct frames of its first laps are
-extracted. Each map entry is one base frame's feature set augmented at random: a random 40-80% of its
-keypoints kept, keypoints jittered by 0.5 px, descriptors perturbed by Gaussian noise and
-re-normalised. Its real VLAD descriptor and node embedding are computed, and the entries are written
-in bulk through :class:`~loopgnn_ros.core.store.MapStore` (beyond the first ``pool_size`` entries an
-entry perturbs a pooled entry's VLAD descriptor and reuses its embedding and features, so 50k maps
-build in minutes); the detector then loads the map into its
-index the way the node reloads a map file. Query keyframes are later frames of the same drive (a
-revisit of the mapped places), processed through the real :class:`LoopDetector` from the prepared
-image, so every stage (extract, VLAD, embedding, retrieval, clique + GNN, verification) is timed by
-the detector itself (``DetectionResult.timings_ms``); ``total_cpu`` is the CPU time of the thread
-that ran the keyframe (with one thread, the cost without the other processes' contention). To keep
-disk use bounded, maps larger than ``full_features_max`` store only ``light_keypoints`` keypoints per
-entry (their retrieval, embedding and GNN costs are unchanged; their verification figures are flagged
-as not representative).
+How the maps are built and queried is described in :mod:`loopgnn_ros.learn.bench`.
 """
 
 from __future__ import annotations
@@ -31,7 +16,6 @@ import shutil
 import tempfile
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -42,122 +26,20 @@ from loopgnn_ros.core.detector import STAGES, DetectorConfig, LoopDetector
 from loopgnn_ros.core.index import VladIndex
 from loopgnn_ros.core.scoring import CliqueScorer
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
-from loopgnn_ros.core.store import DESCRIPTOR_DTYPES, MapStore
+from loopgnn_ros.core.store import MapStore
 from loopgnn_ros.core.types import Keyframe
 from loopgnn_ros.core.vlad import VladVocabulary
-from loopgnn_ros.learn.bench_live import LiveConfig, run_live
-from loopgnn_ros.learn.bench_maps import (
-    MAP_START_NS,
-    SourceFrames,
-    augment_features,
-    build_map,
-    render_source,
-    scaled_dataset,
-)
-from loopgnn_ros.learn.bench_report import TARGETS, Target, evaluate_targets, format_report
-from loopgnn_ros.nodes.detector_config import DetectorNodeConfig
+from loopgnn_ros.learn.bench.config import BenchConfig
+from loopgnn_ros.learn.bench.live import LiveConfig, run_live
+from loopgnn_ros.learn.bench.maps import MAP_START_NS, SourceFrames, build_map, render_source
+from loopgnn_ros.learn.bench.report import evaluate_targets
 
-__all__ = [
-    "BENCH_SCHEMA_VERSION",
-    "TARGETS",
-    "BenchConfig",
-    "SourceFrames",
-    "Target",
-    "augment_features",
-    "build_map",
-    "evaluate_targets",
-    "format_report",
-    "latency_stats",
-    "render_source",
-    "rss_bytes",
-    "run_bench",
-    "scaled_dataset",
-]
+__all__ = ["BENCH_SCHEMA_VERSION", "latency_stats", "rss_bytes", "run_bench"]
 
 _LOG = logging.getLogger(__name__)
 
 #: version of the JSON layout written by ``loopgnn bench --json``
 BENCH_SCHEMA_VERSION = 1
-
-
-@dataclass(frozen=True)
-class BenchConfig:
-    """What to benchmark and how.
-
-    Attributes:
-        sizes: map sizes (keyframes) at which latency is measured.
-        extractor: local feature extractor.
-        max_keypoints: keypoints per image.
-        scorer: clique scorer (``loopgnn`` uses the shipped checkpoint, else a randomly initialised
-            network of the same architecture: the same cost, meaningless scores).
-        base_frames: distinct rendered frames the map entries are derived from.
-        queries: query keyframes processed per map size.
-        seed: seed of the synthetic drive and the augmentation.
-        render_scale: raw render size as a fraction of TD2's 1024x544 (the pipeline always extracts
-            from the prepared 512x512 image; this only speeds up rendering).
-        keep_fraction: range of the fraction of keypoints an entry keeps.
-        keypoint_jitter_px: standard deviation of the keypoint jitter.
-        descriptor_noise: standard deviation of the descriptor noise (before re-normalising).
-        full_features_max: maps up to this size store full feature sets; larger ones light ones.
-        light_keypoints: keypoints stored per entry of a light map.
-        pool_size: entries with their own augmented features; later ones perturb a pooled entry.
-        vlad_noise: per-dimension noise on a pooled VLAD descriptor (0.0075: cosine about 0.9).
-        exact_retrieval_queries: extra retrieval-only queries timed per size (exact and two-stage).
-        coarse_dim: projected dimension of the two-stage retrieval compared with the exact one.
-        shortlist: shortlist of the two-stage retrieval.
-        sequence_depth: the detector's ``sequence.depth`` (following confirmed loops; 0 = off).
-        verification_threads: the detector's ``verification_threads``.
-        descriptor_dtype: precision of the map's local descriptors (the node's default: float32).
-        num_threads: torch and BLAS threads (0 = library defaults).
-        workdir: where map files go (a temporary folder when None); removed unless ``keep_maps``.
-        keep_maps: keep the map files.
-        progress: show progress bars.
-    """
-
-    sizes: tuple[int, ...] = (1000, 10000, 50000)
-    extractor: str = "xfeat"
-    max_keypoints: int = 2048
-    scorer: str = "loopgnn"
-    base_frames: int = 120
-    queries: int = 30
-    seed: int = 0
-    render_scale: float = 0.5
-    keep_fraction: tuple[float, float] = (0.4, 0.8)
-    keypoint_jitter_px: float = 0.5
-    descriptor_noise: float = 0.05
-    full_features_max: int = 10000
-    light_keypoints: int = 128
-    pool_size: int = 4000
-    vlad_noise: float = 0.0075
-    exact_retrieval_queries: int = 50
-    coarse_dim: int = 256
-    shortlist: int = 1000
-    sequence_depth: int = SequenceGuideConfig().depth
-    verification_threads: int = 1
-    descriptor_dtype: str = DetectorNodeConfig().map_descriptor_dtype
-    num_threads: int = 1
-    workdir: Path | None = None
-    keep_maps: bool = False
-    progress: bool = True
-
-    def __post_init__(self) -> None:
-        if not self.sizes or min(self.sizes) < 1:
-            raise ValueError(f"sizes must be positive map sizes, got {self.sizes}")
-        if self.base_frames < 2 or self.queries < 1:
-            raise ValueError("need at least 2 base frames and 1 query")
-        if self.sequence_depth < 0:
-            raise ValueError(f"sequence_depth must be >= 0, got {self.sequence_depth}")
-        if self.verification_threads < 1:
-            raise ValueError(f"verification_threads must be >= 1, got {self.verification_threads}")
-        if self.descriptor_dtype not in DESCRIPTOR_DTYPES:
-            raise ValueError(
-                f"descriptor_dtype must be one of {DESCRIPTOR_DTYPES}, got {self.descriptor_dtype}"
-            )
-        lo, hi = self.keep_fraction
-        if not 0.0 < lo <= hi <= 1.0:
-            raise ValueError(f"keep_fraction must satisfy 0 < low <= high <= 1, got {self.keep_fraction}")
-        if not 0.1 <= self.render_scale <= 1.0:
-            raise ValueError(f"render_scale must be in [0.1, 1], got {self.render_scale}")
 
 
 def rss_bytes(*, trim: bool = True) -> int:

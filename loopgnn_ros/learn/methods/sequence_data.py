@@ -1,9 +1,8 @@
-"""What every evaluated method shares: settings, the per-sequence data cache and the scored-pairs result.
+"""The per-sequence context every evaluated method reads: :class:`SequenceData` over a :class:`SequenceLike`.
 
-A method turns one sequence into :class:`PairScores`: unordered keyframe pairs ``(query, match)`` with
-``query > match``, one score each, and for verifying methods the verification outcome and relative
-pose. Local features, VLAD descriptors, neighbourhoods and verifications are computed once per
-sequence in :class:`SequenceData` and shared by all methods.
+Local features, VLAD descriptors, neighbourhoods and verifications are computed once per sequence in
+:class:`SequenceData` and shared by all methods; a shared resource that is missing (extractor,
+vocabulary) raises :class:`MethodUnavailableError`, which skips the row and not the run.
 """
 
 from __future__ import annotations
@@ -18,53 +17,38 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
-from loopgnn_ros.core.index import RetrievalConfig, neighbour_count
-from loopgnn_ros.core.types import Features
-from loopgnn_ros.learn.baselines.feature_cache import load_features, safe_name, save_features
-from loopgnn_ros.learn.baselines.runners import cliques_to_pairs, run_detector, verified_score
-from loopgnn_ros.learn.baselines.types import (
-    PROTOCOLS,
-    EvalSettings,
-    MethodUnavailableError,
-    PairScores,
-    SequenceLike,
-    Verified,
-)
+from loopgnn_ros.core.clique import cosine_similarity
+from loopgnn_ros.core.index import RetrievalConfig, neighbourhood
+from loopgnn_ros.core.types import CameraIntrinsics, Features, Keyframe
+from loopgnn_ros.learn.methods.feature_cache import load_features, safe_name, save_features
+from loopgnn_ros.learn.methods.scores import Verified
+from loopgnn_ros.learn.methods.settings import EvalSettings
 
-__all__ = [
-    "PROTOCOLS",
-    "EvalSettings",
-    "Method",
-    "MethodUnavailableError",
-    "PairScores",
-    "SequenceData",
-    "SequenceLike",
-    "Verified",
-    "cliques_to_pairs",
-    "neighbour_count",
-    "run_detector",
-    "verified_score",
-]
+__all__ = ["MethodUnavailableError", "SequenceData", "SequenceLike"]
 
 _LOG = logging.getLogger(__name__)
 
 
-class Method(Protocol):
-    """An evaluated method: one row of the table.
+class MethodUnavailableError(RuntimeError):
+    """A method cannot run (missing checkpoint, vocabulary or optional extractor); others still can."""
 
-    New rows (``calc``, ``loopcnn``: a global CNN descriptor scored by cosine) implement this and
-    register in :data:`loopgnn_ros.learn.baselines.METHODS`.
-    """
+
+class SequenceLike(Protocol):
+    """What the evaluator needs of a sequence (``loopgnn_ros.data.sequence.KeyframeSequence``)."""
 
     name: str
-    verifies: bool  # has a relative pose (RPE/ATE apply)
+    intrinsics: CameraIntrinsics
+    body_t_camera: np.ndarray
+    keyframes: list[Keyframe]
+    gt_poses: np.ndarray | None
+    loop_gt: np.ndarray | None
 
-    def run(self, data: SequenceData) -> PairScores:
-        """Score the pairs of one sequence.
+    def image(self, i: int) -> np.ndarray:
+        """Return the prepared image of keyframe ``i``."""
+        ...
 
-        Raises:
-            MethodUnavailableError: when a checkpoint, vocabulary or extractor is missing.
-        """
+    def __len__(self) -> int:
+        """Return the number of keyframes."""
         ...
 
 
@@ -116,10 +100,7 @@ class SequenceData:
         """Return the mask of ``candidates`` outside the recent window of ``query`` (frames, seconds)."""
         cfg = config or self.settings.retrieval
         cand = np.asarray(candidates, dtype=np.int64)
-        mask = np.abs(cand - query) > cfg.exclude_recent
-        if cfg.exclude_recent_s > 0:
-            mask &= np.abs(self.stamps[cand] - self.stamps[query]) >= round(cfg.exclude_recent_s * 1e9)
-        return mask
+        return cfg.eligible(query, cand, self.stamps[cand], int(self.stamps[query]))
 
     def positive_pairs(self, config: RetrievalConfig | None = None) -> set[tuple[int, int]]:
         """Return every ground-truth loop ``(query, match)``, ``query > match``, outside the recent window."""
@@ -240,9 +221,7 @@ class SequenceData:
         """Return the ``[N x N]`` VLAD cosine similarity matrix."""
         key = ("similarity", extractor)
         if key not in self.memo:
-            v = self.vlad(extractor)
-            unit = v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-12)
-            self.memo[key] = np.clip(unit @ unit.T, -1.0, 1.0).astype(np.float32)
+            self.memo[key] = cosine_similarity(self.vlad(extractor))
         result: np.ndarray = self.memo[key]
         return result
 
@@ -256,19 +235,11 @@ class SequenceData:
         recent window.
         """
         cfg = config or self.settings.retrieval
-        n = len(self)
-        result: list[npt.NDArray[np.int64]] = []
-        for q in range(n):
-            pool = np.arange(q, dtype=np.int64) if self.settings.protocol == "online" else np.arange(n)
-            pool = pool[self.eligible(q, pool, cfg)] if pool.size else pool
-            k = min(neighbour_count(q if self.settings.protocol == "online" else n, cfg), pool.size)
-            if k <= 0:
-                result.append(np.zeros(0, dtype=np.int64))
-                continue
-            sims = similarity[q, pool]
-            order = np.lexsort((pool, -sims))[:k]
-            result.append(pool[order])
-        return result
+        causal = self.settings.protocol == "online"
+        return [
+            neighbourhood(similarity[q], q, cfg, stamps_ns=self.stamps, causal=causal)
+            for q in range(len(self))
+        ]
 
     # -------------------------------------------------------------------------------- verification
     def verify(self, extractor: str, query: int, match: int) -> Verified:
