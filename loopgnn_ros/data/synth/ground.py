@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -10,7 +11,14 @@ import numpy.typing as npt
 
 from loopgnn_ros.data.synth.texture_ops import modulate as _modulate
 
-__all__ = ["GROUND_CELL_M", "GROUND_TEXEL_M", "compose_ground", "make_ground_tile"]
+__all__ = [
+    "GROUND_CELL_M",
+    "GROUND_TEXEL_M",
+    "GroundPatch",
+    "apply_ground_patches",
+    "compose_ground",
+    "make_ground_tile",
+]
 
 #: Ground tiles cover cells of this size; composed ground textures have this many metres per texel.
 GROUND_CELL_M = 4.0
@@ -18,6 +26,59 @@ GROUND_TEXEL_M = GROUND_CELL_M / 128
 
 U8 = npt.NDArray[np.uint8]
 F32 = npt.NDArray[np.float32]
+F64 = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class GroundPatch:
+    """A disc of ground copied by a rigid motion: the ground under a replica district.
+
+    Attributes:
+        center: ``(x, y)`` world centre of the disc at its destination.
+        radius: disc radius in metres (the copy fades out over its last metre).
+        rotation: yaw of the motion from the source to the destination, radians.
+        translation: ``(x, y)`` translation of the motion (applied after the rotation about the origin).
+    """
+
+    center: tuple[float, float]
+    radius: float
+    rotation: float
+    translation: tuple[float, float]
+
+
+def apply_ground_patches(texture: U8, origin: F64, patches: tuple[GroundPatch, ...]) -> U8:
+    """Return ``texture`` (ground texels from world ``origin``) with every patch copied into place."""
+    out = texture.copy()
+    texel = GROUND_TEXEL_M
+    h, w = texture.shape[:2]
+    for patch in patches:
+        c, s = np.cos(patch.rotation), np.sin(patch.rotation)
+        rot = np.array([[c, -s], [s, c]])
+        # destination texel -> world -> source world (inverse motion) -> source texel
+        to_world = np.array([[texel, 0.0, origin[0]], [0.0, texel, origin[1]]])
+        back = np.hstack([rot.T, (-rot.T @ np.asarray(patch.translation))[:, None]])
+        to_texel = np.array([[1 / texel, 0.0, -origin[0] / texel], [0.0, 1 / texel, -origin[1] / texel]])
+        affine = to_texel @ np.vstack([back, [0, 0, 1]]) @ np.vstack([to_world, [0, 0, 1]])
+        r_px = patch.radius / texel
+        cx, cy = (np.asarray(patch.center) - origin) / texel
+        x0, x1 = int(max(cx - r_px, 0)), int(min(cx + r_px + 1, w))
+        y0, y1 = int(max(cy - r_px, 0)), int(min(cy + r_px + 1, h))
+        if x0 >= x1 or y0 >= y1:
+            continue
+        shift = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
+        window = cv2.warpAffine(
+            texture,
+            (affine @ shift)[:2],
+            (x1 - x0, y1 - y0),
+            flags=cv2.INTER_LINEAR + cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_REFLECT,
+        )
+        yy, xx = np.mgrid[y0:y1, x0:x1]
+        dist = np.hypot(xx - cx, yy - cy) * texel
+        alpha = np.clip(patch.radius - dist, 0.0, 1.0)[..., None]
+        region = out[y0:y1, x0:x1].astype(np.float32)
+        out[y0:y1, x0:x1] = (region + alpha * (window.astype(np.float32) - region)).astype(np.uint8)
+    return out
 
 
 def make_ground_tile(kind: str, seed: int, size: int = 256) -> U8:

@@ -21,6 +21,7 @@ import numpy.typing as npt
 
 from loopgnn_ros.core.geometry import invert
 from loopgnn_ros.core.types import CameraIntrinsics
+from loopgnn_ros.data.synth.ground import apply_ground_patches
 from loopgnn_ros.data.synth.textures import (
     GROUND_TEXEL_M,
     compose_ground,
@@ -158,10 +159,15 @@ _GROUND_CACHE: OrderedDict[tuple[int, tuple[int, ...], float, bytes], list[U8]] 
 
 def _ground_pyramid(ground: GroundMap) -> list[U8]:
     """Return the mip pyramid of a world's ground texture (the last one is cached across renderers)."""
-    key = (ground.seed, ground.dirt.shape, ground.resolution, hashlib.sha1(ground.dirt.tobytes()).digest())
+    digest = hashlib.sha1(ground.dirt.tobytes())
+    digest.update(repr(ground.patches).encode())
+    key = (ground.seed, ground.dirt.shape, ground.resolution, digest.digest())
     levels = _GROUND_CACHE.get(key)
     if levels is None:
-        levels = _pyramid(compose_ground(ground.dirt, ground.resolution, ground.seed), min_size=64)[:6]
+        texture = compose_ground(ground.dirt, ground.resolution, ground.seed)
+        if ground.patches:
+            texture = apply_ground_patches(texture, ground.origin, ground.patches)
+        levels = _pyramid(texture, min_size=64)[:6]
         for level in levels:
             level.setflags(write=False)
         _GROUND_CACHE[key] = levels

@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from loopgnn_ros.data.synth.ground import GroundPatch
 from loopgnn_ros.data.synth.world import Face, World, WorldObject, _Layout, _road_frame, wall_face
 
 __all__ = ["ALIASING_LEVELS", "MIN_SEPARATION_M", "AliasingLevel", "Replica", "add_replicas"]
@@ -46,18 +47,22 @@ class AliasingLevel:
         object_copies: single roadside objects that get one copy each.
         weak_stretches: runs of identical weak-texture panels, each placed twice.
         stretch_m: length of one run along the road.
+        districts: discs of roadside around a random road point copied whole, ground included.
+        district_m: radius of a district.
     """
 
     motif_copies: int = 0
     object_copies: int = 0
     weak_stretches: int = 0
     stretch_m: float = 30.0
+    districts: int = 0
+    district_m: float = 14.0
 
 
 ALIASING_LEVELS: dict[str, AliasingLevel] = {
     "none": AliasingLevel(),
     "moderate": AliasingLevel(motif_copies=1, object_copies=6, weak_stretches=1),
-    "heavy": AliasingLevel(motif_copies=2, object_copies=14, weak_stretches=2),
+    "heavy": AliasingLevel(motif_copies=2, object_copies=14, weak_stretches=2, districts=3),
 }
 
 
@@ -110,6 +115,7 @@ class _Copier:
         self.faces = list(world.faces)
         self.objects = {o.id: o for o in world.objects}
         self.replicas: list[Replica] = []
+        self.patches: list[GroundPatch] = []
         self._next_id = max(self.objects, default=-1) + 1
         for obj in world.objects:
             self._paint(self._footprint(obj), obj.id)
@@ -185,12 +191,20 @@ class _Copier:
         rot = np.array([[c, -s], [s, c]])
         return angle, p_t - rot @ p_s
 
-    def copy_group(self, objects: list[WorldObject], *, min_fraction: float = 1.0, tries: int = 400) -> bool:
+    def copy_group(
+        self,
+        objects: list[WorldObject],
+        *,
+        min_fraction: float = 1.0,
+        anchor: F64 | None = None,
+        tries: int = 400,
+    ) -> bool:
         """Place one copy of ``objects`` at least ``MIN_SEPARATION_M`` from every placement of them.
 
         With ``min_fraction < 1`` the members that do not fit are left out, as long as that fraction fits.
+        ``anchor`` is the point the copy keeps beside the road (the group's centroid by default).
         """
-        centroid = np.mean([o.center for o in objects], axis=0)
+        centroid = np.mean([o.center for o in objects], axis=0) if anchor is None else np.asarray(anchor)
         taken = [centroid] + [r.apply(centroid) for r in self.replicas if r.sources == _ids(objects)]
         for _ in range(tries):
             angle, shift = self._motion(centroid)
@@ -284,9 +298,25 @@ class _Copier:
             out += [(p + normal * offset, yaw), (p - normal * offset, yaw + np.pi)]
         return out
 
+    def district(self, radius: float, tries: int = 40) -> bool:
+        """Copy every object within ``radius`` of a road point, and the ground under them, elsewhere."""
+        for _ in range(tries):
+            center, _ = _road_frame(self.rng, self.network)
+            members = [o for o in self.objects.values() if np.linalg.norm(o.center - center) < radius]
+            if len(members) < 2 or not self.copy_group(members, min_fraction=0.7, anchor=center):
+                continue
+            replica = self.replicas[-1]
+            x, y = (float(v) for v in replica.apply(center))
+            tx, ty = (float(v) for v in replica.translation)
+            self.patches.append(GroundPatch((x, y), radius, replica.rotation, (tx, ty)))
+            return True
+        return False
+
     def world_with_copies(self) -> World:
         """Return the world with every copy added (objects in id order)."""
-        return replace(self.world, faces=self.faces, objects=[self.objects[i] for i in sorted(self.objects)])
+        ground = replace(self.world.ground, patches=self.world.ground.patches + tuple(self.patches))
+        objects = [self.objects[i] for i in sorted(self.objects)]
+        return replace(self.world, faces=self.faces, objects=objects, ground=ground)
 
 
 def _ids(objects: list[WorldObject]) -> tuple[int, ...]:
@@ -338,4 +368,6 @@ def add_replicas(
             copied += copier.copy_group([single])
     for _ in range(level.weak_stretches):
         copier.weak_stretch(level.stretch_m)
+    for _ in range(level.districts):
+        copier.district(level.district_m)
     return copier.world_with_copies(), copier.replicas

@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from loopgnn_ros.data.synth.ground import GroundPatch
 from loopgnn_ros.data.synth.textures import fractal_noise
 
 __all__ = ["Face", "GroundMap", "Occluder", "World", "WorldObject", "box_faces", "build_world", "wall_face"]
@@ -73,12 +74,13 @@ class WorldObject:
 
 @dataclass(frozen=True)
 class GroundMap:
-    """Ground layout: a raster of track (dirt) weight over the world and the ground tile seed."""
+    """Ground layout: a raster of track (dirt) weight, the ground tile seed and copied discs (replicas)."""
 
     dirt: F32
     origin: F64
     resolution: float
     seed: int
+    patches: tuple[GroundPatch, ...] = ()
 
 
 @dataclass(frozen=True)
