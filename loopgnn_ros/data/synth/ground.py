@@ -77,7 +77,7 @@ def apply_ground_patches(texture: U8, origin: F64, patches: tuple[GroundPatch, .
         dist = np.hypot(xx - cx, yy - cy) * texel
         alpha = np.clip(patch.radius - dist, 0.0, 1.0)[..., None]
         region = out[y0:y1, x0:x1].astype(np.float32)
-        out[y0:y1, x0:x1] = (region + alpha * (window.astype(np.float32) - region)).astype(np.uint8)
+        out[y0:y1, x0:x1] = np.rint(region + alpha * (window.astype(np.float32) - region)).astype(np.uint8)
     return out
 
 

@@ -115,3 +115,28 @@ def test_bag_records_the_generator_settings(tmp_path) -> None:
     assert info["name"] == seq.name and info["frames"] == 4
     metadata = (report.path / "metadata.yaml").read_text()
     assert "loopgnn.synth" in metadata and json.dumps("moderate") in metadata.replace("\\", "")
+
+
+def test_ground_patch_moves_the_ground_rigidly() -> None:
+    from loopgnn_ros.data.synth.ground import GROUND_TEXEL_M, GroundPatch, apply_ground_patches
+
+    rng = np.random.default_rng(0)
+    texture = rng.integers(0, 255, (800, 800, 3)).astype(np.uint8)
+    origin = np.array([-10.0, -5.0])
+    angle, shift = np.pi / 2, np.array([12.0, -1.0])
+    center_src = np.array([-3.0, 3.0])
+    rot = np.array([[0.0, -1.0], [1.0, 0.0]])
+    center_dst = rot @ center_src + shift
+    patch = GroundPatch((float(center_dst[0]), float(center_dst[1])), 2.0, angle, (12.0, -1.0))
+    out = apply_ground_patches(texture, origin, (patch,))
+
+    def texel(xy: np.ndarray) -> tuple[int, int]:
+        col, row = np.round((xy - origin) / GROUND_TEXEL_M).astype(int)
+        return int(row), int(col)
+
+    for offset in ([0.0, 0.0], [0.5, -0.3], [-0.8, 0.6]):  # inside the disc (1 m from its rim or more)
+        src = center_src + offset
+        moved, source = out[texel(rot @ src + shift)].astype(int), texture[texel(src)].astype(int)
+        np.testing.assert_allclose(moved, source, atol=1)  # OpenCV's fixed-point bilinear warp
+    far = center_dst + np.array([3.0, 0.0])  # outside the disc: untouched
+    np.testing.assert_array_equal(out[texel(far)], texture[texel(far)])
