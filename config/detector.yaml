@@ -1,9 +1,12 @@
-# Parameters of the `detector` node (loopgnn_ros/nodes/detector_node.py), one-to-one with the
-# dataclasses DetectorConfig (loopgnn_ros/core/detector.py, with RetrievalConfig, VerificationConfig and
-# SequenceGuideConfig nested as retrieval.*, verification.* and sequence.*) and DetectorNodeConfig (the node's topics, camera and paths).
-# The values below are the defaults. Use: detector --ros-args --params-file config/detector.yaml
+# Parameters of the `detector` node (loopgnn_ros/nodes/detector_node.py), one-to-one with the fields of
+# DetectorConfig (RetrievalConfig, VerificationConfig and SequenceGuideConfig nested as retrieval.*,
+# verification.* and sequence.*) and DetectorNodeConfig (the node's topics, camera and paths).
+# The values are the defaults; each comment is the field's description and its range or choices.
+# Generated from the dataclasses by `python -m loopgnn_ros.nodes.param_files` (a test checks it).
+# Use: detector --ros-args --params-file config/detector.yaml
 detector:
   ros__parameters:
+    # --- DetectorConfig (loopgnn_ros.core.detector)
     extractor: xfeat  # local feature extractor (xfeat | orb | sift | aliked | disk)
     max_keypoints: 2048  # keypoints per image [16, 16384]
     image_width: 512  # width images are resized to before extraction (px) [32, 4096]
@@ -25,7 +28,7 @@ detector:
       hamming_threshold: 64  # largest Hamming distance of an ORB match [0, 256]
       min_inlier_ratio: 0.5  # inlier ratio a verified loop needs [0, 1]
     scorer: loopgnn  # clique scorer (loopgnn | pair-netvlad | xfeat-ransac | vlad)
-    score_threshold: 0.5  # candidates scoring at least this are verified [0, 1]
+    score_threshold: 0.5  # candidates scoring at least this are verified [0, inf)
     max_verifications: 10  # most candidates verified per keyframe (0 = no limit) [0, 10000]
     accept_unverified: false  # report scores without verification (evaluation only)
     max_rotation_deg: 0.0  # reject loops whose estimated rotation exceeds this (deg; 0 = no limit) [0, 180]
@@ -35,6 +38,7 @@ detector:
       width: 2  # verify candidates within this many ids of a guiding loop's match, whatever their score [0, 100000]
       min_inlier_ratio: 0.85  # inlier ratio a loop needs to guide [0, 1]
     verification_threads: 1  # threads verifying a keyframe's candidates (same result, less latency) [1, 64]
+    # --- DetectorNodeConfig (loopgnn_ros.nodes.detector_config)
     image_topic: image  # image topic (raw: sensor_msgs/Image; compressed: <topic>/compressed)
     image_transport: raw  # image transport (raw | compressed)
     camera_info_topic: camera_info  # sensor_msgs/CameraInfo topic (used when fx is 0)

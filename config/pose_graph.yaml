@@ -1,38 +1,41 @@
-# Parameters of the `pose_graph` node: one-to-one with PoseGraphConfig (loopgnn_ros/core/posegraph.py)
-# and PoseGraphNodeConfig (loopgnn_ros/nodes/pose_graph_node.py). Use: pose_graph --ros-args --params-file THIS
+# Parameters of the `pose_graph` node (loopgnn_ros/nodes/pose_graph_node.py), one-to-one with the fields of
+# PoseGraphConfig (the graph) and PoseGraphNodeConfig (the node's topics, frame and files).
+# The values are the defaults; each comment is the field's description and its range or choices.
+# Generated from the dataclasses by `python -m loopgnn_ros.nodes.param_files` (a test checks it).
+# Use: pose_graph --ros-args --params-file config/pose_graph.yaml
 pose_graph:
   ros__parameters:
-    # --- graph (PoseGraphConfig)
-    robust_kernel: huber               # loop factors: huber | cauchy | dcs | none
-    robust_parameter: 1.345            # huber / cauchy k, dcs phi (whitened units)
-    odometry_sigma_rot: 0.01           # between consecutive keyframes (rad)
-    odometry_sigma_trans: 0.05         # between consecutive keyframes (m)
-    use_keyframe_covariance: false     # noise from the keyframes' covariance increment when valid, else sigmas
-    prior_sigma_rot: 0.0001            # prior on the first keyframe (rad)
-    prior_sigma_trans: 0.0001          # prior on the first keyframe (m)
-    loop_sigma_rot: 0.02               # loop closures (rad)
-    loop_sigma_trans: 0.1              # metric loop closures (m)
-    loop_sigma_direction: 0.05         # scale-free loop closures: translation direction (rad)
-    outlier_guard: gnc                 # gnc | none
-    gnc_inlier_probability: 0.99       # chi-square quantile of the inlier threshold
-    relinearize_threshold: 0.01        # iSAM2
-    relinearize_skip: 1                # iSAM2
-    extra_isam2_updates: 2             # extra iSAM2 iterations after a loop changes the graph
-    scale_from_triangulation: true     # metric scale for monocular loops from neighbouring loops + odometry
-    triangulation_window: 3            # neighbouring loops: max keyframe id distance
-    triangulation_min_angle_deg: 3.0   # minimum ray angle
-    triangulation_max_residual_ratio: 0.2
-    max_pending_loops: 256             # loops waiting for their keyframes
-    body_t_camera:                     # T_body_camera, row-major 4x4 (default: optical frame looking forward)
+    # --- PoseGraphConfig (loopgnn_ros.core.posegraph_config)
+    robust_kernel: huber  # robust kernel of loop factors (huber | cauchy | dcs | none)
+    robust_parameter: 1.345  # kernel parameter in whitened units (huber/cauchy k, dcs phi) (0, inf)
+    odometry_sigma_rot: 0.01  # odometry noise between consecutive keyframes, rotation (rad) (0, inf)
+    odometry_sigma_trans: 0.05  # odometry noise between consecutive keyframes, translation (m) (0, inf)
+    use_keyframe_covariance: false  # odometry noise from the keyframes' covariance increment when valid
+    prior_sigma_rot: 0.0001  # prior on the first keyframe, rotation (rad) (0, inf)
+    prior_sigma_trans: 0.0001  # prior on the first keyframe, translation (m) (0, inf)
+    loop_sigma_rot: 0.02  # loop closure noise, rotation (rad) (0, inf)
+    loop_sigma_trans: 0.1  # metric loop closure noise, translation (m) (0, inf)
+    loop_sigma_direction: 0.05  # scale-free loop closure noise, translation direction (rad) (0, inf)
+    outlier_guard: gnc  # outlier guard on loop closures (gnc | none)
+    gnc_inlier_probability: 0.99  # chi-square quantile of the per-loop inlier threshold (0, 1)
+    relinearize_threshold: 0.01  # iSAM2 relinearisation threshold [0, inf)
+    relinearize_skip: 1  # iSAM2: relinearise every this many updates [1, inf)
+    extra_isam2_updates: 2  # extra iSAM2 iterations after a loop changes the graph [0, inf)
+    scale_from_triangulation: true  # give scale-free loops metric scale by triangulating against odometry
+    triangulation_window: 3  # neighbouring loops used for triangulation: max keyframe id distance [1, inf)
+    triangulation_min_angle_deg: 3.0  # minimum angle between the triangulated rays (deg) [0, 180]
+    triangulation_max_residual_ratio: 0.2  # max triangulation residual relative to the baseline [0, inf)
+    max_pending_loops: 256  # loop closures kept while waiting for their keyframes [0, inf)
+    body_t_camera:  # camera extrinsic T_body_camera, rigid, row-major 4x4 (default: optical frame forward)
       [0.0, 0.0, 1.0, 0.0,
        -1.0, 0.0, 0.0, 0.0,
        0.0, -1.0, 0.0, 0.0,
        0.0, 0.0, 0.0, 1.0]
-    # --- node (PoseGraphNodeConfig)
-    keyframes_topic: /detector/keyframes
-    loop_closures_topic: /detector/loop_closures
-    map_frame: map
-    map_path: ""                       # SQLite file of the graph; empty = in memory
-    trajectory_path: pose_graph_trajectory.tum   # written by ~/save_trajectory
-    extrinsic_from_messages: true      # adopt LoopClosure.body_t_camera when it differs
-    queue_depth: 1000
+    # --- PoseGraphNodeConfig (loopgnn_ros.nodes.pose_graph_config)
+    keyframes_topic: /detector/keyframes  # loopgnn_interfaces/Keyframe input topic
+    loop_closures_topic: /detector/loop_closures  # loopgnn_interfaces/LoopClosure input topic
+    map_frame: map  # frame id of the published path and markers
+    map_path: ''  # SQLite file of the graph (restart rebuilds it); empty = in memory
+    trajectory_path: pose_graph_trajectory.tum  # TUM file written by the ~/save_trajectory service
+    extrinsic_from_messages: true  # adopt the extrinsic carried by LoopClosure messages when it differs from body_t_camera
+    queue_depth: 1000  # history depth of the RELIABLE input subscriptions [1, 100000]

@@ -18,11 +18,12 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import numpy.typing as npt
 
-from loopgnn_ros.core.features import Extractor, extractor_metric
+from loopgnn_ros.core.features import EXTRACTOR_NAMES, Extractor, extractor_metric
 from loopgnn_ros.core.geometry import rotation_angle_deg
 from loopgnn_ros.core.index import RetrievalConfig, VladIndex
-from loopgnn_ros.core.scoring import CliqueScorer
+from loopgnn_ros.core.scoring import SCORER_NAMES, CliqueScorer
 from loopgnn_ros.core.sequence_guide import SequenceGuide, SequenceGuideConfig
+from loopgnn_ros.core.settings import setting, validate
 from loopgnn_ros.core.store import MapMetadata, MapStore
 from loopgnn_ros.core.types import CameraIntrinsics, Features, Keyframe, LoopClosure
 from loopgnn_ros.core.verify import Verification, VerificationConfig, verify_pair
@@ -68,24 +69,31 @@ class DetectorConfig:
             release the GIL); the outcome does not depend on it, only the latency.
     """
 
-    extractor: str = "xfeat"
-    max_keypoints: int = 2048
-    image_width: int = 512
-    image_height: int = 512
+    extractor: str = setting("xfeat", "local feature extractor", choices=EXTRACTOR_NAMES)
+    max_keypoints: int = setting(2048, "keypoints per image", low=16, high=16384)
+    image_width: int = setting(512, "width images are resized to before extraction (px)", low=32, high=4096)
+    image_height: int = setting(512, "height images are resized to before extraction (px)", low=32, high=4096)
     retrieval: RetrievalConfig = field(default_factory=RetrievalConfig)
     verification: VerificationConfig = field(default_factory=VerificationConfig)
-    scorer: str = "loopgnn"
-    score_threshold: float = 0.5
-    max_verifications: int = 10
-    accept_unverified: bool = False
-    max_rotation_deg: float = 0.0
-    max_closures: int = 0
+    scorer: str = setting("loopgnn", "clique scorer", choices=SCORER_NAMES)
+    score_threshold: float = setting(0.5, "candidates scoring at least this are verified", low=0.0)
+    max_verifications: int = setting(
+        10, "most candidates verified per keyframe (0 = no limit)", low=0, high=10000
+    )
+    accept_unverified: bool = setting(False, "report scores without verification (evaluation only)")
+    max_rotation_deg: float = setting(
+        0.0, "reject loops whose estimated rotation exceeds this (deg; 0 = no limit)", low=0.0, high=180.0
+    )
+    max_closures: int = setting(
+        0, "accepted loops kept per keyframe, most inliers first (0 = all)", low=0, high=10000
+    )
     sequence: SequenceGuideConfig = field(default_factory=SequenceGuideConfig)
-    verification_threads: int = 1
+    verification_threads: int = setting(
+        1, "threads verifying a keyframe's candidates (same result, less latency)", low=1, high=64
+    )
 
     def __post_init__(self) -> None:
-        if self.verification_threads < 1:
-            raise ValueError(f"verification_threads must be >= 1, got {self.verification_threads}")
+        validate(self)
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from loopgnn_ros.core.settings import setting, validate
+
 __all__ = ["RetrievalConfig", "VladIndex", "neighbour_count"]
 
 I64 = npt.NDArray[np.int64]
@@ -35,22 +37,22 @@ class RetrievalConfig:
         exclude_recent_s: nor are keyframes within this many seconds before the query stamp.
     """
 
-    retrieval_ratio: float = 0.01
-    min_neighbours: int = 20
-    max_neighbours: int = 100
-    exclude_recent: int = 20
-    exclude_recent_s: float = 0.0
+    retrieval_ratio: float = setting(0.01, "VLAD neighbourhood as a fraction of the map", low=0.0, high=1.0)
+    min_neighbours: int = setting(20, "neighbourhood floor (keyframes)", low=1, high=10000)
+    max_neighbours: int = setting(100, "neighbourhood cap (keyframes)", low=1, high=10000)
+    exclude_recent: int = setting(
+        20, "keyframes just before the query that are never candidates", low=0, high=1_000_000
+    )
+    exclude_recent_s: float = setting(
+        0.0, "seconds before the query whose keyframes are never candidates", low=0.0, high=1e9
+    )
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.retrieval_ratio <= 1.0:
-            raise ValueError(f"retrieval_ratio must be in [0, 1], got {self.retrieval_ratio}")
-        if self.min_neighbours < 0 or self.max_neighbours < self.min_neighbours:
+        validate(self)
+        if self.max_neighbours < self.min_neighbours:
             raise ValueError(
-                "need 0 <= min_neighbours <= max_neighbours, "
-                f"got {self.min_neighbours} and {self.max_neighbours}"
+                f"need min_neighbours <= max_neighbours, got {self.min_neighbours} and {self.max_neighbours}"
             )
-        if self.exclude_recent < 0 or self.exclude_recent_s < 0:
-            raise ValueError("exclude_recent and exclude_recent_s must be >= 0")
 
 
 def neighbour_count(n_keyframes: int, config: RetrievalConfig) -> int:

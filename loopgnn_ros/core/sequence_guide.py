@@ -16,6 +16,8 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 
+from loopgnn_ros.core.settings import setting, validate
+
 __all__ = ["SequenceGuide", "SequenceGuideConfig"]
 
 
@@ -32,15 +34,21 @@ class SequenceGuideConfig:
         min_inlier_ratio: only loops accepted with at least this inlier ratio guide.
     """
 
-    depth: int = 2
-    width: int = 2
-    min_inlier_ratio: float = 0.85
+    depth: int = setting(
+        2, "loops accepted for the last this many keyframes guide verification (0 = off)", low=0, high=100000
+    )
+    width: int = setting(
+        2,
+        "verify candidates within this many ids of a guiding loop's match, whatever their score",
+        low=0,
+        high=100000,
+    )
+    min_inlier_ratio: float = setting(0.85, "inlier ratio a loop needs to guide", low=0.0, high=1.0)
 
     def __post_init__(self) -> None:
-        if self.depth < 0 or self.width < 0:
+        if self.depth < 0 or self.width < 0:  # the wording the evaluate CLI reports; then the ranges
             raise ValueError(f"depth and width must be >= 0, got {self.depth} and {self.width}")
-        if not 0.0 <= self.min_inlier_ratio <= 1.0:
-            raise ValueError(f"min_inlier_ratio must be in [0, 1], got {self.min_inlier_ratio}")
+        validate(self)
 
     @property
     def enabled(self) -> bool:

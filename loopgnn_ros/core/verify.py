@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
+from loopgnn_ros.core.settings import setting, validate
 from loopgnn_ros.core.types import Features
 
 __all__ = ["VERIFY_METHODS", "Verification", "VerificationConfig", "mutual_matches", "verify_pair"]
@@ -51,23 +52,20 @@ class VerificationConfig:
         min_inlier_ratio: a pair is accepted when inliers / matches reaches this.
     """
 
-    method: str = "magsac"
-    threshold_px: float = 3.0
-    confidence: float = 0.999
-    max_iterations: int = 2_000
-    min_matches: int = 16
-    cosine_threshold: float = 0.82
-    ratio_threshold: float = 0.0
-    hamming_threshold: int = 64
-    min_inlier_ratio: float = 0.5
+    method: str = setting("magsac", "robust estimator of the fundamental matrix", choices=VERIFY_METHODS)
+    threshold_px: float = setting(3.0, "RANSAC inlier threshold (px)", low=0.1, high=100.0)
+    confidence: float = setting(0.999, "RANSAC confidence", low=0.5, high=0.999999)
+    max_iterations: int = setting(2_000, "RANSAC iterations", low=10, high=1_000_000)
+    min_matches: int = setting(16, "mutual matches needed to try a fundamental matrix", low=8, high=100000)
+    cosine_threshold: float = setting(
+        0.82, "mutual-match cosine threshold (float descriptors)", low=-1.0, high=1.0
+    )
+    ratio_threshold: float = setting(0.0, "Lowe ratio for euclidean descriptors (0 = off)", low=0.0, high=1.0)
+    hamming_threshold: int = setting(64, "largest Hamming distance of an ORB match", low=0, high=256)
+    min_inlier_ratio: float = setting(0.5, "inlier ratio a verified loop needs", low=0.0, high=1.0)
 
     def __post_init__(self) -> None:
-        if self.method not in VERIFY_METHODS:
-            raise ValueError(
-                f"unknown verification method {self.method!r}: choose {', '.join(VERIFY_METHODS)}"
-            )
-        if self.threshold_px <= 0 or not 0 < self.confidence < 1 or self.max_iterations <= 0:
-            raise ValueError("threshold_px and max_iterations must be > 0 and confidence in (0, 1)")
+        validate(self)
 
 
 @dataclass(frozen=True)

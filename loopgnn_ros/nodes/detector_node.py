@@ -20,22 +20,14 @@ import numpy.typing as npt
 from loopgnn_ros.core.detector import STAGES, DetectionResult, DetectorConfig, LoopDetector
 from loopgnn_ros.core.geometry import is_valid_pose
 from loopgnn_ros.core.types import CameraIntrinsics, Keyframe
-from loopgnn_ros.nodes.detector_config import SPECS, DetectorNodeConfig, Extrinsic
+from loopgnn_ros.nodes.detector_config import DetectorNodeConfig, detector_settings
 from loopgnn_ros.nodes.diagnostics import detector_diagnostics, diagnostic_array
 from loopgnn_ros.nodes.markers import line_list
 from loopgnn_ros.nodes.params import declare_parameters, read_parameters
 from loopgnn_ros.nodes.runner import run_node
 from loopgnn_ros.nodes.work_queue import DropOldestQueue
 
-__all__ = [
-    "SPECS",
-    "DetectorNodeConfig",
-    "DropOldestQueue",
-    "Extrinsic",
-    "build_detector",
-    "create_node",
-    "main",
-]
+__all__ = ["build_detector", "create_node", "main"]
 
 
 def build_detector(
@@ -113,9 +105,10 @@ def _make_node_class() -> type:
 
         def __init__(self, **kwargs: Any) -> None:
             super().__init__("detector", **kwargs)
-            declare_parameters(self, [DetectorConfig(), DetectorNodeConfig()], SPECS)
-            self.config: DetectorConfig = read_parameters(self, DetectorConfig, SPECS)
-            self.node_config: DetectorNodeConfig = read_parameters(self, DetectorNodeConfig, SPECS)
+            settings = detector_settings()
+            declare_parameters(self, [DetectorConfig(), DetectorNodeConfig()], settings)
+            self.config: DetectorConfig = read_parameters(self, DetectorConfig, settings)
+            self.node_config: DetectorNodeConfig = read_parameters(self, DetectorNodeConfig, settings)
             nc = self.node_config
             self.body_t_camera = nc.body_t_camera.matrix()
             self._raw_intrinsics: CameraIntrinsics | None = None

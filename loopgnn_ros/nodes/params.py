@@ -1,65 +1,67 @@
-"""Mirror frozen config dataclasses one-to-one as ROS 2 parameters (and ROS parameter YAML files).
+"""Mirror frozen config dataclasses one-to-one as ROS 2 parameters.
 
-A nested dataclass field becomes a dotted prefix: ``DetectorConfig.retrieval.exclude_recent`` is
-the parameter ``retrieval.exclude_recent``, and nests the same way in a ``ros__parameters`` YAML file.
+A nested dataclass field becomes a dotted prefix: ``DetectorConfig.retrieval.exclude_recent`` is the
+parameter ``retrieval.exclude_recent``. The description, range and choices of every parameter come from
+the fields' :class:`~loopgnn_ros.core.settings.Setting` metadata; a bad value, whether rclpy's descriptor
+or the setting refuses it, is reported as one ``ValueError``:
+``parameter max_keypoints=-5 is out of range [16, 16384]``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import typing
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
-from pathlib import Path
+from collections.abc import Iterator, Mapping, Sequence
 from typing import Any, TypeVar
 
-import yaml
+from loopgnn_ros.core.settings import Setting, collect_settings
 
 __all__ = [
-    "ParamSpec",
-    "check_value",
+    "ParamValue",
+    "check_parameter",
+    "coerce",
     "declare_parameters",
     "flatten",
-    "load_parameter_file",
+    "parameter_settings",
     "read_parameters",
-    "to_parameter_yaml",
     "unflatten",
 ]
 
 C = TypeVar("C")
 
+#: a parameter value: a scalar, or a list of floats for a ``tuple[float, ...]`` field
+ParamValue = bool | int | float | str | list[float]
+
 _SCALARS = (bool, int, float, str)
+_INT64 = 2**63 - 1
 
 
-@dataclass(frozen=True)
-class ParamSpec:
-    """Description and allowed values of one parameter.
-
-    Attributes:
-        description: what the parameter does (shown by ``ros2 param describe``).
-        low, high: inclusive numeric range (both or neither).
-        choices: allowed string values.
-    """
-
-    description: str
-    low: float | None = None
-    high: float | None = None
-    choices: tuple[str, ...] = ()
+def _leaves(cls: type, prefix: str = "") -> Iterator[tuple[str, Any]]:
+    """Yield ``(dotted name, type)`` of every leaf field of a (nested) dataclass."""
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        name = f"{prefix}{f.name}"
+        kind = hints[f.name]
+        if dataclasses.is_dataclass(kind) and isinstance(kind, type):
+            yield from _leaves(kind, f"{name}.")
+        else:
+            yield name, kind
 
 
-def _field_types(cls: type) -> dict[str, Any]:
-    return typing.get_type_hints(cls)
+def _is_float_tuple(kind: Any) -> bool:
+    return typing.get_origin(kind) is tuple and typing.get_args(kind) == (float, Ellipsis)
 
 
-def flatten(config: object, prefix: str = "") -> dict[str, bool | int | float | str]:
-    """Return ``{dotted name: value}`` of a (nested) dataclass instance.
+def flatten(config: object, prefix: str = "") -> dict[str, ParamValue]:
+    """Return ``{dotted name: value}`` of a (nested) dataclass instance (tuples become lists).
 
     Raises:
-        TypeError: if a field is neither a scalar (bool, int, float, str) nor a dataclass.
+        TypeError: if a field is neither a scalar (bool, int, float, str), a tuple of floats nor a
+            dataclass.
     """
     if not dataclasses.is_dataclass(config) or isinstance(config, type):
         raise TypeError(f"expected a dataclass instance, got {type(config).__name__}")
-    out: dict[str, bool | int | float | str] = {}
+    out: dict[str, ParamValue] = {}
     for f in dataclasses.fields(config):
         value = getattr(config, f.name)
         name = f"{prefix}{f.name}"
@@ -67,12 +69,27 @@ def flatten(config: object, prefix: str = "") -> dict[str, bool | int | float | 
             out.update(flatten(value, prefix=f"{name}."))
         elif isinstance(value, _SCALARS):
             out[name] = value
+        elif isinstance(value, tuple) and all(isinstance(v, float) for v in value):
+            out[name] = list(value)
         else:
             raise TypeError(f"config field {name} has unsupported type {type(value).__name__}")
     return out
 
 
-def _coerce(name: str, kind: Any, value: Any) -> Any:
+def coerce(name: str, kind: Any, value: Any) -> Any:
+    """Return a parameter value as the field type ``kind`` wants it (an int is a valid float).
+
+    Raises:
+        ValueError: ``parameter <name> must be a(n) <type>, got <value>``.
+    """
+    if _is_float_tuple(kind):
+        if (
+            isinstance(value, str)
+            or not isinstance(value, Sequence)
+            or any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in value)
+        ):
+            raise ValueError(f"parameter {name} must be a list of numbers, got {value!r}")
+        return tuple(float(v) for v in value)
     if kind is bool:
         if not isinstance(value, bool):
             raise ValueError(f"parameter {name} must be a bool, got {value!r}")
@@ -92,137 +109,128 @@ def _coerce(name: str, kind: Any, value: Any) -> Any:
     raise TypeError(f"config field {name} has unsupported type {kind}")
 
 
+def check_parameter(name: str, kind: Any, value: Any, spec: Setting | None) -> Any:
+    """Return ``value`` coerced to ``kind`` after checking it against its setting.
+
+    Raises:
+        ValueError: ``parameter <name>=<value> is out of range [...]`` (or not one of the choices, or
+            of the wrong type).
+    """
+    value = coerce(name, kind, value)
+    if spec is not None:
+        spec.check(f"parameter {name}", value)
+    return value
+
+
 def unflatten(cls: type[C], values: Mapping[str, Any], prefix: str = "") -> C:
     """Build a ``cls`` instance from dotted values; missing names keep the dataclass default.
 
     Raises:
-        ValueError: if a value has the wrong type.
+        ValueError: if a value has the wrong type (or the dataclass refuses it).
     """
     kwargs: dict[str, Any] = {}
-    types = _field_types(cls)
+    types = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):  # type: ignore[arg-type]
         name = f"{prefix}{f.name}"
         kind = types[f.name]
         if dataclasses.is_dataclass(kind):
             kwargs[f.name] = unflatten(kind, values, prefix=f"{name}.")  # type: ignore[arg-type]
         elif name in values:
-            kwargs[f.name] = _coerce(name, kind, values[name])
+            kwargs[f.name] = coerce(name, kind, values[name])
     return cls(**kwargs)
 
 
-def check_value(name: str, value: Any, spec: ParamSpec | None) -> None:
-    """Check a value against its spec.
+def parameter_settings(
+    classes: Sequence[type], extra: Mapping[type, Mapping[str, Setting]] | None = None
+) -> dict[str, Setting]:
+    """Return the settings of every parameter the config classes declare, by dotted name.
+
+    Args:
+        classes: the node's config dataclasses, declared side by side.
+        extra: settings of classes whose fields carry none (see :func:`collect_settings`).
 
     Raises:
-        ValueError: if the value is out of range or not one of the choices.
+        ValueError: if two classes declare the same parameter.
+        KeyError: if a field has no setting.
     """
-    if spec is None:
-        return
-    if spec.choices and value not in spec.choices:
-        raise ValueError(f"parameter {name}={value!r} must be one of {', '.join(spec.choices)}")
-    if spec.low is not None and spec.high is not None and not spec.low <= value <= spec.high:
-        raise ValueError(f"parameter {name}={value!r} must be in [{spec.low}, {spec.high}]")
+    out: dict[str, Setting] = {}
+    for cls in classes:
+        for name, spec in collect_settings(cls, extra=extra).items():
+            if name in out:
+                raise ValueError(f"parameter {name} is declared by two configs")
+            out[name] = spec
+    return out
 
 
-def declare_parameters(node: Any, configs: Sequence[object], specs: Mapping[str, ParamSpec]) -> None:
+def _descriptor(spec: Setting, value: ParamValue, dynamic: bool = False) -> Any:
+    """Return the ``ParameterDescriptor`` of a setting (with its range when both ends are finite)."""
+    import math
+
+    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+
+    descriptor = ParameterDescriptor(description=spec.description, dynamic_typing=dynamic)
+    if spec.choices:
+        descriptor.additional_constraints = f"one of: {', '.join(spec.choices)}"
+    elif spec.bounded:
+        descriptor.additional_constraints = f"in {spec.range_text()}"
+    low, high = spec.low, spec.high
+    if dynamic or low is None or high is None or not (math.isfinite(low) and math.isfinite(high)):
+        return descriptor
+    if isinstance(value, float):
+        descriptor.floating_point_range = [FloatingPointRange(from_value=low, to_value=high, step=0.0)]
+    elif isinstance(value, int) and not isinstance(value, bool):
+        first = math.ceil(low) + (1 if spec.low_open and float(low).is_integer() else 0)
+        last = math.floor(high) - (1 if spec.high_open and float(high).is_integer() else 0)
+        descriptor.integer_range = [
+            IntegerRange(from_value=max(first, -_INT64), to_value=min(last, _INT64), step=1)
+        ]
+    return descriptor
+
+
+def _declare(node: Any, name: str, kind: Any, default: ParamValue, spec: Setting) -> None:
+    """Declare one parameter; a value rclpy refuses is reported like every other bad value."""
+    from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
+
+    try:
+        node.declare_parameter(name, default, _descriptor(spec, default))
+    except (InvalidParameterTypeException, InvalidParameterValueException):
+        # read the refused value back without checks, then raise the common error (or, for an
+        # integer given for a float, declare the converted value)
+        given = node.declare_parameter(name, default, _descriptor(spec, default, dynamic=True)).value
+        node.undeclare_parameter(name)
+        value = check_parameter(name, kind, given, spec)
+        ros_value = list(value) if isinstance(value, tuple) else value
+        node.declare_parameter(name, ros_value, _descriptor(spec, ros_value), ignore_override=True)
+
+
+def declare_parameters(node: Any, configs: Sequence[object], settings: Mapping[str, Setting]) -> None:
     """Declare every field of the given config dataclass instances as a ROS parameter of ``node``.
 
     Raises:
-        ValueError: if two configs share a parameter name or a field has no spec.
+        ValueError: if a given value is of the wrong type, out of range or not one of the choices; if
+            two configs share a parameter name or a field has no setting.
     """
-    from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-
     seen: set[str] = set()
     for config in configs:
-        for name, default in flatten(config).items():
+        defaults = flatten(config)
+        for name, kind in _leaves(type(config)):
             if name in seen:
                 raise ValueError(f"parameter {name} is declared by two configs")
             seen.add(name)
-            spec = specs.get(name)
+            spec = settings.get(name)
             if spec is None:
-                raise ValueError(f"parameter {name} has no description: add it to the node's specs")
-            descriptor = ParameterDescriptor(description=spec.description)
-            if spec.choices:
-                descriptor.additional_constraints = f"one of: {', '.join(spec.choices)}"
-            if spec.low is not None and spec.high is not None:
-                if isinstance(default, float):
-                    descriptor.floating_point_range = [
-                        FloatingPointRange(from_value=float(spec.low), to_value=float(spec.high), step=0.0)
-                    ]
-                elif isinstance(default, int) and not isinstance(default, bool):
-                    descriptor.integer_range = [
-                        IntegerRange(from_value=int(spec.low), to_value=int(spec.high), step=1)
-                    ]
-            node.declare_parameter(name, default, descriptor)
+                raise ValueError(f"parameter {name} has no description: give its field a setting()")
+            _declare(node, name, kind, defaults[name], spec)
 
 
-def read_parameters(node: Any, cls: type[C], specs: Mapping[str, ParamSpec]) -> C:
+def read_parameters(node: Any, cls: type[C], settings: Mapping[str, Setting]) -> C:
     """Return a ``cls`` instance from ``node``'s current parameter values.
 
     Raises:
         ValueError: if a value has the wrong type, is out of range or not one of its choices.
     """
-    names = flatten(cls())
-    values = {name: node.get_parameter(name).value for name in names}
-    for name, value in values.items():
-        check_value(name, value, specs.get(name))
+    values = {
+        name: check_parameter(name, kind, node.get_parameter(name).value, settings.get(name))
+        for name, kind in _leaves(cls)
+    }
     return unflatten(cls, values)
-
-
-def _flatten_mapping(data: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in data.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, Mapping):
-            out.update(_flatten_mapping(value, prefix=f"{name}."))
-        else:
-            out[name] = value
-    return out
-
-
-def load_parameter_file(path: Path, node_name: str) -> dict[str, Any]:
-    """Return the dotted parameters of ``node_name`` in a ROS 2 parameter YAML file.
-
-    Raises:
-        ValueError: if the file has no ``<node_name>: ros__parameters:`` section.
-    """
-    with Path(path).open(encoding="utf-8") as stream:
-        data = yaml.safe_load(stream)
-    try:
-        section = data[node_name]["ros__parameters"]
-    except (KeyError, TypeError) as exc:
-        raise ValueError(f"{path} has no '{node_name}: ros__parameters:' section") from exc
-    return _flatten_mapping(section)
-
-
-def _yaml_scalar(value: bool | int | float | str) -> str:
-    text = yaml.safe_dump(value, default_flow_style=True).strip()
-    return text.removesuffix("\n...").strip()
-
-
-def to_parameter_yaml(
-    node_name: str, configs: Sequence[object], specs: Mapping[str, ParamSpec], header: str = ""
-) -> str:
-    """Return a ROS 2 parameter file of the configs' values, each commented with its spec."""
-    lines = [f"# {line}" if line else "#" for line in header.splitlines()]
-    lines += [f"{node_name}:", "  ros__parameters:"]
-    opened: list[str] = []
-    for config in configs:
-        for name, value in flatten(config).items():
-            *groups, leaf = name.split(".")
-            common = 0
-            while common < min(len(groups), len(opened)) and groups[common] == opened[common]:
-                common += 1
-            opened = opened[:common]
-            for group in groups[common:]:
-                lines.append(f"{'  ' * (2 + len(opened))}{group}:")
-                opened.append(group)
-            spec = specs.get(name)
-            note = spec.description if spec else ""
-            if spec and spec.choices:
-                note += f" ({' | '.join(spec.choices)})"
-            elif spec and spec.low is not None and spec.high is not None:
-                note += f" [{spec.low:g}, {spec.high:g}]"
-            indent = "  " * (2 + len(opened))
-            lines.append(f"{indent}{leaf}: {_yaml_scalar(value)}" + (f"  # {note}" if note else ""))
-    return "\n".join(lines) + "\n"

@@ -6,90 +6,21 @@ Wiring only: the graph is :class:`loopgnn_ros.core.posegraph.PoseGraph`. Paramet
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 from collections import Counter
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from loopgnn_ros.core.posegraph import OUTLIER_GUARDS, ROBUST_KERNELS, PoseGraphConfig
+from loopgnn_ros.core.posegraph import PoseGraphConfig
 from loopgnn_ros.nodes.markers import line_list
+from loopgnn_ros.nodes.params import declare_parameters, read_parameters
+from loopgnn_ros.nodes.pose_graph_config import PoseGraphNodeConfig, pose_graph_settings
 from loopgnn_ros.nodes.runner import run_node
 
-__all__ = ["DESCRIPTIONS", "PoseGraphNodeConfig", "create_node", "main", "parameter_defaults"]
+__all__ = ["create_node", "main"]
 
 _LOG = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class PoseGraphNodeConfig:
-    """Settings of the node around the pose graph."""
-
-    keyframes_topic: str = "/detector/keyframes"
-    loop_closures_topic: str = "/detector/loop_closures"
-    map_frame: str = "map"
-    map_path: str = ""  # SQLite file of the graph's measurements; empty = in memory
-    trajectory_path: str = "pose_graph_trajectory.tum"  # written by ~/save_trajectory
-    extrinsic_from_messages: bool = True  # adopt LoopClosure.body_t_camera when it differs from the parameter
-    queue_depth: int = 1000  # RELIABLE subscription history depth
-
-
-#: Parameter descriptions (``ros2 param describe``), one per field of both dataclasses.
-DESCRIPTIONS: dict[str, str] = {
-    "robust_kernel": f"robust kernel of loop factors ({' | '.join(ROBUST_KERNELS)})",
-    "robust_parameter": "kernel parameter in whitened units (huber/cauchy k, dcs phi)",
-    "odometry_sigma_rot": "odometry noise between consecutive keyframes, rotation (rad)",
-    "odometry_sigma_trans": "odometry noise between consecutive keyframes, translation (m)",
-    "use_keyframe_covariance": "odometry noise from the keyframes' covariance increment when valid",
-    "prior_sigma_rot": "prior on the first keyframe, rotation (rad)",
-    "prior_sigma_trans": "prior on the first keyframe, translation (m)",
-    "loop_sigma_rot": "loop closure noise, rotation (rad)",
-    "loop_sigma_trans": "metric loop closure noise, translation (m)",
-    "loop_sigma_direction": "scale-free loop closure noise, translation direction (rad)",
-    "outlier_guard": f"outlier guard on loop closures ({' | '.join(OUTLIER_GUARDS)})",
-    "gnc_inlier_probability": "chi-square quantile of the per-loop inlier threshold (0..1)",
-    "relinearize_threshold": "iSAM2 relinearisation threshold",
-    "relinearize_skip": "iSAM2: relinearise every this many updates",
-    "extra_isam2_updates": "extra iSAM2 iterations after a loop changes the graph",
-    "scale_from_triangulation": "give scale-free loops metric scale by triangulating against odometry",
-    "triangulation_window": "neighbouring loops used for triangulation: max keyframe id distance",
-    "triangulation_min_angle_deg": "minimum angle between the triangulated rays (deg)",
-    "triangulation_max_residual_ratio": "max triangulation residual relative to the baseline",
-    "max_pending_loops": "loop closures kept while waiting for their keyframes",
-    "body_t_camera": "camera extrinsic T_body_camera, 16 row-major values",
-    "keyframes_topic": "loopgnn_interfaces/Keyframe input topic",
-    "loop_closures_topic": "loopgnn_interfaces/LoopClosure input topic",
-    "map_frame": "frame id of the published path and markers",
-    "map_path": "SQLite file of the graph (restart rebuilds it); empty = in memory",
-    "trajectory_path": "TUM file written by the ~/save_trajectory service",
-    "extrinsic_from_messages": "use the extrinsic carried by LoopClosure messages",
-    "queue_depth": "history depth of the RELIABLE input subscriptions",
-}
-
-
-def parameter_defaults() -> dict[str, Any]:
-    """Return ``{parameter name: default}`` of both config dataclasses (lists for tuples)."""
-    out: dict[str, Any] = {}
-    for config in (PoseGraphConfig(), PoseGraphNodeConfig()):
-        for f in dataclasses.fields(config):
-            value = getattr(config, f.name)
-            out[f.name] = [float(v) for v in value] if isinstance(value, tuple) else value
-    return out
-
-
-def _build(cls: type[Any], values: Mapping[str, Any]) -> Any:
-    kwargs: dict[str, Any] = {}
-    for f in dataclasses.fields(cls):
-        value = values[f.name]
-        default = getattr(cls(), f.name)
-        if isinstance(default, tuple):
-            value = tuple(float(v) for v in value)
-        elif isinstance(default, float):
-            value = float(value)
-        kwargs[f.name] = value
-    return cls(**kwargs)
 
 
 def _make_node_class() -> type:
@@ -97,7 +28,6 @@ def _make_node_class() -> type:
     from loopgnn_interfaces.msg import Keyframe as KeyframeMsg
     from loopgnn_interfaces.msg import LoopClosure as LoopClosureMsg
     from nav_msgs.msg import Path as PathMsg
-    from rcl_interfaces.msg import ParameterDescriptor
     from rclpy.node import Node
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     from std_srvs.srv import Trigger
@@ -111,11 +41,10 @@ def _make_node_class() -> type:
 
         def __init__(self, **kwargs: Any) -> None:
             super().__init__("pose_graph", **kwargs)
-            for name, default in parameter_defaults().items():
-                self.declare_parameter(name, default, ParameterDescriptor(description=DESCRIPTIONS[name]))
-            values = {name: self.get_parameter(name).value for name in parameter_defaults()}
-            self.config: PoseGraphConfig = _build(PoseGraphConfig, values)
-            self.node_config: PoseGraphNodeConfig = _build(PoseGraphNodeConfig, values)
+            settings = pose_graph_settings()
+            declare_parameters(self, [PoseGraphConfig(), PoseGraphNodeConfig()], settings)
+            self.config: PoseGraphConfig = read_parameters(self, PoseGraphConfig, settings)
+            self.node_config: PoseGraphNodeConfig = read_parameters(self, PoseGraphNodeConfig, settings)
             nc = self.node_config
             self.graph = PoseGraph.open(nc.map_path, self.config)
             self.skipped: Counter[str] = Counter()

@@ -14,53 +14,83 @@ import logging
 import sys
 import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-__all__ = ["ReplayOptions", "build_parser", "detect_dataset", "main", "replay"]
+from loopgnn_ros.core.settings import setting, setting_metadata, setting_of, validate
+
+__all__ = ["ReplayOptions", "build_parser", "detect_dataset", "main", "options_from_args", "replay"]
 
 _LOG = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
 class ReplayOptions:
-    """What to replay and how fast.
+    """What to replay and how fast (the ``replay`` command line mirrors these fields)."""
 
-    Attributes:
-        bag: ROS 1 ``.bag`` file, ROS 2 bag folder, or a ROS 2 ``.mcap`` / ``.db3`` file inside one.
-        dataset: dataset config name or YAML path; None detects it from the bag's topics.
-        rate: playback speed factor (2.0 = twice real time).
-        start_s: skip this many seconds from the start of the bag.
-        duration_s: replay at most this many seconds (None = to the end).
-        wait_subscribers_s: wait at most this long for a subscriber of the image topic before starting.
-        progress: show a tqdm progress bar.
-    """
+    bag: Path = field(metadata=setting_metadata("ROS 1 .bag, ROS 2 bag folder, or .mcap/.db3 file"))
+    dataset: str | None = setting(None, "td2 | nclt | config YAML (default: detect from topics)")
+    rate: float = setting(1.0, "playback speed factor (2.0 = twice real time)", low=0.0, low_open=True)
+    start_s: float = setting(0.0, "seconds to skip at the start", low=0.0)
+    duration_s: float | None = setting(None, "seconds to replay (default: all)", low=0.0)
+    wait_subscribers_s: float = setting(10.0, "seconds to wait for an image subscriber", low=0.0)
+    progress: bool = setting(True, "show a progress bar")
 
-    bag: Path
-    dataset: str | None = None
-    rate: float = 1.0
-    start_s: float = 0.0
-    duration_s: float | None = None
-    wait_subscribers_s: float = 10.0
-    progress: bool = True
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+_FIELDS = {f.name: f for f in fields(ReplayOptions)}
+
+
+def _help(name: str) -> str:
+    """Return the ``--help`` text of a ReplayOptions field: its description and default."""
+    f = _FIELDS[name]
+    spec = setting_of(f)
+    text = spec.description if spec else name
+    if f.default is not MISSING and f.default is not None and "default" not in text:
+        text += f" (default {f.default})"
+    return text
+
+
+def _default(name: str) -> Any:
+    return _FIELDS[name].default
 
 
 def build_parser() -> argparse.ArgumentParser:
-    """Return the ``replay`` argument parser."""
+    """Return the ``replay`` argument parser (help and defaults from :class:`ReplayOptions`)."""
     parser = argparse.ArgumentParser(prog="replay", description=__doc__.splitlines()[0] if __doc__ else None)
-    parser.add_argument("bag", type=Path, help="ROS 1 .bag, ROS 2 bag folder, or .mcap/.db3 file")
+    parser.add_argument("bag", type=Path, help=_help("bag"))
+    parser.add_argument("--dataset", default=_default("dataset"), help=_help("dataset"))
+    parser.add_argument("--rate", type=float, default=_default("rate"), help=_help("rate"))
+    parser.add_argument("--start", type=float, default=_default("start_s"), help=_help("start_s"))
+    parser.add_argument("--duration", type=float, default=_default("duration_s"), help=_help("duration_s"))
     parser.add_argument(
-        "--dataset", default=None, help="td2 | nclt | config YAML (default: detect from topics)"
-    )
-    parser.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default 1.0)")
-    parser.add_argument("--start", type=float, default=0.0, help="seconds to skip at the start")
-    parser.add_argument("--duration", type=float, default=None, help="seconds to replay (default: all)")
-    parser.add_argument(
-        "--wait-subscribers", type=float, default=10.0, help="seconds to wait for an image subscriber"
+        "--wait-subscribers",
+        type=float,
+        default=_default("wait_subscribers_s"),
+        help=_help("wait_subscribers_s"),
     )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return parser
+
+
+def options_from_args(args: argparse.Namespace) -> ReplayOptions:
+    """Return the options of parsed ``replay`` arguments.
+
+    Raises:
+        ValueError: ``<field>=<value> is out of range ...`` for a bad value.
+    """
+    return ReplayOptions(
+        bag=args.bag,
+        dataset=args.dataset,
+        rate=args.rate,
+        start_s=args.start,
+        duration_s=args.duration,
+        wait_subscribers_s=args.wait_subscribers,
+        progress=not args.no_progress,
+    )
 
 
 def _bag_paths(bag: Path) -> list[Path]:
@@ -124,8 +154,6 @@ def replay(node: Any, options: ReplayOptions) -> int:
 
     from loopgnn_ros.data.datasets import load_dataset_config
 
-    if options.rate <= 0:
-        raise ValueError(f"--rate must be > 0, got {options.rate}")
     qos = QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
         depth=100,
@@ -206,17 +234,13 @@ def main(argv: Sequence[str] | None = None) -> None:
     from rclpy.utilities import remove_ros_args
 
     args_all = list(sys.argv if argv is None else argv)
-    args = build_parser().parse_args(remove_ros_args(args_all)[1:])
+    parser = build_parser()
+    args = parser.parse_args(remove_ros_args(args_all)[1:])
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    options = ReplayOptions(
-        bag=args.bag,
-        dataset=args.dataset,
-        rate=args.rate,
-        start_s=args.start,
-        duration_s=args.duration,
-        wait_subscribers_s=args.wait_subscribers,
-        progress=not args.no_progress,
-    )
+    try:
+        options = options_from_args(args)
+    except ValueError as exc:
+        parser.error(str(exc))  # exits with status 2
     rclpy.init(args=args_all)
     node = rclpy.create_node("replay")
     code = 0

@@ -3,13 +3,24 @@
 from __future__ import annotations
 
 import hashlib
+import os
 import sqlite3
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from hardening_io import DetectorIo, circle_pose, detector_params, fit_vocabulary, lap_column, panorama, view
+from hardening_io import (
+    DETECTOR_CODE,
+    REPO,
+    DetectorIo,
+    circle_pose,
+    detector_params,
+    fit_vocabulary,
+    lap_column,
+    panorama,
+    view,
+)
 
 from loopgnn_ros.core.types import Features, Keyframe
 
@@ -213,6 +224,47 @@ def test_bad_parameters_and_files_fail_the_node_at_start_up(
     with pytest.raises(MapStoreError, match=r"map\.db"):
         create_node(context=ros_context, parameter_overrides=detector_params(vocabulary, corrupt))
     assert _sha(corrupt) == before
+
+
+POSE_GRAPH_CODE = "from loopgnn_ros.nodes.pose_graph_node import main; main()"
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize(
+    ("code", "parameter", "error"),
+    [
+        (DETECTOR_CODE, "max_keypoints:=-5", "parameter max_keypoints=-5 is out of range [16, 16384]"),
+        (DETECTOR_CODE, "max_keypoints:=many", "parameter max_keypoints must be an integer, got 'many'"),
+        (
+            DETECTOR_CODE,
+            "extractor:=magic",
+            "parameter extractor='magic' is not one of xfeat, orb, sift, aliked, disk",
+        ),
+        (
+            DETECTOR_CODE,
+            "verification.confidence:=1.5",
+            "parameter verification.confidence=1.5 is out of range [0.5, 0.999999]",
+        ),
+        (POSE_GRAPH_CODE, "loop_sigma_rot:=0.0", "parameter loop_sigma_rot=0.0 is out of range (0, inf)"),
+        (POSE_GRAPH_CODE, "queue_depth:=-1", "parameter queue_depth=-1 is out of range [1, 100000]"),
+        (
+            POSE_GRAPH_CODE,
+            "robust_kernel:=tukey",
+            "parameter robust_kernel='tukey' is not one of huber, cauchy, dcs, none",
+        ),
+    ],
+)
+def test_a_bad_parameter_stops_the_node_process_with_one_line(
+    ros_process: Any, monkeypatch: pytest.MonkeyPatch, code: str, parameter: str, error: str
+) -> None:
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
+    process = ros_process(["-c", code, "--ros-args", "-p", parameter], cwd=str(REPO))
+    out, err = process.communicate(timeout=120)
+    node, what = ("detector", "detector") if code == DETECTOR_CODE else ("pose_graph", "pose graph")
+    assert process.returncode == 2
+    assert [line for line in (out + err).splitlines() if line.strip()] == [
+        f"[ERROR] {node}: cannot start the {what}: {error}"
+    ]
 
 
 def _bad_images(io: DetectorIo, stamp: int, rgb: np.ndarray) -> list[Any]:

@@ -12,8 +12,10 @@ from panorama import CROP, WIDTH, circle_pose, panorama, view
 
 from loopgnn_ros.core.detector import DetectorConfig
 from loopgnn_ros.data.datasets import config_dir
-from loopgnn_ros.nodes.detector_node import SPECS, DetectorNodeConfig, DropOldestQueue
-from loopgnn_ros.nodes.params import flatten, load_parameter_file, to_parameter_yaml, unflatten
+from loopgnn_ros.nodes.detector_config import DetectorNodeConfig, detector_settings
+from loopgnn_ros.nodes.param_files import detector_parameter_yaml, load_parameter_file
+from loopgnn_ros.nodes.params import flatten, unflatten
+from loopgnn_ros.nodes.work_queue import DropOldestQueue
 
 STEPS = 16  # frames per lap
 RADIUS = 1.6  # chord 0.62 m > keyframe distance: every frame is a keyframe
@@ -47,11 +49,9 @@ def test_yaml_mirrors_the_dataclasses() -> None:
     declared = {k: v for c in configs for k, v in flatten(c).items()}
     from_yaml = load_parameter_file(config_dir() / "detector.yaml", "detector")
     assert from_yaml == declared
-    assert set(SPECS) == set(declared)
-    header = "Parameters of the `detector` node"
-    assert (config_dir() / "detector.yaml").read_text().split("detector:\n", 1)[1] == to_parameter_yaml(
-        "detector", configs, SPECS, header
-    ).split("detector:\n", 1)[1]
+    assert set(detector_settings()) == set(declared)
+    # generated from the dataclasses: python -m loopgnn_ros.nodes.param_files
+    assert (config_dir() / "detector.yaml").read_text() == detector_parameter_yaml()
     changed = unflatten(DetectorConfig, {**declared, "retrieval.exclude_recent": 3, "scorer": "vlad"})
     assert changed.retrieval.exclude_recent == 3 and changed.scorer == "vlad"
     with pytest.raises(ValueError, match="integer"):

@@ -13,8 +13,11 @@ import pytest
 import yaml
 
 from loopgnn_ros.core.geometry import BODY_T_OPTICAL, make_pose
+from loopgnn_ros.core.posegraph import PoseGraphConfig
 from loopgnn_ros.core.types import Keyframe, LoopClosure
-from loopgnn_ros.nodes.pose_graph_node import DESCRIPTIONS, parameter_defaults
+from loopgnn_ros.nodes.param_files import pose_graph_parameter_yaml
+from loopgnn_ros.nodes.params import flatten
+from loopgnn_ros.nodes.pose_graph_config import PoseGraphNodeConfig, pose_graph_settings
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "core"))
 from posegraph_synth import ate, circle_world, keyframes, loops
@@ -26,12 +29,14 @@ N = 20
 def test_yaml_mirrors_the_configs() -> None:
     data = yaml.safe_load((REPO / "config" / "pose_graph.yaml").read_text())
     params = data["pose_graph"]["ros__parameters"]
-    defaults = parameter_defaults()
-    assert set(params) == set(defaults) == set(DESCRIPTIONS)
+    defaults = {**flatten(PoseGraphConfig()), **flatten(PoseGraphNodeConfig())}
+    assert set(params) == set(defaults) == set(pose_graph_settings())
     for name, value in defaults.items():
         assert (
             params[name] == pytest.approx(value) if isinstance(value, float | list) else params[name] == value
         )
+    # generated from the dataclasses: python -m loopgnn_ros.nodes.param_files
+    assert (REPO / "config" / "pose_graph.yaml").read_text() == pose_graph_parameter_yaml()
 
 
 def _world() -> tuple[np.ndarray, list[Keyframe], list[LoopClosure]]:
