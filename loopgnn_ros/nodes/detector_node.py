@@ -3,7 +3,8 @@
 Subscribes to an image (raw or compressed), nav_msgs/Odometry and sensor_msgs/CameraInfo; pairs image
 and odometry by stamp; selects a keyframe every ``keyframe_distance_m`` of path; runs the detector off
 the callback thread through a bounded work queue; publishes ``~/keyframes``, ``~/loop_closures``,
-``~/loop_markers`` and ``/diagnostics``; serves ``~/save_map``.
+``~/loop_markers`` and ``/diagnostics``; serves ``~/save_map``. The ROS-free parts live beside it:
+parameters in :mod:`~loopgnn_ros.nodes.detector_config`, loading in :mod:`~loopgnn_ros.nodes.detector_build`.
 """
 
 from __future__ import annotations
@@ -16,10 +17,26 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from diagnostic_msgs.msg import DiagnosticArray
+from loopgnn_interfaces.msg import Keyframe as KeyframeMsg
+from loopgnn_interfaces.msg import LoopClosure as LoopClosureMsg
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CameraInfo, CompressedImage, Image
+from std_msgs.msg import Header
+from std_srvs.srv import Trigger
+from visualization_msgs.msg import MarkerArray
 
-from loopgnn_ros.core.detector import STAGES, DetectionResult, DetectorConfig, LoopDetector
+import msg_adapters as ma
+from loopgnn_ros.core.detector import STAGES, DetectionResult, DetectorConfig
 from loopgnn_ros.core.geometry import is_valid_pose
+from loopgnn_ros.core.image import prepare_image
+from loopgnn_ros.core.keyframes import KeyframeSelector
+from loopgnn_ros.core.sync import ApproximateTimePairer
 from loopgnn_ros.core.types import CameraIntrinsics, Keyframe
+from loopgnn_ros.nodes.detector_build import build_detector
 from loopgnn_ros.nodes.detector_config import DetectorNodeConfig, detector_settings
 from loopgnn_ros.nodes.diagnostics import detector_diagnostics, diagnostic_array
 from loopgnn_ros.nodes.markers import line_list
@@ -27,48 +44,7 @@ from loopgnn_ros.nodes.params import declare_parameters, read_parameters
 from loopgnn_ros.nodes.runner import run_node
 from loopgnn_ros.nodes.work_queue import DropOldestQueue
 
-__all__ = ["build_detector", "create_node", "main"]
-
-
-def build_detector(
-    config: DetectorConfig, node_config: DetectorNodeConfig, intrinsics: CameraIntrinsics
-) -> LoopDetector:
-    """Load the extractor, vocabulary, scorer and map the parameters name and build the detector.
-
-    Raises:
-        FileNotFoundError: if the vocabulary file does not exist.
-        loopgnn_ros.core.store.MapStoreError: if the map file is corrupt or from another setup.
-    """
-    from pathlib import Path
-
-    from loopgnn_ros.core.features import create_extractor
-    from loopgnn_ros.core.scoring import create_scorer
-    from loopgnn_ros.core.store import MapStore
-    from loopgnn_ros.core.vlad import VladVocabulary, shipped_vocabulary_path
-
-    if node_config.num_threads > 0:
-        import torch
-        from threadpoolctl import threadpool_limits
-
-        torch.set_num_threads(node_config.num_threads)
-        threadpool_limits(node_config.num_threads)  # BLAS too: threaded small products crawl under load
-    vocab_path = Path(node_config.vocabulary_path) if node_config.vocabulary_path else None
-    vocab_path = vocab_path or shipped_vocabulary_path(config.extractor)
-    if not vocab_path.is_file():
-        raise FileNotFoundError(
-            f"no VLAD vocabulary at {vocab_path}: fit one with `loopgnn fit-vocab` and set vocabulary_path"
-        )
-    vocabulary = VladVocabulary.load(vocab_path)
-    extractor = create_extractor(
-        config.extractor, max_keypoints=config.max_keypoints, device=node_config.device
-    )
-    scorer = create_scorer(config.scorer, node_config.weights_path or None, node_config.device)
-    store = MapStore(
-        node_config.map_path or None,
-        cache_size=node_config.feature_cache_size,
-        descriptor_dtype=node_config.map_descriptor_dtype,
-    )
-    return LoopDetector(config, intrinsics, extractor, vocabulary, scorer, store)
+__all__ = ["DetectorNode", "create_node", "main"]
 
 
 @dataclass(frozen=True)
@@ -81,273 +57,260 @@ class _Work:
     image_msg: Any
 
 
-def _make_node_class() -> type:
-    """Return the node class (built lazily so that importing this module needs no rclpy)."""
-    from diagnostic_msgs.msg import DiagnosticArray
-    from loopgnn_interfaces.msg import Keyframe as KeyframeMsg
-    from loopgnn_interfaces.msg import LoopClosure as LoopClosureMsg
-    from nav_msgs.msg import Odometry
-    from rclpy.clock import Clock, ClockType
-    from rclpy.node import Node
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    from sensor_msgs.msg import CameraInfo, CompressedImage, Image
-    from std_msgs.msg import Header
-    from std_srvs.srv import Trigger
-    from visualization_msgs.msg import MarkerArray
+class DetectorNode(Node):
+    """rclpy node around a :class:`LoopDetector`."""
 
-    import msg_adapters as ma
-    from loopgnn_ros.core.image import prepare_image
-    from loopgnn_ros.core.keyframes import KeyframeSelector
-    from loopgnn_ros.core.sync import ApproximateTimePairer
+    def __init__(self, **kwargs: Any) -> None:
+        """Declare and read the parameters, load the detector and its map, start the worker thread.
 
-    class DetectorNode(Node):  # type: ignore[misc]
-        """rclpy node around a :class:`LoopDetector`."""
+        Raises:
+            ValueError: for a bad parameter (one line naming it and its range) or a bad file.
+            FileNotFoundError: if the vocabulary file does not exist.
+        """
+        super().__init__("detector", **kwargs)
+        settings = detector_settings()
+        declare_parameters(self, [DetectorConfig(), DetectorNodeConfig()], settings)
+        self.config: DetectorConfig = read_parameters(self, DetectorConfig, settings)
+        self.node_config: DetectorNodeConfig = read_parameters(self, DetectorNodeConfig, settings)
+        nc = self.node_config
+        self.body_t_camera = nc.body_t_camera.matrix()
+        self._raw_intrinsics: CameraIntrinsics | None = None
+        if nc.fx > 0 and nc.fy > 0 and nc.width > 0 and nc.height > 0:
+            self._raw_intrinsics = CameraIntrinsics(nc.fx, nc.fy, nc.cx, nc.cy, nc.width, nc.height)
+        placeholder = CameraIntrinsics(1.0, 1.0, 0.0, 0.0, self.config.image_width, self.config.image_height)
+        self.detector = build_detector(self.config, nc, self._prepared(placeholder))
+        self._positions: dict[int, npt.NDArray[np.float64]] = {
+            kf.id: kf.pose[:3, 3].copy() for kf in self.detector.store.keyframes()
+        }
+        self._edges: list[tuple[int, int]] = [
+            (c.query_id, c.match_id) for c in self.detector.store.closures()
+        ]
+        self._frame_id = "odom"
+        self.selector = KeyframeSelector(nc.keyframe_distance_m)
+        self.pairer: ApproximateTimePairer[Any] = ApproximateTimePairer(
+            ["image", "odometry"],
+            slop_ns=int(nc.pairing_tolerance_s * 1e9),
+            queue_size=nc.pairing_queue_size,
+            max_age_ns=int(nc.pairing_max_age_s * 1e9),
+        )
+        self.queue: DropOldestQueue[_Work] = DropOldestQueue(nc.queue_size)
+        self.skipped: Counter[str] = Counter()
+        self.keyframes_done = 0
+        self.closures_done = len(self._edges)
+        self.latency: dict[str, deque[float]] = {s: deque(maxlen=1000) for s in STAGES}
+        self._lock = threading.Lock()
+        self._create_interfaces()
+        self._running = True
+        self._worker = threading.Thread(target=self._work_loop, name="detector-worker", daemon=True)
+        self._worker.start()
+        self.get_logger().info(
+            f"detector ready: scorer {self.detector.scorer.name}, extractor {self.config.extractor}, "
+            f"{len(self.detector)} keyframes in the map, image {nc.image_topic} ({nc.image_transport})"
+        )
 
-        def __init__(self, **kwargs: Any) -> None:
-            super().__init__("detector", **kwargs)
-            settings = detector_settings()
-            declare_parameters(self, [DetectorConfig(), DetectorNodeConfig()], settings)
-            self.config: DetectorConfig = read_parameters(self, DetectorConfig, settings)
-            self.node_config: DetectorNodeConfig = read_parameters(self, DetectorNodeConfig, settings)
-            nc = self.node_config
-            self.body_t_camera = nc.body_t_camera.matrix()
-            self._raw_intrinsics: CameraIntrinsics | None = None
-            if nc.fx > 0 and nc.fy > 0 and nc.width > 0 and nc.height > 0:
-                self._raw_intrinsics = CameraIntrinsics(nc.fx, nc.fy, nc.cx, nc.cy, nc.width, nc.height)
-            placeholder = CameraIntrinsics(
-                1.0, 1.0, 0.0, 0.0, self.config.image_width, self.config.image_height
+    def _create_interfaces(self) -> None:
+        """Create the publishers, subscriptions, the ``~/save_map`` service and the diagnostics timer."""
+        nc = self.node_config
+        reliable = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE
+        )
+        self.pub_keyframes = self.create_publisher(KeyframeMsg, "~/keyframes", reliable)
+        self.pub_closures = self.create_publisher(LoopClosureMsg, "~/loop_closures", reliable)
+        self.pub_markers = self.create_publisher(MarkerArray, "~/loop_markers", 10)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        if nc.image_transport == "compressed":
+            self.create_subscription(
+                CompressedImage, f"{nc.image_topic}/compressed", self._on_image, reliable
             )
-            self.detector = build_detector(self.config, nc, self._prepared(placeholder))
-            self._positions: dict[int, npt.NDArray[np.float64]] = {
-                kf.id: kf.pose[:3, 3].copy() for kf in self.detector.store.keyframes()
-            }
-            self._edges: list[tuple[int, int]] = [
-                (c.query_id, c.match_id) for c in self.detector.store.closures()
-            ]
-            self._frame_id = "odom"
-            self.selector = KeyframeSelector(nc.keyframe_distance_m)
-            self.pairer: ApproximateTimePairer[Any] = ApproximateTimePairer(
-                ["image", "odometry"],
-                slop_ns=int(nc.pairing_tolerance_s * 1e9),
-                queue_size=nc.pairing_queue_size,
-                max_age_ns=int(nc.pairing_max_age_s * 1e9),
-            )
-            self.queue: DropOldestQueue[_Work] = DropOldestQueue(nc.queue_size)
-            self.skipped: Counter[str] = Counter()
-            self.keyframes_done = 0
-            self.closures_done = len(self._edges)
-            self.latency: dict[str, deque[float]] = {s: deque(maxlen=1000) for s in STAGES}
-            self._lock = threading.Lock()
+        else:
+            self.create_subscription(Image, nc.image_topic, self._on_image, reliable)
+        self.create_subscription(Odometry, nc.odometry_topic, self._on_odometry, reliable)
+        self.create_subscription(CameraInfo, nc.camera_info_topic, self._on_camera_info, reliable)
+        self.create_service(Trigger, "~/save_map", self._on_save_map)
+        # wall-clock period: with use_sim_time a ROS-time timer stops when the bag (and /clock) ends
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(nc.diagnostics_period_s, self._publish_diagnostics, clock=steady)
 
-            reliable = QoSProfile(
-                history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE
-            )
-            self.pub_keyframes = self.create_publisher(KeyframeMsg, "~/keyframes", reliable)
-            self.pub_closures = self.create_publisher(LoopClosureMsg, "~/loop_closures", reliable)
-            self.pub_markers = self.create_publisher(MarkerArray, "~/loop_markers", 10)
-            self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-            if nc.image_transport == "compressed":
-                self.create_subscription(
-                    CompressedImage, f"{nc.image_topic}/compressed", self._on_image, reliable
-                )
-            else:
-                self.create_subscription(Image, nc.image_topic, self._on_image, reliable)
-            self.create_subscription(Odometry, nc.odometry_topic, self._on_odometry, reliable)
-            self.create_subscription(CameraInfo, nc.camera_info_topic, self._on_camera_info, reliable)
-            self.create_service(Trigger, "~/save_map", self._on_save_map)
-            # wall-clock period: with use_sim_time a ROS-time timer stops when the bag (and /clock) ends
-            steady = Clock(clock_type=ClockType.STEADY_TIME)
-            self.create_timer(nc.diagnostics_period_s, self._publish_diagnostics, clock=steady)
-            self._running = True
-            self._worker = threading.Thread(target=self._work_loop, name="detector-worker", daemon=True)
-            self._worker.start()
-            self.get_logger().info(
-                f"detector ready: scorer {self.detector.scorer.name}, extractor {self.config.extractor}, "
-                f"{len(self.detector)} keyframes in the map, image {nc.image_topic} ({nc.image_transport})"
+    # --------------------------------------------------------------- intrinsics
+    def _prepared(self, raw: CameraIntrinsics) -> CameraIntrinsics:
+        return raw.scaled(self.config.image_width, self.config.image_height)
+
+    def _on_camera_info(self, msg: CameraInfo) -> None:
+        if self._raw_intrinsics is not None and self.node_config.fx > 0:
+            return
+        try:
+            intr = ma.camera_info_to_intrinsics(msg)
+        except ValueError as exc:
+            self._skip("bad camera_info", str(exc))
+            return
+        self._raw_intrinsics = intr
+
+    # --------------------------------------------------------------- inputs
+    def _skip(self, reason: str, detail: str = "") -> None:
+        with self._lock:
+            self.skipped[reason] += 1
+            count = self.skipped[reason]
+        if count <= 3 or count % 100 == 0:
+            self.get_logger().warning(
+                f"skipped input ({reason}, {count} so far){': ' + detail if detail else ''}"
             )
 
-        # --------------------------------------------------------------- intrinsics
-        def _prepared(self, raw: CameraIntrinsics) -> CameraIntrinsics:
-            return raw.scaled(self.config.image_width, self.config.image_height)
+    def _on_image(self, msg: Any) -> None:
+        try:
+            stamp = ma.stamp_to_ns(msg.header.stamp)
+        except ValueError as exc:
+            self._skip("bad image stamp", str(exc))
+            return
+        self._push("image", stamp, msg)
 
-        def _on_camera_info(self, msg: CameraInfo) -> None:
-            if self._raw_intrinsics is not None and self.node_config.fx > 0:
-                return
-            try:
-                intr = ma.camera_info_to_intrinsics(msg)
-            except ValueError as exc:
-                self._skip("bad camera_info", str(exc))
-                return
-            self._raw_intrinsics = intr
+    def _on_odometry(self, msg: Odometry) -> None:
+        try:
+            pose = ma.odometry_to_stamped_pose(msg)
+            stamp = pose.stamp_ns
+        except ValueError as exc:
+            self._skip("invalid odometry pose", str(exc))
+            return
+        if not is_valid_pose(pose.pose):
+            self._skip("invalid odometry pose", "not a finite rigid transform")
+            return
+        self._push("odometry", stamp, (pose, msg.header.frame_id, msg.child_frame_id))
 
-        # --------------------------------------------------------------- inputs
-        def _skip(self, reason: str, detail: str = "") -> None:
-            with self._lock:
-                self.skipped[reason] += 1
-                count = self.skipped[reason]
-            if count <= 3 or count % 100 == 0:
+    def _push(self, stream: str, stamp: int, item: Any) -> None:
+        before = self.pairer.stats.out_of_order[stream]
+        matches = self.pairer.push(stream, stamp, item)
+        if self.pairer.stats.out_of_order[stream] > before:
+            self._skip(f"out-of-order {stream} stamp", f"stamp {stamp} ns is not newer than the last one")
+        for match in matches:
+            pose, frame_id, child = match.items["odometry"]
+            if not self.selector.offer(match.stamp_ns, pose.pose):
+                continue
+            work = _Work(match.stamp_ns, pose.pose, pose.covariance, frame_id, child, match.items["image"])
+            if not self.queue.put(work):
                 self.get_logger().warning(
-                    f"skipped input ({reason}, {count} so far){': ' + detail if detail else ''}"
+                    f"detector behind: dropped a keyframe ({self.queue.dropped} so far)"
                 )
 
-        def _on_image(self, msg: Any) -> None:
+    # --------------------------------------------------------------- work
+    def _work_loop(self) -> None:
+        while self._running:
+            work = self.queue.get(timeout=0.2)
+            if work is None:
+                continue
             try:
-                stamp = ma.stamp_to_ns(msg.header.stamp)
-            except ValueError as exc:
-                self._skip("bad image stamp", str(exc))
-                return
-            self._push("image", stamp, msg)
+                self._process(work)
+            except Exception as exc:  # keep the node alive whatever one keyframe does
+                self._skip("processing error", f"{type(exc).__name__}: {exc}")
 
-        def _on_odometry(self, msg: Odometry) -> None:
-            try:
-                pose = ma.odometry_to_stamped_pose(msg)
-                stamp = pose.stamp_ns
-            except ValueError as exc:
-                self._skip("invalid odometry pose", str(exc))
-                return
-            if not is_valid_pose(pose.pose):
-                self._skip("invalid odometry pose", "not a finite rigid transform")
-                return
-            self._push("odometry", stamp, (pose, msg.header.frame_id, msg.child_frame_id))
+    def _process(self, work: _Work) -> None:
+        if self._raw_intrinsics is None:
+            self._skip("no camera intrinsics yet", "waiting for CameraInfo or fx/fy/cx/cy parameters")
+            return
+        try:
+            image = ma.decode_image_msg(work.image_msg)
+        except ValueError as exc:
+            self._skip("bad image", str(exc))
+            return
+        raw = self._raw_intrinsics
+        if self.node_config.width <= 0 and (image.shape[1], image.shape[0]) != (raw.width, raw.height):
+            self._skip("image size differs from camera_info", f"{image.shape[1]}x{image.shape[0]}")
+            return
+        valid = self.node_config.valid_rows or None
+        prepared = prepare_image(image, self.config.image_width, self.config.image_height, valid_rows=valid)
+        self.detector.intrinsics = self._prepared(raw)
+        keyframe = Keyframe(self.detector.next_id, work.stamp_ns, work.pose, work.covariance)
+        result = self.detector.process(keyframe, prepared)
+        self._frame_id = work.frame_id or self._frame_id
+        self._publish(keyframe, work, result)
 
-        def _push(self, stream: str, stamp: int, item: Any) -> None:
-            before = self.pairer.stats.out_of_order[stream]
-            matches = self.pairer.push(stream, stamp, item)
-            if self.pairer.stats.out_of_order[stream] > before:
-                self._skip(f"out-of-order {stream} stamp", f"stamp {stamp} ns is not newer than the last one")
-            for match in matches:
-                pose, frame_id, child = match.items["odometry"]
-                if not self.selector.offer(match.stamp_ns, pose.pose):
-                    continue
-                work = _Work(
-                    match.stamp_ns, pose.pose, pose.covariance, frame_id, child, match.items["image"]
-                )
-                if not self.queue.put(work):
-                    self.get_logger().warning(
-                        f"detector behind: dropped a keyframe ({self.queue.dropped} so far)"
-                    )
-
-        # --------------------------------------------------------------- work
-        def _work_loop(self) -> None:
-            while self._running:
-                work = self.queue.get(timeout=0.2)
-                if work is None:
-                    continue
-                try:
-                    self._process(work)
-                except Exception as exc:  # keep the node alive whatever one keyframe does
-                    self._skip("processing error", f"{type(exc).__name__}: {exc}")
-
-        def _process(self, work: _Work) -> None:
-            if self._raw_intrinsics is None:
-                self._skip("no camera intrinsics yet", "waiting for CameraInfo or fx/fy/cx/cy parameters")
-                return
-            try:
-                image = ma.decode_image_msg(work.image_msg)
-            except ValueError as exc:
-                self._skip("bad image", str(exc))
-                return
-            raw = self._raw_intrinsics
-            if self.node_config.width <= 0 and (image.shape[1], image.shape[0]) != (raw.width, raw.height):
-                self._skip("image size differs from camera_info", f"{image.shape[1]}x{image.shape[0]}")
-                return
-            valid = self.node_config.valid_rows or None
-            prepared = prepare_image(
-                image, self.config.image_width, self.config.image_height, valid_rows=valid
+    def _publish(self, keyframe: Keyframe, work: _Work, result: DetectionResult) -> None:
+        self.pub_keyframes.publish(ma.keyframe_to_msg(keyframe, work.frame_id, work.child_frame_id))
+        self._positions[keyframe.id] = keyframe.pose[:3, 3].copy()
+        for closure in result.closures:
+            self.pub_closures.publish(ma.loop_closure_to_msg(closure, work.frame_id, self.body_t_camera))
+            self._edges.append((closure.query_id, closure.match_id))
+            self.get_logger().info(
+                f"loop {closure.query_id} -> {closure.match_id}: score {closure.score:.2f}, "
+                f"inliers {closure.inliers} ({closure.inlier_ratio:.2f})"
             )
-            self.detector.intrinsics = self._prepared(raw)
-            keyframe = Keyframe(self.detector.next_id, work.stamp_ns, work.pose, work.covariance)
-            result = self.detector.process(keyframe, prepared)
-            self._frame_id = work.frame_id or self._frame_id
-            self._publish(keyframe, work, result)
+        with self._lock:
+            self.keyframes_done += 1
+            self.closures_done += len(result.closures)
+            for stage, value in result.timings_ms.items():
+                self.latency.setdefault(stage, deque(maxlen=1000)).append(value)
+        if result.closures:
+            self.pub_markers.publish(self._markers())
 
-        def _publish(self, keyframe: Keyframe, work: _Work, result: DetectionResult) -> None:
-            self.pub_keyframes.publish(ma.keyframe_to_msg(keyframe, work.frame_id, work.child_frame_id))
-            self._positions[keyframe.id] = keyframe.pose[:3, 3].copy()
-            for closure in result.closures:
-                self.pub_closures.publish(ma.loop_closure_to_msg(closure, work.frame_id, self.body_t_camera))
-                self._edges.append((closure.query_id, closure.match_id))
-                self.get_logger().info(
-                    f"loop {closure.query_id} -> {closure.match_id}: score {closure.score:.2f}, "
-                    f"inliers {closure.inliers} ({closure.inlier_ratio:.2f})"
-                )
-            with self._lock:
-                self.keyframes_done += 1
-                self.closures_done += len(result.closures)
-                for stage, value in result.timings_ms.items():
-                    self.latency.setdefault(stage, deque(maxlen=1000)).append(value)
-            if result.closures:
-                self.pub_markers.publish(self._markers())
+    def _markers(self) -> MarkerArray:
+        points: list[tuple[float, float, float]] = []
+        for query_id, match_id in self._edges:
+            for kf in (query_id, match_id):
+                p = self._positions.get(kf)
+                if p is None:
+                    break
+                points.append((float(p[0]), float(p[1]), float(p[2])))
+        if len(points) % 2:
+            points.pop()
+        header = Header(frame_id=self._frame_id, stamp=self.get_clock().now().to_msg())
+        marker = line_list(header, "loop_closures", 0, points, width=0.1, rgba=(1.0, 0.2, 0.2, 1.0))
+        array = MarkerArray()
+        array.markers.append(marker)
+        return array
 
-        def _markers(self) -> Any:
-            points: list[tuple[float, float, float]] = []
-            for query_id, match_id in self._edges:
-                for kf in (query_id, match_id):
-                    p = self._positions.get(kf)
-                    if p is None:
-                        break
-                    points.append((float(p[0]), float(p[1]), float(p[2])))
-            if len(points) % 2:
-                points.pop()
-            header = Header(frame_id=self._frame_id, stamp=self.get_clock().now().to_msg())
-            marker = line_list(header, "loop_closures", 0, points, width=0.1, rgba=(1.0, 0.2, 0.2, 1.0))
-            array = MarkerArray()
-            array.markers.append(marker)
-            return array
-
-        # --------------------------------------------------------------- services, diagnostics
-        def _on_save_map(self, request: Any, response: Any) -> Any:
-            store = self.detector.store
-            if store.path is None:
-                response.success = False
-                response.message = "the map is in memory (map_path is empty): set map_path to keep it"
-                return response
-            try:
-                store.flush()
-            except Exception as exc:
-                response.success = False
-                response.message = f"could not save the map to {store.path}: {exc}"
-                return response
-            response.success = True
-            response.message = f"saved {len(store)} keyframes to {store.path}"
+    # --------------------------------------------------------------- services, diagnostics
+    def _on_save_map(self, request: Any, response: Any) -> Any:
+        store = self.detector.store
+        if store.path is None:
+            response.success = False
+            response.message = "the map is in memory (map_path is empty): set map_path to keep it"
             return response
+        try:
+            store.flush()
+        except Exception as exc:
+            response.success = False
+            response.message = f"could not save the map to {store.path}: {exc}"
+            return response
+        response.success = True
+        response.message = f"saved {len(store)} keyframes to {store.path}"
+        return response
 
-        def diagnostics_values(self) -> dict[str, str]:
-            """Return the key/values of the detector's diagnostic status."""
-            with self._lock:
-                return detector_diagnostics(
-                    keyframes=self.keyframes_done,
-                    map_keyframes=len(self.detector),
-                    loop_closures=self.closures_done,
-                    candidates_followed=self.detector.guide.suggested,
-                    queue_depth=len(self.queue),
-                    dropped_keyframes=self.queue.dropped,
-                    pairing_unmatched=self.pairer.stats.unmatched,
-                    skipped=self.skipped,
-                    latency=self.latency,
-                )
+    def diagnostics_values(self) -> dict[str, str]:
+        """Return the key/values of the detector's diagnostic status."""
+        with self._lock:
+            return detector_diagnostics(
+                keyframes=self.keyframes_done,
+                map_keyframes=len(self.detector),
+                loop_closures=self.closures_done,
+                candidates_followed=self.detector.guide.suggested,
+                queue_depth=len(self.queue),
+                dropped_keyframes=self.queue.dropped,
+                pairing_unmatched=self.pairer.stats.unmatched,
+                skipped=self.skipped,
+                latency=self.latency,
+            )
 
-        def _publish_diagnostics(self) -> None:
-            name = f"{self.get_name()}: loop closure detector"
-            stamp = self.get_clock().now().to_msg()
-            self.pub_diag.publish(diagnostic_array(name, self.diagnostics_values(), stamp))
+    def _publish_diagnostics(self) -> None:
+        name = f"{self.get_name()}: loop closure detector"
+        stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(diagnostic_array(name, self.diagnostics_values(), stamp))
 
-        def shutdown(self) -> None:
-            """Finish the queued keyframes' work loop, then flush and close the map."""
-            self._running = False
-            self.queue.close()
-            self._worker.join(timeout=30.0)
-            self.detector.close()
-            self.detector.store.close()
-
-    return DetectorNode
+    def shutdown(self) -> None:
+        """Finish the queued keyframes' work loop, then flush and close the map."""
+        self._running = False
+        self.queue.close()
+        self._worker.join(timeout=30.0)
+        self.detector.close()
+        self.detector.store.close()
 
 
-def create_node(**kwargs: Any) -> Any:
-    """Create a detector node (rclpy must be initialised)."""
-    return _make_node_class()(**kwargs)
+def create_node(**kwargs: Any) -> DetectorNode:
+    """Create a detector node (rclpy must be initialised); kwargs go to ``rclpy.node.Node``."""
+    return DetectorNode(**kwargs)
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Run the ``detector`` console script (the ros2/demos ``main()`` idiom)."""
-    run_node(create_node, "detector", (ValueError, FileNotFoundError, RuntimeError), argv)
+    run_node(DetectorNode, "detector", (ValueError, FileNotFoundError, RuntimeError), argv)
+
+
+if __name__ == "__main__":
+    main()
