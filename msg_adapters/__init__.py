@@ -6,7 +6,7 @@ rosbags dataclasses when given ``factory=TypestoreFactory(typestore)``. Every ma
 :class:`MessageConversionError` (a ValueError) saying what is wrong.
 """
 
-from msg_adapters.camera_info import camera_info_to_intrinsics
+from msg_adapters.camera_info import camera_info_to_intrinsics, intrinsics_to_camera_info
 from msg_adapters.errors import MessageConversionError
 from msg_adapters.factory import MessageFactory, RclpyFactory, TypestoreFactory, resolve_factory
 from msg_adapters.images import (
@@ -69,6 +69,7 @@ __all__ = [
     "find_msg_dir",
     "header_stamp_ns",
     "image_msg_to_array",
+    "intrinsics_to_camera_info",
     "keyframe_from_msg",
     "keyframe_to_msg",
     "loop_closure_from_msg",

@@ -1,4 +1,4 @@
-"""Convert ``sensor_msgs/CameraInfo`` to core camera intrinsics."""
+"""Convert ``sensor_msgs/CameraInfo`` to core camera intrinsics and back."""
 
 from __future__ import annotations
 
@@ -8,8 +8,10 @@ import numpy as np
 
 from loopgnn_ros.core.types import CameraIntrinsics
 from msg_adapters.errors import MessageConversionError
+from msg_adapters.factory import MessageFactory, resolve_factory
+from msg_adapters.stamps import make_header
 
-__all__ = ["camera_info_to_intrinsics"]
+__all__ = ["camera_info_to_intrinsics", "intrinsics_to_camera_info"]
 
 
 def _field(msg: Any, name: str) -> np.ndarray:
@@ -52,4 +54,37 @@ def camera_info_to_intrinsics(msg: Any, *, use_projection: bool = False) -> Came
         raise MessageConversionError(f"CameraInfo has no image size ({width}x{height})")
     return CameraIntrinsics(
         fx=float(fx), fy=float(fy), cx=float(cx), cy=float(cy), width=width, height=height
+    )
+
+
+def intrinsics_to_camera_info(
+    intrinsics: CameraIntrinsics, stamp_ns: int, frame_id: str, factory: MessageFactory | None = None
+) -> Any:
+    """Return the ``sensor_msgs/CameraInfo`` of a distortion-free pinhole camera.
+
+    ``K`` and ``P`` hold the intrinsics, ``R`` is the identity, ``D`` five zeros (``plumb_bob``).
+
+    Args:
+        intrinsics: focal lengths, principal point and image size.
+        stamp_ns: header stamp in nanoseconds.
+        frame_id: the camera's optical frame.
+        factory: message binding (rclpy by default).
+    """
+    factory = resolve_factory(factory)
+    fx, fy, cx, cy = intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy
+    return factory.make(
+        "sensor_msgs/msg/CameraInfo",
+        header=make_header(stamp_ns, frame_id, factory),
+        height=int(intrinsics.height),
+        width=int(intrinsics.width),
+        distortion_model="plumb_bob",
+        d=factory.float_sequence(np.zeros(5)),
+        k=np.array([fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0]),
+        r=np.eye(3).reshape(-1),
+        p=np.array([fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0]),
+        binning_x=0,
+        binning_y=0,
+        roi=factory.make(
+            "sensor_msgs/msg/RegionOfInterest", x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+        ),
     )

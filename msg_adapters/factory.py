@@ -7,6 +7,7 @@ Output conversions need concrete classes: they take a :class:`MessageFactory`, w
 
 from __future__ import annotations
 
+import array
 import importlib
 from typing import Any, Protocol
 
@@ -30,6 +31,10 @@ class MessageFactory(Protocol):
 
     def byte_sequence(self, data: npt.NDArray[np.uint8]) -> Any:
         """Return ``data`` in the form this binding stores a ``uint8[]`` field in."""
+        ...
+
+    def float_sequence(self, data: npt.ArrayLike) -> Any:
+        """Return ``data`` in the form this binding stores a ``float64[]`` field in."""
         ...
 
 
@@ -63,6 +68,10 @@ class RclpyFactory:
         """Return ``data`` as bytes (rclpy stores ``uint8[]`` as ``array.array('B')``)."""
         return np.ascontiguousarray(data, dtype=np.uint8).tobytes()
 
+    def float_sequence(self, data: npt.ArrayLike) -> array.array[float]:
+        """Return ``data`` as ``array.array('d')`` (how rclpy stores ``float64[]``; it refuses numpy)."""
+        return array.array("d", np.asarray(data, dtype=np.float64).reshape(-1).tolist())
+
 
 class TypestoreFactory:
     """Make rosbags dataclass messages from a typestore (e.g. ``get_typestore(Stores.ROS2_JAZZY)``)."""
@@ -82,6 +91,10 @@ class TypestoreFactory:
     def byte_sequence(self, data: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
         """Return ``data`` as a flat uint8 array (rosbags stores ``uint8[]`` as numpy arrays)."""
         return np.ascontiguousarray(data, dtype=np.uint8).reshape(-1).copy()
+
+    def float_sequence(self, data: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """Return ``data`` as a flat float64 array (rosbags stores ``float64[]`` as numpy arrays)."""
+        return np.array(data, dtype=np.float64).reshape(-1)
 
 
 _DEFAULT = RclpyFactory()

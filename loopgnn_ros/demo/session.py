@@ -126,25 +126,6 @@ class LiveSession:
 
         self.wait_for(ready, timeout, "the detector and pose_graph nodes to start", watch)
 
-    def call_trigger(self, service: str, timeout: float = 10.0) -> tuple[bool, str]:
-        """Call a std_srvs/Trigger service and return (success, message)."""
-        from std_srvs.srv import Trigger
-
-        client = self._node.create_client(Trigger, service)
-        try:
-            if not client.wait_for_service(timeout_sec=timeout):
-                return False, f"service {service} not available"
-            future = client.call_async(Trigger.Request())
-            deadline = time.monotonic() + timeout
-            while not future.done() and time.monotonic() < deadline:
-                time.sleep(0.05)
-            if not future.done():
-                return False, f"service {service} did not answer"
-            response = future.result()
-            return bool(response.success), str(response.message)
-        finally:
-            self._node.destroy_client(client)
-
     # ------------------------------------------------------------------ processes
     def start_node(self, name: str, script: str, args: Sequence[str]) -> NodeProcess:
         """Start a console script as a separate process in this session's domain."""

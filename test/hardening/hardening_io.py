@@ -145,18 +145,12 @@ class DetectorIo:
 
     def camera_info(self, stamp_ns: int) -> None:
         """Publish a camera_info of the panorama views."""
-        from sensor_msgs.msg import CameraInfo
-
         import msg_adapters as ma
+        from loopgnn_ros.core.types import CameraIntrinsics
 
-        info = CameraInfo()
-        info.header = ma.make_header(stamp_ns, "cam")
-        info.width = info.height = CROP
-        info.k = [400.0, 0.0, 256.0, 0.0, 400.0, 256.0, 0.0, 0.0, 1.0]
-        info.p = [400.0, 0.0, 256.0, 0.0, 0.0, 400.0, 256.0, 0.0, 0.0, 0.0, 1.0, 0.0]
-        info.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
-        info.distortion_model = "plumb_bob"
-        info.d = [0.0] * 5
+        info = ma.intrinsics_to_camera_info(
+            CameraIntrinsics(400.0, 400.0, 256.0, 256.0, CROP, CROP), stamp_ns, "cam"
+        )
         self.pub_info.publish(info)
 
     def odometry(self, stamp_ns: int, pose: np.ndarray) -> None:

@@ -56,3 +56,21 @@ def test_uncalibrated_camera_rejected():
         ma.camera_info_to_intrinsics(_rclpy_info(np.zeros(9), np.zeros(12)))
     with pytest.raises(ValueError, match="size"):
         ma.camera_info_to_intrinsics(_rclpy_info(K, P, width=0))
+
+
+@pytest.mark.parametrize("binding", ["rclpy", "rosbags"])
+def test_intrinsics_round_trip_through_camera_info(binding):
+    intrinsics = CameraIntrinsics(477.6, 476.1, 499.5, 252.25, 1024, 544)
+    factory = None
+    if binding == "rosbags":
+        typestore = get_typestore(Stores.ROS2_JAZZY)
+        factory = ma.TypestoreFactory(typestore)
+    info = ma.intrinsics_to_camera_info(intrinsics, 1_700_000_000_123_456_789, "cam", factory)
+    if binding == "rosbags":  # through CDR and back, as a bag stores it
+        raw = typestore.serialize_cdr(info, "sensor_msgs/msg/CameraInfo")
+        info = typestore.deserialize_cdr(raw, "sensor_msgs/msg/CameraInfo")
+    assert ma.camera_info_to_intrinsics(info) == intrinsics
+    assert ma.camera_info_to_intrinsics(info, use_projection=True) == intrinsics
+    assert ma.header_stamp_ns(info) == 1_700_000_000_123_456_789 and info.header.frame_id == "cam"
+    assert info.distortion_model == "plumb_bob" and list(info.d) == [0.0] * 5
+    np.testing.assert_array_equal(np.asarray(info.r).reshape(3, 3), np.eye(3))

@@ -11,6 +11,7 @@ import pytest
 from panorama import CROP, WIDTH, circle_pose, panorama, view
 
 from loopgnn_ros.core.detector import DetectorConfig
+from loopgnn_ros.core.types import CameraIntrinsics
 from loopgnn_ros.data.datasets import config_dir
 from loopgnn_ros.nodes.detector_config import DetectorNodeConfig, detector_settings
 from loopgnn_ros.nodes.param_files import detector_parameter_yaml, load_parameter_file
@@ -83,19 +84,11 @@ def _detector_params(map_path: Path) -> list[Any]:
 
 
 def _camera_info(stamp_ns: int) -> Any:
-    from sensor_msgs.msg import CameraInfo
-
     import msg_adapters as ma
 
-    info = CameraInfo()
-    info.header = ma.make_header(stamp_ns, "cam")
-    info.width = info.height = CROP
-    info.k = [400.0, 0.0, 256.0, 0.0, 400.0, 256.0, 0.0, 0.0, 1.0]
-    info.p = [400.0, 0.0, 256.0, 0.0, 0.0, 400.0, 256.0, 0.0, 0.0, 0.0, 1.0, 0.0]
-    info.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
-    info.distortion_model = "plumb_bob"
-    info.d = [0.0] * 5
-    return info
+    return ma.intrinsics_to_camera_info(
+        CameraIntrinsics(400.0, 400.0, 256.0, 256.0, CROP, CROP), stamp_ns, "cam"
+    )
 
 
 @pytest.mark.ros

@@ -117,30 +117,9 @@ class _Messages:
         )
 
     def camera_info(self, stamp_ns: int, frame_id: str, intr: CameraIntrinsics) -> Any:
-        from msg_adapters import make_header
+        from msg_adapters import intrinsics_to_camera_info
 
-        make = self.factory.make
-        return make(
-            CAMERA_INFO_TYPE,
-            header=make_header(stamp_ns, frame_id, self.factory),
-            height=intr.height,
-            width=intr.width,
-            distortion_model="plumb_bob",
-            d=np.zeros(5),
-            k=np.array([intr.fx, 0.0, intr.cx, 0.0, intr.fy, intr.cy, 0.0, 0.0, 1.0]),
-            r=np.eye(3).reshape(-1),
-            p=np.array([intr.fx, 0.0, intr.cx, 0.0, 0.0, intr.fy, intr.cy, 0.0, 0.0, 0.0, 1.0, 0.0]),
-            binning_x=0,
-            binning_y=0,
-            roi=make(
-                "sensor_msgs/msg/RegionOfInterest",
-                x_offset=0,
-                y_offset=0,
-                height=0,
-                width=0,
-                do_rectify=False,
-            ),
-        )
+        return intrinsics_to_camera_info(intr, stamp_ns, frame_id, self.factory)
 
     def odometry(
         self,
