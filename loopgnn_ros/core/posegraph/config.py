@@ -9,6 +9,7 @@ import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.geometry import BODY_T_OPTICAL, is_valid_pose
+from loopgnn_ros.core.settings import setting, validate
 
 __all__ = ["OUTLIER_GUARDS", "ROBUST_KERNELS", "PoseGraphConfig"]
 
@@ -18,6 +19,11 @@ ROBUST_KERNELS: tuple[str, ...] = ("huber", "cauchy", "dcs", "none")
 OUTLIER_GUARDS: tuple[str, ...] = ("gnc", "none")
 
 
+def _positive(default: float, description: str) -> float:
+    """Return a setting field of a positive finite number (a standard deviation or kernel width)."""
+    return setting(default, description, low=0.0, high=math.inf, low_open=True, high_open=True)
+
+
 @dataclass(frozen=True)
 class PoseGraphConfig:
     """Settings of the pose graph; mirrored one-to-one by the ``pose_graph`` node parameters.
@@ -25,53 +31,59 @@ class PoseGraphConfig:
     Sigmas are standard deviations: rotations in radians, translations in metres, per factor.
     """
 
-    robust_kernel: str = "huber"  # loop factors: huber | cauchy | dcs | none
-    robust_parameter: float = 1.345  # huber / cauchy k, dcs phi (whitened units)
-    odometry_sigma_rot: float = 0.01  # between consecutive keyframes
-    odometry_sigma_trans: float = 0.05
-    use_keyframe_covariance: bool = False  # odometry noise from cov(k) - cov(k-1) when valid, else sigmas
-    prior_sigma_rot: float = 1e-4
-    prior_sigma_trans: float = 1e-4
-    loop_sigma_rot: float = 0.02
-    loop_sigma_trans: float = 0.1  # metric loops
-    loop_sigma_direction: float = 0.05  # scale-free loops: translation direction (radians on the sphere)
-    outlier_guard: str = "gnc"  # gnc | none
-    gnc_inlier_probability: float = 0.99  # chi² quantile of the per-loop inlier threshold
-    relinearize_threshold: float = 0.01
-    relinearize_skip: int = 1
-    extra_isam2_updates: int = 2  # extra iSAM2 iterations after a loop changes the graph
-    scale_from_triangulation: bool = True
-    triangulation_window: int = 3  # neighbouring loops: |q - q2| and |m - m2| at most this many ids
-    triangulation_min_angle_deg: float = 3.0
-    triangulation_max_residual_ratio: float = 0.2
-    max_pending_loops: int = 256  # loops waiting for their keyframes
-    body_t_camera: tuple[float, ...] = tuple(float(v) for v in BODY_T_OPTICAL.ravel())  # 16, row-major
+    robust_kernel: str = setting("huber", "robust kernel of loop factors", choices=ROBUST_KERNELS)
+    robust_parameter: float = _positive(1.345, "kernel parameter in whitened units (huber/cauchy k, dcs phi)")
+    odometry_sigma_rot: float = _positive(
+        0.01, "odometry noise between consecutive keyframes, rotation (rad)"
+    )
+    odometry_sigma_trans: float = _positive(
+        0.05, "odometry noise between consecutive keyframes, translation (m)"
+    )
+    use_keyframe_covariance: bool = setting(
+        False, "odometry noise from the keyframes' covariance increment when valid"
+    )
+    prior_sigma_rot: float = _positive(1e-4, "prior on the first keyframe, rotation (rad)")
+    prior_sigma_trans: float = _positive(1e-4, "prior on the first keyframe, translation (m)")
+    loop_sigma_rot: float = _positive(0.02, "loop closure noise, rotation (rad)")
+    loop_sigma_trans: float = _positive(0.1, "metric loop closure noise, translation (m)")
+    loop_sigma_direction: float = _positive(
+        0.05, "scale-free loop closure noise, translation direction (rad)"
+    )
+    outlier_guard: str = setting("gnc", "outlier guard on loop closures", choices=OUTLIER_GUARDS)
+    gnc_inlier_probability: float = setting(
+        0.99,
+        "chi-square quantile of the per-loop inlier threshold",
+        low=0.0,
+        high=1.0,
+        low_open=True,
+        high_open=True,
+    )
+    relinearize_threshold: float = setting(0.01, "iSAM2 relinearisation threshold", low=0.0)
+    relinearize_skip: int = setting(1, "iSAM2: relinearise every this many updates", low=1)
+    extra_isam2_updates: int = setting(2, "extra iSAM2 iterations after a loop changes the graph", low=0)
+    scale_from_triangulation: bool = setting(
+        True, "give scale-free loops metric scale by triangulating against odometry"
+    )
+    triangulation_window: int = setting(
+        3, "neighbouring loops used for triangulation: max keyframe id distance", low=1
+    )
+    triangulation_min_angle_deg: float = setting(
+        3.0, "minimum angle between the triangulated rays (deg)", low=0.0, high=180.0
+    )
+    triangulation_max_residual_ratio: float = setting(
+        0.2, "max triangulation residual relative to the baseline", low=0.0
+    )
+    max_pending_loops: int = setting(256, "loop closures kept while waiting for their keyframes", low=0)
+    body_t_camera: tuple[float, ...] = setting(
+        tuple(float(v) for v in BODY_T_OPTICAL.ravel()),
+        "camera extrinsic T_body_camera, rigid, row-major 4x4 (default: optical frame forward)",
+    )
 
     def __post_init__(self) -> None:
         """Validate the settings."""
-        if self.robust_kernel not in ROBUST_KERNELS:
-            raise ValueError(f"robust_kernel {self.robust_kernel!r} unknown: use one of {ROBUST_KERNELS}")
-        if self.outlier_guard not in OUTLIER_GUARDS:
-            raise ValueError(f"outlier_guard {self.outlier_guard!r} unknown: use one of {OUTLIER_GUARDS}")
-        sigmas = {
-            "odometry_sigma_rot": self.odometry_sigma_rot,
-            "odometry_sigma_trans": self.odometry_sigma_trans,
-            "prior_sigma_rot": self.prior_sigma_rot,
-            "prior_sigma_trans": self.prior_sigma_trans,
-            "loop_sigma_rot": self.loop_sigma_rot,
-            "loop_sigma_trans": self.loop_sigma_trans,
-            "loop_sigma_direction": self.loop_sigma_direction,
-            "robust_parameter": self.robust_parameter,
-        }
-        for name, value in sigmas.items():
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} must be a positive finite number, got {value}")
-        if not 0.0 < self.gnc_inlier_probability < 1.0:
-            raise ValueError(f"gnc_inlier_probability must be in (0, 1), got {self.gnc_inlier_probability}")
+        validate(self)
         if len(self.body_t_camera) != 16 or not is_valid_pose(np.asarray(self.body_t_camera).reshape(4, 4)):
             raise ValueError("body_t_camera must be 16 row-major values of a rigid 4x4 transform")
-        if self.max_pending_loops < 0 or self.relinearize_skip < 1 or self.triangulation_window < 1:
-            raise ValueError("max_pending_loops >= 0, relinearize_skip >= 1 and triangulation_window >= 1")
 
     @property
     def extrinsic(self) -> FloatArray:

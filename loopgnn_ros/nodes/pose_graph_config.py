@@ -1,0 +1,38 @@
+"""Settings of the ``pose_graph`` node: :class:`PoseGraphNodeConfig` and the settings of every parameter."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from loopgnn_ros.core.posegraph import PoseGraphConfig
+from loopgnn_ros.core.settings import Setting, setting, validate
+from loopgnn_ros.nodes.params import parameter_settings
+
+__all__ = ["PoseGraphNodeConfig", "pose_graph_settings"]
+
+
+@dataclass(frozen=True)
+class PoseGraphNodeConfig:
+    """Settings of the node around the pose graph."""
+
+    keyframes_topic: str = setting("/detector/keyframes", "loopgnn_interfaces/Keyframe input topic")
+    loop_closures_topic: str = setting(
+        "/detector/loop_closures", "loopgnn_interfaces/LoopClosure input topic"
+    )
+    map_frame: str = setting("map", "frame id of the published path and markers")
+    map_path: str = setting("", "SQLite file of the graph (restart rebuilds it); empty = in memory")
+    trajectory_path: str = setting(
+        "pose_graph_trajectory.tum", "TUM file written by the ~/save_trajectory service"
+    )
+    extrinsic_from_messages: bool = setting(
+        True, "adopt the extrinsic carried by LoopClosure messages when it differs from body_t_camera"
+    )
+    queue_depth: int = setting(1000, "history depth of the RELIABLE input subscriptions", low=1, high=100000)
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+
+def pose_graph_settings() -> dict[str, Setting]:
+    """Return the setting of every ``pose_graph`` parameter (PoseGraphConfig, then PoseGraphNodeConfig)."""
+    return parameter_settings([PoseGraphConfig, PoseGraphNodeConfig])
