@@ -11,9 +11,12 @@ import pytest
 from panorama import CROP, WIDTH, circle_pose, panorama, view
 
 from loopgnn_ros.core.detector import DetectorConfig
+from loopgnn_ros.core.types import CameraIntrinsics
 from loopgnn_ros.data.datasets import config_dir
-from loopgnn_ros.nodes.detector_node import SPECS, DetectorNodeConfig, DropOldestQueue
-from loopgnn_ros.nodes.params import flatten, load_parameter_file, to_parameter_yaml, unflatten
+from loopgnn_ros.nodes.detector_config import DetectorNodeConfig, detector_settings
+from loopgnn_ros.nodes.param_files import detector_parameter_yaml, load_parameter_file
+from loopgnn_ros.nodes.params import flatten, unflatten
+from loopgnn_ros.nodes.work_queue import DropOldestQueue
 
 STEPS = 16  # frames per lap
 RADIUS = 1.6  # chord 0.62 m > keyframe distance: every frame is a keyframe
@@ -47,11 +50,9 @@ def test_yaml_mirrors_the_dataclasses() -> None:
     declared = {k: v for c in configs for k, v in flatten(c).items()}
     from_yaml = load_parameter_file(config_dir() / "detector.yaml", "detector")
     assert from_yaml == declared
-    assert set(SPECS) == set(declared)
-    header = "Parameters of the `detector` node"
-    assert (config_dir() / "detector.yaml").read_text().split("detector:\n", 1)[1] == to_parameter_yaml(
-        "detector", configs, SPECS, header
-    ).split("detector:\n", 1)[1]
+    assert set(detector_settings()) == set(declared)
+    # generated from the dataclasses: python -m loopgnn_ros.nodes.param_files
+    assert (config_dir() / "detector.yaml").read_text() == detector_parameter_yaml()
     changed = unflatten(DetectorConfig, {**declared, "retrieval.exclude_recent": 3, "scorer": "vlad"})
     assert changed.retrieval.exclude_recent == 3 and changed.scorer == "vlad"
     with pytest.raises(ValueError, match="integer"):
@@ -83,19 +84,11 @@ def _detector_params(map_path: Path) -> list[Any]:
 
 
 def _camera_info(stamp_ns: int) -> Any:
-    from sensor_msgs.msg import CameraInfo
-
     import msg_adapters as ma
 
-    info = CameraInfo()
-    info.header = ma.make_header(stamp_ns, "cam")
-    info.width = info.height = CROP
-    info.k = [400.0, 0.0, 256.0, 0.0, 400.0, 256.0, 0.0, 0.0, 1.0]
-    info.p = [400.0, 0.0, 256.0, 0.0, 0.0, 400.0, 256.0, 0.0, 0.0, 0.0, 1.0, 0.0]
-    info.r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
-    info.distortion_model = "plumb_bob"
-    info.d = [0.0] * 5
-    return info
+    return ma.intrinsics_to_camera_info(
+        CameraIntrinsics(400.0, 400.0, 256.0, 256.0, CROP, CROP), stamp_ns, "cam"
+    )
 
 
 @pytest.mark.ros
