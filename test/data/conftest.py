@@ -27,6 +27,12 @@ class RecordedSequence:
     odom: list[np.ndarray] = field(default_factory=list)
     first_image: np.ndarray | None = None
 
+    def __getattr__(self, name: str) -> Any:
+        """Delegate what the recorder does not track (seed, split, aliasing, ...) to the sequence."""
+        if name == "inner":
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
     @property
     def name(self) -> str:
         return str(self.inner.name)

@@ -17,7 +17,7 @@ from loopgnn_ros.data.bags import (
 from loopgnn_ros.data.datasets import load_dataset_config
 from loopgnn_ros.data.labels import is_loop, loop_label_matrix, loop_pairs
 from loopgnn_ros.data.sources import SourceSpec, load_sequence
-from loopgnn_ros.data.synth.bagwriter import GT_OFFSET_NS, ODOM_OFFSET_NS, write_synth_bag
+from loopgnn_ros.data.synth.bagwriter import GT_OFFSET_NS, ODOM_OFFSET_NS, SYNTH_INFO_TOPIC, write_synth_bag
 from msg_adapters import TypestoreFactory, array_to_compressed_msg, stamped_pose_to_odometry
 
 pytestmark = pytest.mark.slow
@@ -38,6 +38,7 @@ def test_td2_bag_topics_types_and_counts(td2_bag) -> None:
         TD2.topics.camera_info: "sensor_msgs/msg/CameraInfo",
         TD2.topics.odometry: "nav_msgs/msg/Odometry",
         TD2.topics.ground_truth: "nav_msgs/msg/Odometry",
+        SYNTH_INFO_TOPIC: "std_msgs/msg/String",  # the generator settings, once
     }
     n = td2_bag.frames
     assert td2_bag.message_counts == {
@@ -45,6 +46,7 @@ def test_td2_bag_topics_types_and_counts(td2_bag) -> None:
         TD2.topics.camera_info: n,
         TD2.topics.odometry: 2 * n - 1,
         TD2.topics.ground_truth: 2 * n - 1,
+        SYNTH_INFO_TOPIC: 1,
     }
     assert detect_dataset(topics).name == "td2"
     assert td2_bag.duration_s == pytest.approx((n - 1) / TD2.frame_rate_hz, abs=1e-6)
@@ -136,6 +138,7 @@ def test_nclt_ros2_sqlite3_round_trip(nclt_bag) -> None:
         "/cam5/camera_info": "sensor_msgs/msg/CameraInfo",
         "/odom": "nav_msgs/msg/Odometry",
         "/gt": "nav_msgs/msg/Odometry",
+        SYNTH_INFO_TOPIC: "std_msgs/msg/String",
     }
     seq = load_sequence(nclt_bag.path)
     assert seq.dataset == "nclt" and seq.intrinsics == NCLT.prepared_intrinsics

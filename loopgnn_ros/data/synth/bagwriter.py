@@ -284,8 +284,6 @@ def write_synth_bag(
     with BagWriter(path, bag_fmt) as writer:
         bag = _SynthBag(writer, config)
         writer.add_topic(SYNTH_INFO_TOPIC, _STRING_TYPE)
-        string = writer.typestore.types[_STRING_TYPE]
-        writer.write(SYNTH_INFO_TOPIC, int(sequence.stamps_ns[0]), string(data=info))
         if not writer.is_ros1:
             writer.set_custom_data(SYNTH_INFO_KEY, info)
         previous: SynthFrame | None = None
@@ -297,6 +295,9 @@ def write_synth_bag(
             disable=not progress,
         )
         for frame in frames:
+            if previous is None:  # the settings, once, at the first frame
+                string = writer.typestore.types[_STRING_TYPE]
+                writer.write(SYNTH_INFO_TOPIC, int(frame.stamp_ns), string(data=info))
             if previous is not None:
                 if frame.stamp_ns <= previous.stamp_ns:
                     raise ValueError("generator stamps must increase")
