@@ -38,16 +38,22 @@ class GroundPatch:
         radius: disc radius in metres (the copy fades out over its last metre).
         rotation: yaw of the motion from the source to the destination, radians.
         translation: ``(x, y)`` translation of the motion (applied after the rotation about the origin).
+        fill: paint the disc with this plain gravel colour (faint noise only) instead of copying: weak
+            ground texture, where few keypoints survive.
     """
 
     center: tuple[float, float]
     radius: float
     rotation: float
     translation: tuple[float, float]
+    fill: tuple[int, int, int] | None = None
 
 
 def apply_ground_patches(texture: U8, origin: F64, patches: tuple[GroundPatch, ...]) -> U8:
-    """Return ``texture`` (ground texels from world ``origin``) with every patch copied into place."""
+    """Return ``texture`` (ground texels from world ``origin``) with every patch copied into place, in order.
+
+    A patch copies the ground as the patches before it left it, so a copy of a filled disc is filled too.
+    """
     out = texture.copy()
     texel = GROUND_TEXEL_M
     h, w = texture.shape[:2]
@@ -66,13 +72,18 @@ def apply_ground_patches(texture: U8, origin: F64, patches: tuple[GroundPatch, .
         if x0 >= x1 or y0 >= y1:
             continue
         shift = np.array([[1.0, 0.0, x0], [0.0, 1.0, y0], [0.0, 0.0, 1.0]])
-        window = cv2.warpAffine(
-            texture,
-            (affine @ shift)[:2],
-            (x1 - x0, y1 - y0),
-            flags=cv2.INTER_LINEAR + cv2.WARP_INVERSE_MAP,
-            borderMode=cv2.BORDER_REFLECT,
-        )
+        if patch.fill is not None:
+            grain = np.random.default_rng([x0, y0]).normal(0.0, 1.0, (y1 - y0, x1 - x0)).astype(np.float32)
+            grain = cv2.GaussianBlur(grain, (0, 0), 3.0) * 12.0  # faint, smooth: few corners
+            window = np.clip(np.asarray(patch.fill, np.float32) + grain[..., None], 0, 255).astype(np.uint8)
+        else:
+            window = cv2.warpAffine(
+                out,
+                (affine @ shift)[:2],
+                (x1 - x0, y1 - y0),
+                flags=cv2.INTER_LINEAR + cv2.WARP_INVERSE_MAP,
+                borderMode=cv2.BORDER_REFLECT,
+            )
         yy, xx = np.mgrid[y0:y1, x0:x1]
         dist = np.hypot(xx - cx, yy - cy) * texel
         alpha = np.clip(patch.radius - dist, 0.0, 1.0)[..., None]

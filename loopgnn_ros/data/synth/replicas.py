@@ -35,6 +35,7 @@ _NEAR_ROAD_M = 12.0  # single objects this close to a centreline are candidates 
 _COPY_KINDS = ("building", "container", "wall", "fence", "hedge")
 _WEAK_FAMILIES = ("wall_bare", "hedge_trim")
 _WEAK_FRACTION = 0.5  # a weak stretch (and its twin) keeps the panels that fit, if at least this many do
+_GRAVEL = (132, 124, 112)  # plain ground under a weak-texture stretch
 _FREE, _OCCLUDER = -1, -2  # owner raster: free ground, an occluder's anchor
 
 
@@ -258,7 +259,7 @@ class _Copier:
         """Line a road piece with identical weak-texture panels on both sides; place its twin elsewhere."""
         family = str(self.rng.choice(_WEAK_FAMILIES))
         seed = int(self.rng.integers(2**31))
-        panel_w, panel_h = 3.0, float(self.rng.uniform(2.0, 2.6))
+        panel_w, panel_h = 3.0, float(self.rng.uniform(3.5, 4.5))  # tall: they hide the background
         offset = float(self.rng.uniform(4.2, 5.2))
         n = max(1, int(length_m / panel_w))
         for _ in range(tries):
@@ -275,7 +276,14 @@ class _Copier:
                 size = (panel_w, panel_h)
                 self._add(obj, [wall_face(obj.center, obj.yaw, size, family, seed, object_id=obj.id)])
                 group.append(obj)
-            return self.copy_group(group, min_fraction=_WEAK_FRACTION)
+            middle = np.mean([o.center for o in group], axis=0)
+            radius = 0.5 * n * panel_w + offset
+            x, y = (float(v) for v in middle)
+            self.patches.append(GroundPatch((x, y), radius, 0.0, (0.0, 0.0), fill=_GRAVEL))
+            if not self.copy_group(group, min_fraction=_WEAK_FRACTION):
+                return False
+            self._copy_ground(middle, radius)
+            return True
         return False
 
     def _along_road(self, n: int, spacing: float, offset: float) -> list[tuple[F64, float]]:
@@ -305,12 +313,16 @@ class _Copier:
             members = [o for o in self.objects.values() if np.linalg.norm(o.center - center) < radius]
             if len(members) < 2 or not self.copy_group(members, min_fraction=0.7, anchor=center):
                 continue
-            replica = self.replicas[-1]
-            x, y = (float(v) for v in replica.apply(center))
-            tx, ty = (float(v) for v in replica.translation)
-            self.patches.append(GroundPatch((x, y), radius, replica.rotation, (tx, ty)))
+            self._copy_ground(center, radius)
             return True
         return False
+
+    def _copy_ground(self, center: F64, radius: float) -> None:
+        """Copy the ground disc around ``center`` along with the last replica."""
+        replica = self.replicas[-1]
+        x, y = (float(v) for v in replica.apply(center))
+        tx, ty = (float(v) for v in replica.translation)
+        self.patches.append(GroundPatch((x, y), radius, replica.rotation, (tx, ty)))
 
     def world_with_copies(self) -> World:
         """Return the world with every copy added (objects in id order)."""
