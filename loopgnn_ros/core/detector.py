@@ -36,6 +36,7 @@ __all__ = [
     "DetectionResult",
     "DetectorConfig",
     "LoopDetector",
+    "accepts_loop",
     "closure_covariance",
     "vocabulary_sha",
 ]
@@ -125,6 +126,20 @@ def vocabulary_sha(vocabulary: VladVocabulary) -> str:
     digest.update(vocabulary.metric.encode())
     digest.update(np.ascontiguousarray(vocabulary.centers, dtype=np.float32).tobytes())
     return digest.hexdigest()
+
+
+def accepts_loop(
+    accepted: bool, T_query_match: npt.NDArray[np.float64] | None, max_rotation_deg: float
+) -> bool:
+    """Return whether a verified candidate becomes a loop closure: the node's accept rule for one pair.
+
+    RANSAC accepted the pair and recovered ``T_query_match``, and its rotation is at most
+    ``max_rotation_deg`` (0 = no limit). ``DetectorConfig.max_closures`` (a per-keyframe cap) is applied
+    afterwards, over the accepted candidates of one keyframe.
+    """
+    if not accepted or T_query_match is None:
+        return False
+    return max_rotation_deg <= 0 or rotation_angle_deg(T_query_match) <= max_rotation_deg
 
 
 def closure_covariance(inliers: int) -> npt.NDArray[np.float64]:
@@ -360,9 +375,7 @@ class LoopDetector:
                 accepted = cfg.accept_unverified and score >= cfg.score_threshold
                 candidates.append(Candidate(match_id, sim, score, False, 0.0, accepted))
                 continue
-            accepted = result.accepted and result.T_query_match is not None
-            if accepted and cfg.max_rotation_deg > 0 and result.T_query_match is not None:
-                accepted = rotation_angle_deg(result.T_query_match) <= cfg.max_rotation_deg
+            accepted = accepts_loop(result.accepted, result.T_query_match, cfg.max_rotation_deg)
             self.guide.observe(keyframe.id, match_id, accepted, float(result.inlier_ratio))
             candidates.append(Candidate(match_id, sim, score, True, float(result.inlier_ratio), accepted))
             if accepted and result.T_query_match is not None:
