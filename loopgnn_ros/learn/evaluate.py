@@ -5,7 +5,9 @@ Per sequence the local features and VLAD descriptors are computed once and share
 (the paper's protocol: ``ap``, ``mr``) and over all ground-truth loops outside the recent window
 (``ap_all``, ``mr_all``: unscored loops count as missed). RPE/ATE are averaged over the verified pairs
 that are ground-truth loops, comparing the estimated ``T_query_match`` with the ground-truth relative
-camera pose.
+camera pose. Rows that verify also report the detector node's operating point (``closures``,
+``closures_true``, ``closures_false``, ``closure_precision``, ``closure_recall``, ``closure_recall_all``):
+the pairs the node's accept rule turns into published loop closures, not a ranking.
 """
 
 from __future__ import annotations
@@ -28,10 +30,12 @@ from loopgnn_ros.learn.methods.sequence_data import MethodUnavailableError, Sequ
 from loopgnn_ros.learn.methods.settings import EvalSettings
 
 __all__ = [
+    "CLOSURE_KEYS",
     "METRIC_KEYS",
     "EvaluationResult",
     "MethodRun",
     "SequenceResult",
+    "closure_metrics",
     "evaluate",
     "evaluate_sequence",
     "mean_metrics",
@@ -41,8 +45,21 @@ __all__ = [
 
 _LOG = logging.getLogger(__name__)
 
+#: the detector node's operating point, None for rows that do not verify (see :func:`closure_metrics`)
+CLOSURE_KEYS = (
+    "closures",
+    "closures_true",
+    "closures_false",
+    "closure_precision",
+    "closure_recall",
+    "closure_recall_all",
+)
 #: keys of every method's metrics, in JSON and table order
-METRIC_KEYS = ("ap", "mr", "ap_all", "mr_all", "pairs_scored", "pairs_verified", "rpe_deg", "ate", "seconds")
+METRIC_KEYS = (
+    *("ap", "mr", "ap_all", "mr_all", "pairs_scored", "pairs_verified"),
+    *CLOSURE_KEYS,
+    *("rpe_deg", "ate", "seconds"),
+)
 
 Metrics = dict[str, float | int | None]
 
@@ -80,8 +97,32 @@ class MethodRun:
     metrics: Metrics
 
 
+def closure_metrics(pairs: PairScores, labels: npt.NDArray[np.bool_], n_positives: int) -> Metrics:
+    """Return the node's operating point: the pairs it accepts as closures, true / false, precision, recall.
+
+    ``pairs.accepted`` is the node's accept rule applied to each pair; ``labels`` are the pairs' ground
+    truth (the labels AP uses). ``closure_recall`` is over the scored pairs' loops, ``closure_recall_all``
+    over every ground-truth loop outside the recent window (``n_positives``, as for ``ap_all``). Every
+    key is None when the pairs carry no accept mask; a ratio is None when its denominator is 0.
+    """
+    if pairs.accepted is None:
+        return dict.fromkeys(CLOSURE_KEYS)
+    accepted = np.asarray(pairs.accepted, dtype=bool)
+    closures = int(accepted.sum())
+    true = int(np.count_nonzero(accepted & labels))
+    scored_positives = int(np.count_nonzero(labels))
+    return {
+        "closures": closures,
+        "closures_true": true,
+        "closures_false": closures - true,
+        "closure_precision": true / closures if closures else None,
+        "closure_recall": true / scored_positives if scored_positives else None,
+        "closure_recall_all": true / n_positives if n_positives else None,
+    }
+
+
 def pair_metrics(data: SequenceData, pairs: PairScores, *, verifies: bool) -> MethodRun:
-    """Compute every metric of a method's scored pairs on one sequence."""
+    """Compute every metric of a method's scored pairs on one sequence (closure keys for verifying rows)."""
     labels = data.labels[pairs.query, pairs.match] if len(pairs) else np.zeros(0, dtype=bool)
     positives = data.positive_pairs()
     positives.update(k for k, y in zip(pairs.keys(), labels.tolist(), strict=True) if y)
@@ -108,6 +149,7 @@ def pair_metrics(data: SequenceData, pairs: PairScores, *, verifies: bool) -> Me
         "mr_all": _num(metrics.max_recall_at_full_precision(labels, scores, n_positives=n_pos)),
         "pairs_scored": len(pairs),
         "pairs_verified": int(pairs.verified.sum()),
+        **(closure_metrics(pairs, labels, n_pos) if verifies else dict.fromkeys(CLOSURE_KEYS)),
         "rpe_deg": rpe,
         "ate": ate,
         "seconds": float(pairs.seconds),
@@ -212,7 +254,9 @@ class EvaluationResult:
         """Return ``{"sequences": {NAME: {METHOD: metrics}}, "mean": {METHOD: metrics}}`` (+ extras)."""
         out: dict[str, Any] = {
             "sequences": {
-                seq.name: {name: dict(run.metrics) for name, run in seq.runs.items()}
+                seq.name: {
+                    name: {**dict.fromkeys(METRIC_KEYS), **run.metrics} for name, run in seq.runs.items()
+                }
                 for seq in self.sequences
             },
             "mean": self.mean(),

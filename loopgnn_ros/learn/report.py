@@ -23,6 +23,8 @@ _COLUMNS = (
     ("ate", "ATE [1]", "f3"),
     ("pairs_scored", "scored", "int"),
     ("pairs_verified", "verified", "int"),
+    ("closures", "closures", "int"),  # the node's operating point (verifying rows)
+    ("closures_false", "false", "int"),
     ("seconds", "time [s]", "f1"),
 )
 
@@ -65,7 +67,7 @@ def format_table(result: EvaluationResult) -> str:
 
 
 def write_json(result: EvaluationResult, path: Path) -> None:
-    """Write the result JSON (AP/MR as fractions, null where a metric does not apply)."""
+    """Write the result JSON (AP/MR as fractions, every ``METRIC_KEYS`` key, null where it does not apply)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(result.to_json(), indent=2, allow_nan=False) + "\n", encoding="utf-8")

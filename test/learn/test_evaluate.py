@@ -17,6 +17,7 @@ from loopgnn_ros.core.types import CameraIntrinsics, Keyframe
 from loopgnn_ros.core.vlad import VladVocabulary
 from loopgnn_ros.data.sequence import KeyframeSequence
 from loopgnn_ros.learn.evaluate import (
+    CLOSURE_KEYS,
     METRIC_KEYS,
     EvaluationResult,
     evaluate,
@@ -118,8 +119,38 @@ def _check_metrics(row):
     assert row["seconds"] >= 0
 
 
+def _check_operating_point(run):
+    """The node's operating point of a verifying row agrees with its accept mask and labels."""
+    m = run.metrics
+    accepted = run.pairs.accepted
+    assert accepted is not None and accepted.shape == run.labels.shape
+    assert not (accepted & ~run.pairs.verified).any()  # nothing is accepted without verification
+    true = int((accepted & run.labels).sum())
+    assert m["closures"] == int(accepted.sum())
+    assert m["closures_true"] == true
+    assert m["closures_true"] + m["closures_false"] == m["closures"]
+    if m["closures"]:
+        assert m["closure_precision"] == pytest.approx(true / m["closures"])
+    else:
+        assert m["closure_precision"] is None
+    assert m["closure_recall"] == pytest.approx(true / int(run.labels.sum()))
+    assert m["closure_recall_all"] == pytest.approx(true / run.n_positives)
+    assert m["closure_recall_all"] <= m["closure_recall"]
+
+
 @pytest.mark.parametrize("protocol", ["online", "paper"])
-def test_baselines_end_to_end(sequence, protocol, tmp_path):
+def test_baselines_end_to_end(sequence, protocol, tmp_path, monkeypatch):
+    from loopgnn_ros.core.detector import LoopDetector
+
+    published = []  # closures the LoopDetector published (online: every detector row goes through it)
+    process = LoopDetector.process_features
+
+    def spy(self, keyframe, features):
+        out = process(self, keyframe, features)
+        published.extend((c.query_id, c.match_id) for c in out.closures)
+        return out
+
+    monkeypatch.setattr(LoopDetector, "process_features", spy)
     methods = [create_method(n) for n in ("vlad", "bow", "xfeat-ransac")]
     result = evaluate([sequence], methods, _settings(protocol, cache_dir=tmp_path))
     data = result.to_json()
@@ -140,6 +171,17 @@ def test_baselines_end_to_end(sequence, protocol, tmp_path):
     json.dumps(data, allow_nan=False)
     # features were cached on disk and reused
     assert list(tmp_path.rglob("features_orb_300_*.npz"))
+    # the node's operating point: the xfeat-ransac row's closures, none for the unverified rows
+    run = result.sequences[0].runs["xfeat-ransac"]
+    _check_operating_point(run)
+    assert ransac["closures"] > 5 and ransac["closures_true"] > 0
+    for name in ("vlad", "bow"):
+        assert all(row[name][k] is None for k in CLOSURE_KEYS)
+    accepted = run.pairs.accepted
+    assert set(np.flatnonzero(accepted).tolist()) == set(run.pairs.poses)  # no rotation limit by default
+    if protocol == "online":  # exactly the closures the detector published
+        assert sorted(published) == sorted(k for k, a in zip(run.pairs.keys(), accepted, strict=True) if a)
+        assert ransac["closures"] == len(published) == int(np.count_nonzero(run.pairs.score > 0))
 
 
 def test_threaded_xfeat_ransac_row_is_identical(sequence):
@@ -182,6 +224,53 @@ def test_missing_checkpoint_skips_only_that_method(sequence, tmp_path):
     assert "vlad" in result.runs
     assert "loopgnn" in result.skipped and "nope.pt" in result.skipped["loopgnn"]
     assert EvaluationResult([result]).to_json()["skipped"]["loop0"]["loopgnn"]
+
+
+def test_operating_point_known_answer():
+    from types import SimpleNamespace
+
+    from loopgnn_ros.learn.evaluate import mean_metrics, pair_metrics
+
+    # 6 scored pairs, the first 4 loops; the node accepts pairs 0, 1 (loops) and 4 (not a loop)
+    query = np.array([10, 11, 12, 13, 14, 15])
+    match = np.array([0, 1, 2, 3, 4, 5])
+    labels = np.zeros((16, 16), bool)
+    labels[query[:4], match[:4]] = labels[match[:4], query[:4]] = True
+    positives = {(9, 0)}  # one more loop outside the recent window that no pair scored
+    data = SimpleNamespace(
+        labels=labels,
+        positive_pairs=lambda: set(positives),
+        sequence=SimpleNamespace(gt_poses=None, body_t_camera=None),
+    )
+    accepted = np.array([True, True, False, False, True, False])
+    pairs = PairScores(
+        query, match, np.linspace(1.0, 0.5, 6), np.ones(6, bool), accepted=accepted, seconds=0.5
+    )
+    row = pair_metrics(data, pairs, verifies=True).metrics
+    assert set(row) == set(METRIC_KEYS)
+    assert (row["closures"], row["closures_true"], row["closures_false"]) == (3, 2, 1)
+    assert row["closure_precision"] == pytest.approx(2 / 3)
+    assert row["closure_recall"] == pytest.approx(1 / 2)  # 2 of the 4 scored loops
+    assert row["closure_recall_all"] == pytest.approx(2 / 5)  # 2 of the 5 loops (ap_all's positives)
+    # no closure: no precision, recall 0; rows that do not verify (or carry no mask) report none
+    none = PairScores(query, match, pairs.score, np.ones(6, bool), accepted=np.zeros(6, bool))
+    empty = pair_metrics(data, none, verifies=True).metrics
+    assert (empty["closures"], empty["closure_precision"], empty["closure_recall"]) == (0, None, 0.0)
+    no_mask = PairScores(query, match, pairs.score, np.ones(6, bool))
+    for run in (pair_metrics(data, pairs, verifies=False), pair_metrics(data, no_mask, verifies=True)):
+        assert all(run.metrics[k] is None for k in CLOSURE_KEYS)
+    # the mean over sequences skips a sequence without a value (no closure: no precision)
+    mean = mean_metrics([row, empty])
+    assert mean["closures"] == pytest.approx(1.5) and mean["closure_precision"] == pytest.approx(2 / 3)
+    assert mean["closure_recall"] == pytest.approx(1 / 4)
+
+
+def test_pair_scores_accept_mask_from_records():
+    records = [(5, 1, 0.2), (3, 0, 1.0), (1, 5, 0.4)]
+    assert PairScores.from_records(records).accepted is None
+    pairs = PairScores.from_records(records, accepted={(5, 1): True})
+    assert pairs.keys() == [(3, 0), (5, 1)]
+    np.testing.assert_array_equal(pairs.accepted, [False, True])
 
 
 def test_pair_scores_average_over_cliques():
@@ -274,6 +363,11 @@ def test_gnn_rows_through_the_scorer_interface(sequence, checkpoints, feature_ca
         dtype=bool,
     )
     np.testing.assert_array_equal(ransac.verified, seeds | follows)
+    # loopgnn-ransac's closures: accepted verified pairs (scored 1 + inlier ratio), none for the GNN rows
+    _check_operating_point(result.runs["loopgnn-ransac"])
+    assert rows["loopgnn-ransac"]["closures"] > 0
+    assert np.all(ransac.score[ransac.accepted] >= 1.0)
+    assert all(rows["loopgnn"][k] is None for k in CLOSURE_KEYS) and gnn.accepted is None
     assert (follows & ~seeds).any(), "no pair was verified by following a loop"
     # the paper's rule alone verifies in loopgnn score order: top-scored pairs only
     plain = GnnRansacMethod(guided=False).run(result.data)

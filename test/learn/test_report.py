@@ -1,4 +1,5 @@
 import json
+import re
 
 import numpy as np
 import pytest
@@ -59,6 +60,31 @@ def test_table_lists_sequences_mean_and_skips(result):
     assert vlad_mean[1:5] == ["60.00", "37.50", "30.00", "18.75"] and vlad_mean[5:7] == ["-", "-"]
     ransac = next(line for line in text.splitlines() if line.startswith("xfeat-ransac")).split()
     assert ransac[5:9] == ["10.000", "0.250", "4", "4"]
+
+
+def test_table_and_json_carry_the_operating_point(result, tmp_path):
+    run = result.sequences[0].runs["xfeat-ransac"]
+    run.metrics.update(
+        closures=7,
+        closures_true=5,
+        closures_false=2,
+        closure_precision=5 / 7,
+        closure_recall=0.5,
+        closure_recall_all=0.25,
+    )
+    text = format_table(result)
+    head = re.split(r"\s{2,}", next(line for line in text.splitlines() if line.startswith("Model")))
+    cells = next(line for line in text.splitlines() if line.startswith("xfeat-ransac")).split()
+    assert cells[head.index("closures")] == "7" and cells[head.index("false")] == "2"
+    vlad = next(line for line in text.splitlines() if line.startswith("vlad")).split()
+    assert vlad[head.index("closures")] == "-" and vlad[head.index("false")] == "-"
+    write_json(result, tmp_path / "r.json")
+    data = json.loads((tmp_path / "r.json").read_text())
+    row = data["sequences"]["seq_a"]["xfeat-ransac"]
+    assert set(row) == set(METRIC_KEYS)
+    assert (row["closures"], row["closures_true"], row["closures_false"]) == (7, 5, 2)
+    assert row["closure_precision"] == pytest.approx(5 / 7) and row["closure_recall_all"] == 0.25
+    assert data["sequences"]["seq_a"]["vlad"]["closures"] is None
 
 
 def test_json_schema(result, tmp_path):

@@ -18,7 +18,12 @@ import numpy as np
 
 from loopgnn_ros.core.index import RetrievalConfig
 from loopgnn_ros.core.sequence_guide import SequenceGuide, SequenceGuideConfig
-from loopgnn_ros.learn.methods.runners import cliques_to_pairs, run_detector, verified_score
+from loopgnn_ros.learn.methods.runners import (
+    cliques_to_pairs,
+    node_accept_rule,
+    run_detector,
+    verified_score,
+)
 from loopgnn_ros.learn.methods.scores import PairScores
 from loopgnn_ros.learn.methods.sequence_data import MethodUnavailableError, SequenceData
 
@@ -229,6 +234,8 @@ class GnnRansacMethod:
         visit = np.lexsort((-base.score, base.query)) if guide.config.enabled else chosen
         score = np.asarray(base.score, dtype=np.float64).copy()
         verified = np.zeros(len(base), dtype=bool)
+        accepted = np.zeros(len(base), dtype=bool)  # what the node would publish (its accept rule)
+        accepts = node_accept_rule()
         poses = {}
         for group in data.progress(_groups(visit, base.query, by_query=guide.config.enabled), self.name):
             # the guide only looks at earlier keyframes: a keyframe's pairs are chosen before any is verified
@@ -242,6 +249,7 @@ class GnnRansacMethod:
                 )
                 score[idx] = 1.0 + verified_score(outcome) if outcome.accepted else 0.0
                 verified[idx] = True
+                accepted[idx] = accepts(outcome)
                 if outcome.T_query_match is not None:
                     poses[idx] = outcome.T_query_match
         _LOG.debug(
@@ -253,5 +261,11 @@ class GnnRansacMethod:
             guide.suggested,
         )
         return PairScores(
-            base.query, base.match, score, verified, poses, seconds=base.seconds + time.perf_counter() - tic
+            base.query,
+            base.match,
+            score,
+            verified,
+            poses,
+            seconds=base.seconds + time.perf_counter() - tic,
+            accepted=accepted,
         )

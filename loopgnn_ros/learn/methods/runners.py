@@ -15,12 +15,30 @@ from loopgnn_ros.learn.methods.scores import PairScores, Verified
 if TYPE_CHECKING:
     from loopgnn_ros.learn.methods.sequence_data import SequenceData
 
-__all__ = ["cliques_to_pairs", "run_detector", "verified_score"]
+__all__ = ["cliques_to_pairs", "node_accept_rule", "run_detector", "verified_score"]
 
 
 def verified_score(outcome: Verified) -> float:
     """Return the score of a verified pair: its inlier ratio if accepted, else 0."""
     return outcome.inlier_ratio if outcome.accepted else 0.0
+
+
+def node_accept_rule() -> Callable[[Verified], bool]:
+    """Return the detector node's accept rule for one verified pair, at the detector's default settings.
+
+    The rule is :func:`loopgnn_ros.core.detector.accepts_loop` with ``DetectorConfig``'s default
+    ``max_rotation_deg`` (what :func:`run_detector` runs the node with). The per-keyframe cap
+    ``max_closures`` is not part of it: it needs all of a keyframe's candidates, which offline rows
+    do not verify.
+    """
+    from loopgnn_ros.core.detector import DetectorConfig, accepts_loop
+
+    max_rotation_deg = DetectorConfig.max_rotation_deg
+
+    def accepts(outcome: Verified) -> bool:
+        return accepts_loop(outcome.accepted, outcome.T_query_match, max_rotation_deg)
+
+    return accepts
 
 
 def cliques_to_pairs(
@@ -52,7 +70,8 @@ def run_detector(
     """Feed every keyframe's precomputed features to a ``LoopDetector`` (the node's code path).
 
     With ``verify_all`` every retrieved candidate is verified and scored by its inlier ratio (0 when
-    rejected); otherwise candidates keep the scorer's score unverified.
+    rejected), and a pair is ``accepted`` when the detector published a closure for it; otherwise
+    candidates keep the scorer's score unverified (no accept mask).
     """
     import time
 
@@ -78,6 +97,7 @@ def run_detector(
     records: list[tuple[int, int, float]] = []
     verified: dict[tuple[int, int], bool] = {}
     poses: dict[tuple[int, int], np.ndarray] = {}
+    accepted: dict[tuple[int, int], bool] = {}
     for i in data.progress(range(len(data)), desc):
         keyframe = data.sequence.keyframes[i]
         if keyframe.id != i:
@@ -93,11 +113,14 @@ def run_detector(
                 data.remember_verification(extractor, i, int(cand.match_id), outcome)
                 records.append((*key, verified_score(outcome)))
                 verified[key] = cand.verified
+                accepted[key] = closure is not None
                 if outcome.accepted and T is not None:
                     poses[key] = T
             else:
                 records.append((*key, float(cand.score)))
     detector.close()
-    pairs = PairScores.from_records(records, verified=verified, poses=poses)
+    pairs = PairScores.from_records(
+        records, verified=verified, poses=poses, accepted=accepted if verify_all else None
+    )
     pairs.seconds = time.perf_counter() - tic
     return pairs

@@ -21,6 +21,8 @@ class PairScores:
         verified: ``[P]`` bool, geometric verification was run.
         poses: pair index -> estimated ``T_query_match`` (accepted verifications only).
         seconds: wall time of scoring and verification (shared feature extraction excluded).
+        accepted: ``[P]`` bool, the pairs the detector node would publish as loop closures (its accept
+            rule, :func:`loopgnn_ros.core.detector.accepts_loop`); None for rows that do not verify.
     """
 
     query: npt.NDArray[np.int64]
@@ -29,6 +31,7 @@ class PairScores:
     verified: npt.NDArray[np.bool_]
     poses: dict[int, npt.NDArray[np.float64]] = field(default_factory=dict)
     seconds: float = 0.0
+    accepted: npt.NDArray[np.bool_] | None = None
 
     def __len__(self) -> int:
         """Return the number of scored pairs."""
@@ -41,8 +44,13 @@ class PairScores:
         *,
         verified: dict[tuple[int, int], bool] | None = None,
         poses: dict[tuple[int, int], np.ndarray] | None = None,
+        accepted: dict[tuple[int, int], bool] | None = None,
     ) -> PairScores:
-        """Build from ``(a, b, score)`` records; a pair scored several times gets its mean score."""
+        """Build from ``(a, b, score)`` records; a pair scored several times gets its mean score.
+
+        ``verified``, ``poses`` and ``accepted`` are keyed by ``(query, match)`` with ``query > match``;
+        without ``accepted`` the pairs carry no accept mask.
+        """
         sums: dict[tuple[int, int], list[float]] = {}
         for a, b, s in records:
             if a == b:
@@ -61,6 +69,9 @@ class PairScores:
             score=np.array([sums[k][0] / sums[k][1] for k in keys], dtype=np.float64),
             verified=np.array([verified.get(k, False) for k in keys], dtype=bool),
             poses={index[k]: np.asarray(T, dtype=np.float64) for k, T in poses.items() if k in index},
+            accepted=None
+            if accepted is None
+            else np.array([accepted.get(k, False) for k in keys], dtype=bool),
         )
 
     def keys(self) -> list[tuple[int, int]]:
