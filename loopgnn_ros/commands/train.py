@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 from loopgnn_ros.commands.sources import add_seeds_argument, add_source_arguments, source_spec
 from loopgnn_ros.core.index import RetrievalConfig
+from loopgnn_ros.data.synth.replicas import ALIASING_LEVELS
 
 if TYPE_CHECKING:
     from loopgnn_ros.core.features import Extractor
@@ -44,6 +45,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--synthetic", default=None, metavar="DATASET", help="train on synthetic sequences")
     add_seeds_argument(parser, "--train-seeds", [0, 1], "synthetic train seeds")
     add_seeds_argument(parser, "--val-seeds", [100], "synthetic validation seeds")
+    parser.add_argument(
+        "--aliasing",
+        choices=tuple(ALIASING_LEVELS),
+        default=None,
+        help="replica aliasing of the synthetic train and validation worlds (default: each split's)",
+    )
     parser.add_argument(
         "--frames", type=int, default=600, help="frames per synthetic sequence (default: %(default)s)"
     )
@@ -181,6 +188,7 @@ def _sequence_caches(
                         extractor,
                         cache_dir=cache_dir,
                         keyframe_distance_m=spacing,
+                        aliasing=args.aliasing,
                     )
                 )
     return train, val

@@ -486,11 +486,7 @@ class BagWriter:
         self.counts[topic] = 0
 
     def set_custom_data(self, key: str, value: str) -> None:
-        """Record ``key: value`` in a ROS 2 bag's ``metadata.yaml`` ``custom_data``.
-
-        Raises:
-            BagError: for a ROS 1 bag (it has no such field) or a writer that is not open.
-        """
+        """Record ``key: value`` in an open ROS 2 bag's ``metadata.yaml`` (raises BagError otherwise)."""
         if self._writer is None or self.is_ros1:
             raise BagError("custom data needs an open ROS 2 bag writer")
         self._writer.set_custom_data(key, value)

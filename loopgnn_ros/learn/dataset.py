@@ -208,14 +208,20 @@ def extract_cache(
 
 
 def _synthetic_keyframes(
-    dataset: str, seed: int, split: str, n_frames: int, keyframe_distance_m: float | None
+    dataset: str,
+    seed: int,
+    split: str,
+    n_frames: int,
+    keyframe_distance_m: float | None,
+    *,
+    aliasing: str | None = None,
 ) -> tuple[int, Iterator[tuple[int, np.ndarray, np.ndarray | None]]]:
     """Select keyframes on the odometry poses, then render only those; return (count, iterator)."""
     from loopgnn_ros.core.image import prepare_image
     from loopgnn_ros.core.keyframes import KeyframeSelector
 
     make_sequence = importlib.import_module("loopgnn_ros.data.synth").make_sequence
-    sequence = make_sequence(dataset, seed=seed, n_frames=n_frames, split=split)
+    sequence = make_sequence(dataset, seed=seed, n_frames=n_frames, split=split, aliasing=aliasing)
     config = sequence.dataset
     selector = KeyframeSelector(keyframe_distance_m or config.keyframe_distance_m)
     stamps, odom = sequence.stamps_ns, sequence.odom_poses
@@ -240,20 +246,28 @@ def synthetic_cache(
     world: str | None = None,
     cache_dir: Path | None = None,
     keyframe_distance_m: float | None = None,
+    aliasing: str | None = None,
 ) -> DescriptorCache:
     """Return the keyframe cache of a synthetic sequence, extracting it on first use.
 
     Keyframes are selected on the odometry poses (as online) every ``keyframe_distance_m`` (default:
-    the dataset's) and labelled on the ground-truth poses. Each seed of a split is its own world.
+    the dataset's) and labelled on the ground-truth poses. Each seed of a split is its own world, at
+    replica ``aliasing`` level (default: the split's).
     """
+    from loopgnn_ros.data.synth.generator import default_aliasing
+
     spacing = "" if keyframe_distance_m is None else f"-{keyframe_distance_m:g}m"
-    name = f"synth-{dataset}-{split}-{seed}-{n_frames}{spacing}"
+    level = default_aliasing(dataset, split) if aliasing is None else aliasing
+    suffix = "" if level == "none" else f"-{level}"
+    name = f"synth-{dataset}-{split}-{seed}-{n_frames}{spacing}{suffix}"
     path = None if cache_dir is None else Path(cache_dir) / f"{name}-{extractor.name}.npz"
     if path is not None and path.is_file():
         _LOG.info("using cached keyframes %s", path)
         cache = DescriptorCache.load(path)
     else:
-        total, keyframes = _synthetic_keyframes(dataset, seed, split, n_frames, keyframe_distance_m)
+        total, keyframes = _synthetic_keyframes(
+            dataset, seed, split, n_frames, keyframe_distance_m, aliasing=level
+        )
         cache = extract_cache(name, world or name, keyframes, extractor, total=total)
         if path is not None:
             cache.save(path)
