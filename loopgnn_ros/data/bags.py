@@ -5,7 +5,7 @@ with `rosbags.highlevel.AnyReader`, finds the dataset's topics (from a config or
 every camera image with the nearest odometry and ground-truth messages within the dataset's
 tolerance (`loopgnn_ros.core.sync.ApproximateTimePairer`), selects keyframes every
 ``keyframe_distance_m`` of odometry path, and prepares only the keyframe images.
-Message conversion is `msg_adapters`' job. Writing: `BagWriter` wraps the rosbags writers.
+Message conversion is `msg_adapters`' job. Writing is `loopgnn_ros.data.writer.BagWriter`.
 """
 
 from __future__ import annotations
@@ -14,7 +14,6 @@ import logging
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
 import numpy as np
@@ -34,9 +33,7 @@ __all__ = [
     "BagError",
     "BagKeyframeReader",
     "BagTopics",
-    "BagWriter",
     "PairedFrame",
-    "bag_format_for",
     "bag_topics",
     "detect_dataset",
     "load_bag_sequence",
@@ -405,97 +402,3 @@ def load_bag_sequence(
         dataset=template.dataset,
         source=template.source,
     )
-
-
-def bag_format_for(out: Path, requested: str | None, dataset: DatasetConfig) -> tuple[str, Path]:
-    """Return the writer format and the bag path to create for an output path.
-
-    ``.bag`` means ROS 1, ``.mcap`` ROS 2 with mcap storage (the bag folder is the path without the
-    suffix), ``.db3`` ROS 2 sqlite3; otherwise ``requested`` or the dataset's own format decides.
-
-    Raises:
-        BagError: if the requested format contradicts the suffix or is unknown.
-    """
-    out = Path(out)
-    by_suffix = {".bag": "ros1", ".mcap": "ros2-mcap", ".db3": "ros2-sqlite3"}.get(out.suffix.lower())
-    if requested is not None and requested not in BAG_FORMATS:
-        raise BagError(f"unknown bag format {requested!r}: use one of {BAG_FORMATS}")
-    if requested is not None and by_suffix is not None and requested != by_suffix:
-        raise BagError(f"--format {requested} contradicts the output suffix {out.suffix!r}")
-    fmt = requested or by_suffix or ("ros1" if dataset.bag_format == "ros1" else "ros2-sqlite3")
-    if fmt == "ros1":
-        return fmt, out if out.suffix.lower() == ".bag" else out.with_name(out.name + ".bag")
-    return fmt, out.with_suffix("") if by_suffix is not None else out
-
-
-class BagWriter:
-    """Write messages to a new ROS 1 or ROS 2 bag.
-
-    Messages are built as ROS 2 (Jazzy) rosbags dataclasses, e.g. with
-    ``msg_adapters.TypestoreFactory(writer.typestore)``; for ROS 1 they are serialised to CDR and
-    converted with ``cdr_to_ros1``, under the ROS 1 (Noetic) definitions and md5 sums.
-    Use as a context manager: `add_topic`, then `write`.
-    """
-
-    def __init__(self, path: Path, fmt: str) -> None:
-        from rosbags.typesys import Stores, get_typestore
-
-        if fmt not in BAG_FORMATS:
-            raise BagError(f"unknown bag format {fmt!r}: use one of {BAG_FORMATS}")
-        self.path = Path(path)
-        self.format = fmt
-        self.is_ros1 = fmt == "ros1"
-        self.typestore = get_typestore(Stores.ROS2_JAZZY)
-        self._ros1_typestore = get_typestore(Stores.ROS1_NOETIC) if self.is_ros1 else None
-        self._writer: Any = None
-        self._connections: dict[str, Any] = {}
-        self.counts: dict[str, int] = {}
-
-    def __enter__(self) -> BagWriter:
-        from rosbags.rosbag1 import Writer as Writer1
-        from rosbags.rosbag2 import StoragePlugin
-        from rosbags.rosbag2 import Writer as Writer2
-
-        if self.path.exists():
-            raise BagError(f"{self.path} exists already: remove it or choose another output path")
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        if self.is_ros1:
-            self._writer = Writer1(self.path)
-        else:
-            plugin = StoragePlugin.MCAP if self.format == "ros2-mcap" else StoragePlugin.SQLITE3
-            self._writer = Writer2(self.path, version=Writer2.VERSION_LATEST, storage_plugin=plugin)
-        self._writer.open()
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        if self._writer is not None:
-            self._writer.close()
-            self._writer = None
-
-    def add_topic(self, topic: str, msgtype: str) -> None:
-        """Register a topic of a message type (e.g. ``sensor_msgs/msg/Image``)."""
-        if self._writer is None:
-            raise BagError("BagWriter is not open: use it in a with-block")
-        store = self._ros1_typestore if self._ros1_typestore is not None else self.typestore
-        self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=store)
-        self.counts[topic] = 0
-
-    def set_custom_data(self, key: str, value: str) -> None:
-        """Record ``key: value`` in an open ROS 2 bag's ``metadata.yaml`` (raises BagError otherwise)."""
-        if self._writer is None or self.is_ros1:
-            raise BagError("custom data needs an open ROS 2 bag writer")
-        self._writer.set_custom_data(key, value)
-
-    def write(self, topic: str, stamp_ns: int, msg: Any) -> None:
-        """Serialise and write one message logged at ``stamp_ns``."""
-        conn = self._connections[topic]
-        data = self.typestore.serialize_cdr(msg, conn.msgtype)
-        if self.is_ros1:
-            data = self.typestore.cdr_to_ros1(data, conn.msgtype)
-        self._writer.write(conn, int(stamp_ns), data)
-        self.counts[topic] += 1

@@ -8,8 +8,6 @@ from loopgnn_ros.core.types import StampedPose
 from loopgnn_ros.data.bags import (
     BagError,
     BagKeyframeReader,
-    BagWriter,
-    bag_format_for,
     bag_topics,
     detect_dataset,
     load_bag_sequence,
@@ -18,6 +16,7 @@ from loopgnn_ros.data.datasets import load_dataset_config
 from loopgnn_ros.data.labels import is_loop, loop_label_matrix, loop_pairs
 from loopgnn_ros.data.sources import SourceSpec, load_sequence
 from loopgnn_ros.data.synth.bagwriter import GT_OFFSET_NS, ODOM_OFFSET_NS, SYNTH_INFO_TOPIC, write_synth_bag
+from loopgnn_ros.data.writer import BagWriter, bag_format_for
 from msg_adapters import TypestoreFactory, array_to_compressed_msg, stamped_pose_to_odometry
 
 pytestmark = pytest.mark.slow

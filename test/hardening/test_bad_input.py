@@ -154,7 +154,7 @@ def _filtered_copy(src: Path, dst: Path, drop: set[str]) -> Path:
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
-    from loopgnn_ros.data.bags import BagWriter
+    from loopgnn_ros.data.writer import BagWriter
 
     with AnyReader([src], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
         connections = [c for c in reader.connections if c.topic not in drop]

@@ -12,8 +12,8 @@ import pytest
 
 from loopgnn_ros.core.geometry import make_pose
 from loopgnn_ros.core.types import StampedPose
-from loopgnn_ros.data.bags import BagWriter
 from loopgnn_ros.data.datasets import load_dataset_config
+from loopgnn_ros.data.writer import BagWriter
 from loopgnn_ros.nodes.replay_node import ReplayOptions, build_parser, detect_dataset, replay
 
 T0 = 1_700_000_000_000_000_000

@@ -22,9 +22,10 @@ import numpy.typing as npt
 from loopgnn_ros.core.geometry import matrix_to_quaternion, quaternion_to_matrix
 from loopgnn_ros.core.keyframes import select_keyframes
 from loopgnn_ros.core.types import CameraIntrinsics, StampedPose
-from loopgnn_ros.data.bags import CAMERA_INFO_TYPE, ODOMETRY_TYPE, BagWriter, bag_format_for
+from loopgnn_ros.data.bags import CAMERA_INFO_TYPE, ODOMETRY_TYPE
 from loopgnn_ros.data.datasets import DatasetConfig
 from loopgnn_ros.data.labels import loop_label_matrix, loop_pairs
+from loopgnn_ros.data.writer import BagWriter, bag_format_for
 
 if TYPE_CHECKING:
     from loopgnn_ros.data.synth.generator import SynthFrame, SynthSequence
