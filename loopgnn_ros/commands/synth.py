@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
         n_frames=frames,
         split=args.split,
         trajectory=args.trajectory,
-        aliasing=args.aliasing,
+        aliasing=args.aliasing or generator.default_aliasing(args.preset, args.split),
     )
     report = write_synth_bag(sequence, out, progress=not args.no_progress, fmt=args.format)
     _LOG.info("wrote %s (%s)", report.path, report.format)

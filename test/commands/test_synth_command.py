@@ -44,3 +44,27 @@ def test_synth_then_extract(tmp_path: Path, caplog: pytest.LogCaptureFixture) ->
 
 def test_extract_reports_bad_input(tmp_path: Path) -> None:
     assert main(["extract", str(tmp_path / "absent.bag"), "--out", str(tmp_path / "c")]) == 1
+
+
+def test_synth_aliasing_defaults_to_the_split(tmp_path: Path) -> None:
+    from loopgnn_ros.data.synth.bagwriter import read_synth_info
+
+    runs = {
+        "td2_test": ["--preset", "td2", "--split", "test"],  # heavy by default
+        "td2_train": ["--preset", "td2", "--split", "train"],  # none
+        "td2_test_none": ["--preset", "td2", "--split", "test", "--aliasing", "none"],
+    }
+    levels = {}
+    for name, args in runs.items():
+        out = tmp_path / f"{name}.bag"
+        assert main(["synth", *args, "--frames", "3", "--out", str(out), "--no-progress"]) == 0
+        info = read_synth_info(out)
+        assert info is not None
+        levels[name] = (info["aliasing"], info["name"])
+    assert levels == {
+        "td2_test": ("heavy", "synth_td2_test_0000_heavy"),
+        "td2_train": ("none", "synth_td2_train_0000"),
+        "td2_test_none": ("none", "synth_td2_test_0000"),
+    }
+    with pytest.raises(SystemExit):
+        main(["synth", "--aliasing", "extreme", "--out", str(tmp_path / "x.bag")])

@@ -372,7 +372,7 @@ def make_sequence(
     n_frames: int,
     split: str = "test",
     trajectory: str | None = None,
-    aliasing: str | None = None,
+    aliasing: str = "none",
 ) -> SynthSequence:
     """Return a synthetic sequence of ``n_frames`` frames for ``dataset`` (``td2``, ``nclt`` or a config).
 
@@ -383,9 +383,9 @@ def make_sequence(
         split: ``train``, ``val`` or ``test``.
         trajectory: ``figure8``, ``reverse_loop`` or ``route``; default from the preset (td2: figure8,
             nclt: route).
-        aliasing: replica aliasing level (``none``, ``moderate``, ``heavy``); default
-            :func:`default_aliasing` of the dataset and split. Levels other than ``none`` add the level
-            to the name.
+        aliasing: replica aliasing level (``none``, ``moderate``, ``heavy``); levels other than ``none``
+            add the level to the name. ``loopgnn synth`` and ``loopgnn train`` default to
+            :func:`default_aliasing` of the dataset and split.
 
     Raises:
         ValueError: on an unknown split, trajectory or aliasing level or a non-positive frame count.
@@ -401,7 +401,7 @@ def make_sequence(
     traj = trajectory or preset.trajectory
     if traj not in TRAJECTORIES:
         raise ValueError(f"trajectory must be one of {TRAJECTORIES}, not {traj!r}")
-    level = default_aliasing(config.name, split) if aliasing is None else aliasing
+    level = aliasing
     if level not in ALIASING_LEVELS:
         raise ValueError(f"aliasing must be one of {tuple(ALIASING_LEVELS)}, not {level!r}")
     name = f"synth_{config.name}_{split}_{seed:04d}" + ("" if level == "none" else f"_{level}")
@@ -417,8 +417,10 @@ def make_sequence(
     )
 
 
-#: replica aliasing of each dataset's splits when none is asked for
-DEFAULT_ALIASING: dict[tuple[str, str], str] = {}
+#: replica aliasing of each dataset's worlds when the command line asks for none: td2 validation and test
+#: worlds are heavy, where XFeat + RANSAC fails as on real data (chosen on the val world, seed 0: its MR
+#: falls from 13.56 % at ``none`` to 5.01 %; README, "Replica aliasing")
+DEFAULT_ALIASING: dict[tuple[str, str], str] = {("td2", "val"): "heavy", ("td2", "test"): "heavy"}
 
 
 def default_aliasing(dataset: str, split: str) -> str:

@@ -3,7 +3,8 @@
 Objects keep clear of the network (the vehicle never drives through them). Perceptual aliasing is built
 in: a few *motifs* (small groups of objects of fixed families in a fixed arrangement) are placed at
 several distinct places, and every family appears many times; each placement still has its own texture
-instance with unique details.
+instance with unique details. Exact copies, the aliasing that fools RANSAC, are added afterwards at the
+world's aliasing level (:mod:`loopgnn_ros.data.synth.replicas`).
 """
 
 from __future__ import annotations
