@@ -179,7 +179,8 @@ def test_train_command_writes_a_loadable_checkpoint(tmp_path) -> None:
     parser = argparse.ArgumentParser()
     command.add_arguments(parser)
     out = tmp_path / "model.pt"
-    argv = "--synthetic td2 --train-seeds 0 --val-seeds 5 --frames 40 --exclude-recent 2 --epochs 1 --depth 1"
+    argv = "--synthetic td2 --aliasing none --train-seeds 0 --val-seeds 5 --frames 40 --exclude-recent 2"
+    argv += " --epochs 1 --depth 1"
     argv += f" --freeze-netvlad --vocabulary {vocab_path} --cache-dir {cache_dir} --out {out}"
     args = parser.parse_args(argv.split())
     assert command.run(args) == 0

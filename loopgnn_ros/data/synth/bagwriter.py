@@ -228,17 +228,20 @@ class _SynthBag:
         self.stamps.append(stamp)
 
 
-def synth_info(sequence: SynthSequence) -> dict[str, str | int]:
-    """Return the generator settings that reproduce ``sequence`` (recorded in its bag)."""
+def synth_info(sequence: SynthSequence) -> dict[str, str | int | None]:
+    """Return the generator settings that reproduce ``sequence`` (recorded in its bag).
+
+    A sequence that is not a generator's (e.g. frames rendered elsewhere) records None where it has no value.
+    """
     return {
         "generator": "loopgnn synth",
         "name": sequence.name,
         "dataset": sequence.dataset.name,
-        "split": sequence.split,
-        "seed": sequence.seed,
+        "split": getattr(sequence, "split", None),
+        "seed": getattr(sequence, "seed", None),
         "frames": sequence.n_frames,
-        "trajectory": sequence.trajectory,
-        "aliasing": sequence.aliasing,
+        "trajectory": getattr(sequence, "trajectory", None),
+        "aliasing": getattr(sequence, "aliasing", None),
     }
 
 
