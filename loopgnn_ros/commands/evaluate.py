@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 from loopgnn_ros.commands.sources import SourceError, add_source_arguments, iter_sequences
 from loopgnn_ros.core.index import RetrievalConfig
+from loopgnn_ros.core.scoring import VERIFIED_SCORES
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
 
 if TYPE_CHECKING:
@@ -142,6 +143,13 @@ def _add_verification_arguments(parser: argparse.ArgumentParser, defaults: EvalS
         help="... and every pair whose GNN score is above this (default %(default)s)",
     )
     parser.add_argument(
+        "--verified-score",
+        choices=VERIFIED_SCORES,
+        default=defaults.verified_score,
+        help="how loopgnn-ransac ranks a verified pair: 1 + inlier ratio (the paper's) or 1 + its GNN score "
+        "(RANSAC only gates); rejected pairs score 0 (default %(default)s)",
+    )
+    parser.add_argument(
         "--verification-threads",
         type=int,
         default=defaults.verification_threads,
@@ -196,6 +204,7 @@ def _settings(args: argparse.Namespace) -> EvalSettings:
         weights_dir=args.weights_dir,
         ransac_fraction=args.ransac_fraction,
         ransac_threshold=args.ransac_threshold,
+        verified_score=args.verified_score,
         sequence=SequenceGuideConfig(
             args.sequence_depth, args.sequence_width, args.sequence_min_inlier_ratio
         ),

@@ -19,10 +19,12 @@ from loopgnn_ros.core.types import Features
 
 __all__ = [
     "SCORER_NAMES",
+    "VERIFIED_SCORES",
     "CliqueScorer",
     "VerifyAllScorer",
     "VladScorer",
     "create_scorer",
+    "verified_rank",
 ]
 
 _LOG = logging.getLogger(__name__)
@@ -30,6 +32,24 @@ _LOG = logging.getLogger(__name__)
 #: scorer names understood by :func:`create_scorer`
 SCORER_NAMES = ("loopgnn", "pair-netvlad", "xfeat-ransac", "vlad")
 _LEARNED = ("loopgnn", "pair-netvlad")
+#: how a verified pair ranks: ``inlier-ratio`` (the paper's: 1 + inlier ratio) or ``clique`` (RANSAC only
+#: gates, the clique score orders the accepted pairs: 1 + score)
+VERIFIED_SCORES = ("inlier-ratio", "clique")
+
+
+def verified_rank(score: float, accepted: bool, inlier_ratio: float, rule: str = "inlier-ratio") -> float:
+    """Return the rank score of a verified pair: 0 if rejected, else ``1 + inlier_ratio`` or ``1 + score``.
+
+    Accepted pairs rank above every unverified one (scores lie in ``[0, 1]``), rejected ones below.
+
+    Raises:
+        ValueError: if ``rule`` is not one of :data:`VERIFIED_SCORES`.
+    """
+    if rule not in VERIFIED_SCORES:
+        raise ValueError(f"unknown verified score {rule!r}: choose one of {', '.join(VERIFIED_SCORES)}")
+    if not accepted:
+        return 0.0
+    return 1.0 + float(inlier_ratio if rule == "inlier-ratio" else min(max(score, 0.0), 1.0))
 
 
 @runtime_checkable

@@ -373,6 +373,15 @@ def test_gnn_rows_through_the_scorer_interface(sequence, checkpoints, feature_ca
     plain = GnnRansacMethod(guided=False).run(result.data)
     np.testing.assert_array_equal(plain.verified, seeds)
     assert gnn.score[plain.verified].min() >= gnn.score[~plain.verified].max()
+    # RANSAC as a gate only: the same pairs verified and accepted, the accepted ones ranked by their GNN score
+    result.data.settings = dataclasses.replace(settings, verified_score="clique")
+    gated = GnnRansacMethod().run(result.data)
+    np.testing.assert_array_equal(gated.verified, ransac.verified)
+    assert gated.accepted is not None and ransac.accepted is not None
+    np.testing.assert_array_equal(gated.accepted, ransac.accepted)
+    np.testing.assert_allclose(gated.score[gated.accepted], 1.0 + np.clip(gnn.score[gated.accepted], 0, 1))
+    np.testing.assert_array_equal(gated.score[~gated.verified], gnn.score[~gated.verified])
+    assert np.all(gated.score[gated.verified & ~gated.accepted] == 0.0)
     # verifying on two threads (loopgnn-ransac always, xfeat-ransac in both protocols) changes nothing
     single = evaluate_sequence(sequence, [create_method("xfeat-ransac")], settings).runs["xfeat-ransac"].pairs
     threaded_settings = dataclasses.replace(settings, verification_threads=2)

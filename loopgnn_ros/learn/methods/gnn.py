@@ -17,12 +17,12 @@ from typing import Any
 import numpy as np
 
 from loopgnn_ros.core.index import RetrievalConfig
+from loopgnn_ros.core.scoring import verified_rank
 from loopgnn_ros.core.sequence_guide import SequenceGuide, SequenceGuideConfig
 from loopgnn_ros.learn.methods.runners import (
     cliques_to_pairs,
     node_accept_rule,
     run_detector,
-    verified_score,
 )
 from loopgnn_ros.learn.methods.scores import PairScores
 from loopgnn_ros.learn.methods.sequence_data import MethodUnavailableError, SequenceData
@@ -247,7 +247,12 @@ class GnnRansacMethod:
                 guide.observe(
                     int(base.query[idx]), int(base.match[idx]), outcome.accepted, outcome.inlier_ratio
                 )
-                score[idx] = 1.0 + verified_score(outcome) if outcome.accepted else 0.0
+                score[idx] = verified_rank(
+                    float(base.score[idx]),
+                    outcome.accepted,
+                    outcome.inlier_ratio,
+                    data.settings.verified_score,
+                )
                 verified[idx] = True
                 accepted[idx] = accepts(outcome)
                 if outcome.T_query_match is not None:

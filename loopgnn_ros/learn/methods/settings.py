@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from loopgnn_ros.core.index import RetrievalConfig
+from loopgnn_ros.core.scoring import VERIFIED_SCORES
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
 from loopgnn_ros.core.verify import VerificationConfig
 
@@ -32,6 +33,7 @@ class EvalSettings:
             ``<model>_<extractor>.pt`` (``<model>.pt`` for xfeat), e.g. for the extractor ablation.
         ransac_fraction: loopgnn-ransac verifies this fraction of the scored pairs, best first ...
         ransac_threshold: ... plus every pair scoring above this ...
+        verified_score: how loopgnn-ransac ranks a verified pair (``core.scoring.VERIFIED_SCORES``).
         sequence: ... plus the pairs continuing a loop it confirmed for a recent keyframe (the detector's
             sequence-guided verification; ``depth = 0`` verifies the paper's top-N only).
         verification_threads: threads the verifying rows (xfeat-ransac, loopgnn-ransac) verify on (the
@@ -53,6 +55,7 @@ class EvalSettings:
     weights_dir: Path | None = None
     ransac_fraction: float = 0.005
     ransac_threshold: float = 0.9
+    verified_score: str = "inlier-ratio"
     sequence: SequenceGuideConfig = field(default_factory=SequenceGuideConfig)
     verification_threads: int = 1
     allow_fit: bool = True
@@ -65,6 +68,8 @@ class EvalSettings:
             raise ValueError(f"protocol must be one of {PROTOCOLS}, not {self.protocol!r}")
         if not 0.0 <= self.ransac_fraction <= 1.0:
             raise ValueError(f"ransac_fraction must be in [0, 1], got {self.ransac_fraction}")
+        if self.verified_score not in VERIFIED_SCORES:
+            raise ValueError(f"verified_score must be one of {VERIFIED_SCORES}, not {self.verified_score!r}")
         if self.verification_threads < 1:
             raise ValueError(f"verification_threads must be >= 1, got {self.verification_threads}")
 
