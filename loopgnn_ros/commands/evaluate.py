@@ -146,8 +146,8 @@ def _add_verification_arguments(parser: argparse.ArgumentParser, defaults: EvalS
         "--verified-score",
         choices=VERIFIED_SCORES,
         default=defaults.verified_score,
-        help="how loopgnn-ransac ranks a verified pair: 1 + inlier ratio (the paper's) or 1 + its GNN score "
-        "(RANSAC only gates); rejected pairs score 0 (default %(default)s)",
+        help="how loopgnn-ransac ranks a verified pair: 1 + inlier ratio (the paper's), 1 + its GNN score "
+        "(RANSAC only gates) or 1 + their mean; rejected pairs score 0 (default %(default)s)",
     )
     parser.add_argument(
         "--verification-threads",
