@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 from loopgnn_ros.commands.sources import SourceError, add_source_arguments, iter_sequences
 from loopgnn_ros.core.index import RetrievalConfig
-from loopgnn_ros.core.scoring import VERIFIED_SCORES
+from loopgnn_ros.core.loop_rule import VERIFIED_SCORES, LoopRule
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
 
 if TYPE_CHECKING:
@@ -130,11 +130,27 @@ def _add_weights_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _add_verification_arguments(parser: argparse.ArgumentParser, defaults: EvalSettings) -> None:
     """Declare which pairs the verifying rows verify, and on how many threads."""
+    rule = defaults.rule
+    parser.add_argument(
+        "--score-threshold",
+        type=float,
+        default=rule.score_threshold,
+        help="online protocol, as the detector node: loopgnn-ransac verifies each keyframe's candidates "
+        "whose GNN score is at least this, best first (default %(default)s) ...",
+    )
+    parser.add_argument(
+        "--max-verifications",
+        type=int,
+        default=rule.max_verifications,
+        help="... at most this many per keyframe, followed loops included (0 = no limit; "
+        "default %(default)s)",
+    )
     parser.add_argument(
         "--ransac-fraction",
         type=float,
         default=defaults.ransac_fraction,
-        help="loopgnn-ransac verifies this fraction of the scored pairs, best first (default %(default)s)",
+        help="paper protocol: loopgnn-ransac verifies this fraction of all scored pairs, best first "
+        "(the paper's; default %(default)s) ...",
     )
     parser.add_argument(
         "--ransac-threshold",
@@ -145,9 +161,23 @@ def _add_verification_arguments(parser: argparse.ArgumentParser, defaults: EvalS
     parser.add_argument(
         "--verified-score",
         choices=VERIFIED_SCORES,
-        default=defaults.verified_score,
-        help="how loopgnn-ransac ranks a verified pair: 1 + inlier ratio (the paper's), 1 + its GNN score "
-        "(RANSAC only gates) or 1 + their mean; rejected pairs score 0 (default %(default)s)",
+        default=rule.verified_score,
+        help="how a verified pair ranks (both protocols, and the node): 1 + inlier ratio (the paper's), "
+        "1 + its GNN score (RANSAC only gates) or 1 + their mean (fused); rejected pairs score 0 "
+        "(default %(default)s)",
+    )
+    parser.add_argument(
+        "--min-verified-score",
+        type=float,
+        default=rule.min_verified_score,
+        help="the node's accept rule (closure columns): a RANSAC-accepted pair is published when its "
+        "verified score is at least this (default %(default)s)",
+    )
+    parser.add_argument(
+        "--max-rotation-deg",
+        type=float,
+        default=rule.max_rotation_deg,
+        help="... and its estimated rotation at most this (0 = no limit; default %(default)s)",
     )
     parser.add_argument(
         "--verification-threads",
@@ -204,7 +234,13 @@ def _settings(args: argparse.Namespace) -> EvalSettings:
         weights_dir=args.weights_dir,
         ransac_fraction=args.ransac_fraction,
         ransac_threshold=args.ransac_threshold,
-        verified_score=args.verified_score,
+        rule=LoopRule(
+            score_threshold=args.score_threshold,
+            max_verifications=args.max_verifications,
+            verified_score=args.verified_score,
+            min_verified_score=args.min_verified_score,
+            max_rotation_deg=args.max_rotation_deg,
+        ),
         sequence=SequenceGuideConfig(
             args.sequence_depth, args.sequence_width, args.sequence_min_inlier_ratio
         ),

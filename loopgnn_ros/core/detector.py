@@ -12,16 +12,18 @@ from __future__ import annotations
 import hashlib
 import logging
 import time
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.clique import cosine_similarity
 from loopgnn_ros.core.features import EXTRACTOR_NAMES, Extractor, extractor_metric
-from loopgnn_ros.core.geometry import rotation_angle_deg
 from loopgnn_ros.core.index import RetrievalConfig, VladIndex
+from loopgnn_ros.core.loop_rule import VERIFIED_SCORES, LoopRule
 from loopgnn_ros.core.scoring import SCORER_NAMES, CliqueScorer
 from loopgnn_ros.core.sequence_guide import SequenceGuide, SequenceGuideConfig
 from loopgnn_ros.core.settings import setting, validate
@@ -36,7 +38,6 @@ __all__ = [
     "DetectionResult",
     "DetectorConfig",
     "LoopDetector",
-    "accepts_loop",
     "closure_covariance",
     "vocabulary_sha",
 ]
@@ -59,7 +60,11 @@ class DetectorConfig:
         verification: mutual matching and RANSAC settings.
         scorer: ``loopgnn`` | ``pair-netvlad`` | ``xfeat-ransac`` | ``vlad``.
         score_threshold: candidates scoring at least this are verified, best first ...
-        max_verifications: ... at most this many per keyframe (0 = no limit).
+        max_verifications: ... at most this many per keyframe, followed loops included (0 = no limit).
+        verified_score: how a verified pair ranks and what ``min_verified_score`` applies to: the
+            paper's ``inlier-ratio``, the ``clique`` score or ``fused`` (their mean).
+        min_verified_score: a RANSAC-accepted candidate becomes a loop closure only if its verified
+            score reaches this (the node's accept rule; 0 = every RANSAC-accepted one).
         accept_unverified: report scores without verifying (vlad / pair-netvlad rows in evaluation).
         max_rotation_deg: reject verified loops whose estimated relative rotation exceeds this (the
             ground-truth loop definition allows 30°); 0 = no limit.
@@ -78,9 +83,23 @@ class DetectorConfig:
     retrieval: RetrievalConfig = field(default_factory=RetrievalConfig)
     verification: VerificationConfig = field(default_factory=VerificationConfig)
     scorer: str = setting("loopgnn", "clique scorer", choices=SCORER_NAMES)
-    score_threshold: float = setting(0.5, "candidates scoring at least this are verified", low=0.0)
+    score_threshold: float = setting(
+        LoopRule.score_threshold, "candidates scoring at least this are verified", low=0.0
+    )
     max_verifications: int = setting(
-        10, "most candidates verified per keyframe (0 = no limit)", low=0, high=10000
+        LoopRule.max_verifications,
+        "most candidates verified per keyframe, followed loops included (0 = no limit)",
+        low=0,
+        high=10000,
+    )
+    verified_score: str = setting(
+        LoopRule.verified_score, "how a verified candidate scores", choices=VERIFIED_SCORES
+    )
+    min_verified_score: float = setting(
+        LoopRule.min_verified_score,
+        "verified score a RANSAC-accepted candidate needs to become a loop closure",
+        low=0.0,
+        high=2.0,
     )
     accept_unverified: bool = setting(False, "report scores without verification (evaluation only)")
     max_rotation_deg: float = setting(
@@ -97,10 +116,25 @@ class DetectorConfig:
     def __post_init__(self) -> None:
         validate(self)
 
+    @property
+    def rule(self) -> LoopRule:
+        """Return the loop rule these settings define (shared with ``loopgnn evaluate``)."""
+        return LoopRule(
+            score_threshold=self.score_threshold,
+            max_verifications=self.max_verifications,
+            verified_score=self.verified_score,
+            min_verified_score=self.min_verified_score,
+            max_rotation_deg=self.max_rotation_deg,
+        )
+
 
 @dataclass(frozen=True)
 class Candidate:
-    """One retrieved keyframe, its score and (when verified) the verification outcome."""
+    """One retrieved keyframe, its score and (when verified) the verification outcome.
+
+    ``accepted`` is the loop rule's decision (a published closure, before ``max_closures``); ``rank`` is
+    the verified pair's rank score (:meth:`LoopRule.rank`; 0 when rejected or not verified).
+    """
 
     match_id: int
     similarity: float
@@ -108,6 +142,7 @@ class Candidate:
     verified: bool
     inlier_ratio: float
     accepted: bool
+    rank: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -126,20 +161,6 @@ def vocabulary_sha(vocabulary: VladVocabulary) -> str:
     digest.update(vocabulary.metric.encode())
     digest.update(np.ascontiguousarray(vocabulary.centers, dtype=np.float32).tobytes())
     return digest.hexdigest()
-
-
-def accepts_loop(
-    accepted: bool, T_query_match: npt.NDArray[np.float64] | None, max_rotation_deg: float
-) -> bool:
-    """Return whether a verified candidate becomes a loop closure: the node's accept rule for one pair.
-
-    RANSAC accepted the pair and recovered ``T_query_match``, and its rotation is at most
-    ``max_rotation_deg`` (0 = no limit). ``DetectorConfig.max_closures`` (a per-keyframe cap) is applied
-    afterwards, over the accepted candidates of one keyframe.
-    """
-    if not accepted or T_query_match is None:
-        return False
-    return max_rotation_deg <= 0 or rotation_angle_deg(T_query_match) <= max_rotation_deg
 
 
 def closure_covariance(inliers: int) -> npt.NDArray[np.float64]:
@@ -166,6 +187,9 @@ class LoopDetector:
         scorer: clique scorer (see :func:`loopgnn_ros.core.scoring.create_scorer`).
         store: persistent map; None keeps an in-memory one. A store that already holds keyframes is
             loaded into the index and new keyframes continue after its largest id.
+        pair_verifier: ``(query_id, match_id) -> Verification`` replacing the detector's own
+            :func:`~loopgnn_ros.core.verify.verify_pair` call (offline evaluation reuses cached outcomes
+            through it); None = verify here.
 
     Raises:
         ValueError: if the vocabulary was fitted for another extractor.
@@ -180,6 +204,8 @@ class LoopDetector:
         vocabulary: VladVocabulary,
         scorer: CliqueScorer,
         store: MapStore | None = None,
+        *,
+        pair_verifier: Callable[[int, int], Verification] | None = None,
     ) -> None:
         if vocabulary.extractor and vocabulary.extractor != config.extractor:
             raise ValueError(
@@ -208,6 +234,7 @@ class LoopDetector:
         self._last_stamp: int | None = None
         self.guide = SequenceGuide(config.sequence)
         self._pool: ThreadPoolExecutor | None = None
+        self._pair_verifier = pair_verifier
         self._reload()
 
     def _reload(self) -> None:
@@ -322,20 +349,30 @@ class LoopDetector:
             )
         return scores
 
-    def _verify_all(self, features: Features, match_ids: list[int]) -> list[Verification]:
+    def _verify_all(self, query_id: int, features: Features, match_ids: list[int]) -> list[Verification]:
         """Verify the query against each match (on ``verification_threads`` threads), in order."""
         cfg = self.config
-        K = self.intrinsics.matrix
-        matches = [self.store.features(m) for m in match_ids]  # SQLite reads stay on this thread
+        verify: Callable[[Any], Verification]
+        items: list[Any]
+        if self._pair_verifier is not None:
+            pair_verifier = self._pair_verifier
+            items = list(match_ids)
 
-        def verify(match: Features) -> Verification:
-            return verify_pair(features, match, K, K, self.metric, cfg.verification)
+            def verify(match_id: int) -> Verification:
+                return pair_verifier(query_id, match_id)
 
-        if cfg.verification_threads == 1 or len(matches) < 2:
-            return [verify(m) for m in matches]
+        else:
+            K = self.intrinsics.matrix
+            items = [self.store.features(m) for m in match_ids]  # SQLite reads stay on this thread
+
+            def verify(match: Features) -> Verification:
+                return verify_pair(features, match, K, K, self.metric, cfg.verification)
+
+        if cfg.verification_threads == 1 or len(items) < 2:
+            return [verify(item) for item in items]
         if self._pool is None:
             self._pool = ThreadPoolExecutor(cfg.verification_threads, thread_name_prefix="loopgnn-verify")
-        return list(self._pool.map(verify, matches))
+        return list(self._pool.map(verify, items))
 
     def close(self) -> None:
         """Stop the verification threads (a later keyframe starts them again)."""
@@ -352,19 +389,17 @@ class LoopDetector:
         scores: npt.NDArray[np.float32],
     ) -> tuple[list[Candidate], list[LoopClosure]]:
         cfg = self.config
-        order = sorted(range(ids.shape[0]), key=lambda k: (-float(scores[k]), -float(sims[k])))
-        budget = cfg.max_verifications if cfg.max_verifications > 0 else len(order)
+        rule = cfg.rule
         # decide first which candidates are verified (the guide only looks at earlier keyframes) ...
         to_verify: list[int] = []
-        if not cfg.accept_unverified:
-            for k in order:
-                if budget <= 0:
-                    break
-                if float(scores[k]) >= cfg.score_threshold or self.guide.suggests(keyframe.id, int(ids[k])):
-                    budget -= 1
-                    to_verify.append(k)
+        if cfg.accept_unverified:
+            order = rule.order(scores, sims)
+        else:
+            order, to_verify = rule.select(
+                scores, sims, lambda k: self.guide.suggests(keyframe.id, int(ids[k]))
+            )
         # ... then verify them, in parallel when configured, and collect the outcomes in order
-        verified = self._verify_all(features, [int(ids[k]) for k in to_verify])
+        verified = self._verify_all(keyframe.id, features, [int(ids[k]) for k in to_verify])
         outcomes = dict(zip(to_verify, verified, strict=True))
         candidates: list[Candidate] = []
         closures: list[LoopClosure] = []
@@ -375,9 +410,16 @@ class LoopDetector:
                 accepted = cfg.accept_unverified and score >= cfg.score_threshold
                 candidates.append(Candidate(match_id, sim, score, False, 0.0, accepted))
                 continue
-            accepted = accepts_loop(result.accepted, result.T_query_match, cfg.max_rotation_deg)
-            self.guide.observe(keyframe.id, match_id, accepted, float(result.inlier_ratio))
-            candidates.append(Candidate(match_id, sim, score, True, float(result.inlier_ratio), accepted))
+            ratio = float(result.inlier_ratio)
+            accepted = rule.accepts(score, result.accepted, ratio, result.T_query_match)
+            # the guide follows what RANSAC confirmed, whether or not the accept rule publishes it
+            confirmed = rule.confirms(result.accepted, result.T_query_match)
+            self.guide.observe(keyframe.id, match_id, confirmed, ratio)
+            candidates.append(
+                Candidate(
+                    match_id, sim, score, True, ratio, accepted, rule.rank(score, result.accepted, ratio)
+                )
+            )
             if accepted and result.T_query_match is not None:
                 match = self.store.keyframe(match_id)
                 closures.append(

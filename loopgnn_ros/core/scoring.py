@@ -19,12 +19,10 @@ from loopgnn_ros.core.types import Features
 
 __all__ = [
     "SCORER_NAMES",
-    "VERIFIED_SCORES",
     "CliqueScorer",
     "VerifyAllScorer",
     "VladScorer",
     "create_scorer",
-    "verified_rank",
 ]
 
 _LOG = logging.getLogger(__name__)
@@ -32,27 +30,6 @@ _LOG = logging.getLogger(__name__)
 #: scorer names understood by :func:`create_scorer`
 SCORER_NAMES = ("loopgnn", "pair-netvlad", "xfeat-ransac", "vlad")
 _LEARNED = ("loopgnn", "pair-netvlad")
-#: how a verified pair ranks: ``inlier-ratio`` (the paper's: 1 + inlier ratio), ``clique`` (RANSAC only
-#: gates, the clique score orders the accepted pairs: 1 + score) or ``fused`` (1 + their mean)
-VERIFIED_SCORES = ("inlier-ratio", "clique", "fused")
-
-
-def verified_rank(score: float, accepted: bool, inlier_ratio: float, rule: str = "inlier-ratio") -> float:
-    """Return the rank score of a verified pair: 0 if rejected, else 1 + inlier ratio, score or their mean.
-
-    Accepted pairs rank above every unverified one (scores lie in ``[0, 1]``), rejected ones below.
-
-    Raises:
-        ValueError: if ``rule`` is not one of :data:`VERIFIED_SCORES`.
-    """
-    if rule not in VERIFIED_SCORES:
-        raise ValueError(f"unknown verified score {rule!r}: choose one of {', '.join(VERIFIED_SCORES)}")
-    if not accepted:
-        return 0.0
-    clique = min(max(float(score), 0.0), 1.0)
-    if rule == "inlier-ratio":
-        return 1.0 + float(inlier_ratio)
-    return 1.0 + (clique if rule == "clique" else 0.5 * (clique + float(inlier_ratio)))
 
 
 @runtime_checkable

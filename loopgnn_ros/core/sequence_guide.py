@@ -25,8 +25,9 @@ __all__ = ["SequenceGuide", "SequenceGuideConfig"]
 class SequenceGuideConfig:
     """Which confirmed loops guide verification of the following keyframes.
 
-    The defaults were chosen on a synthetic validation world (not the test one): the most AP for
-    loopgnn-ransac with at most a fifth of the retrieved pairs verified.
+    The defaults were chosen, with the loop rule's (:class:`~loopgnn_ros.core.loop_rule.LoopRule`), on
+    the two synthetic validation worlds (not the test ones): the most AP for loopgnn-ransac with at
+    least 5x fewer pairs verified than xfeat-ransac.
 
     Attributes:
         depth: accepted loops of the last ``depth`` keyframe ids guide a new keyframe (0 = off).
@@ -35,7 +36,7 @@ class SequenceGuideConfig:
     """
 
     depth: int = setting(
-        2, "loops accepted for the last this many keyframes guide verification (0 = off)", low=0, high=100000
+        1, "loops accepted for the last this many keyframes guide verification (0 = off)", low=0, high=100000
     )
     width: int = setting(
         2,

@@ -197,6 +197,8 @@ def evaluate_sequence(
             _LOG.error("%s: skipping %s: %s", sequence.name, method.name, exc)
             result.skipped[method.name] = str(exc)
             continue
+        finally:
+            data.save_verifications()
         run = pair_metrics(data, pairs, verifies=method.verifies)
         run.name = method.name
         result.runs[method.name] = run

@@ -10,7 +10,7 @@ import pytest
 from detector_world import INTRINSICS, World, circle_poses, keyframes
 from threadpoolctl import threadpool_limits
 
-from loopgnn_ros.core.detector import STAGES, DetectorConfig, LoopDetector, accepts_loop, closure_covariance
+from loopgnn_ros.core.detector import STAGES, DetectorConfig, LoopDetector, closure_covariance
 from loopgnn_ros.core.geometry import camera_relative_pose, rotation_error_deg, translation_direction_error
 from loopgnn_ros.core.index import RetrievalConfig
 from loopgnn_ros.core.scoring import VerifyAllScorer, VladScorer
@@ -194,22 +194,6 @@ def test_closure_limits(observations: tuple[list, list], vocabulary: VladVocabul
     )
     # 78.5 keyframes a lap: every loop partner is at least 0.37 m (2.1 degrees of heading) away
     assert not any(r.closures for r in _run(strict, poses, feats))
-
-
-def test_accepts_loop_is_the_per_pair_accept_rule() -> None:
-    def turned(deg: float) -> np.ndarray:
-        a = np.radians(deg)
-        T = np.eye(4)
-        T[:3, :3] = [[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]]
-        T[:3, 3] = [0.0, 0.0, 1.0]
-        return T
-
-    assert accepts_loop(True, turned(20.0), 30.0)
-    assert accepts_loop(True, turned(30.0), 30.0)  # the limit itself is allowed
-    assert not accepts_loop(True, turned(31.0), 30.0)  # turned too far
-    assert not accepts_loop(True, None, 30.0) and not accepts_loop(True, None, 0.0)  # no pose recovered
-    assert not accepts_loop(False, turned(0.0), 30.0)  # RANSAC rejected it
-    assert accepts_loop(True, turned(170.0), 0.0)  # 0 = no rotation limit
 
 
 class _OneShotScorer:

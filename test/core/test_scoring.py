@@ -77,16 +77,3 @@ def test_checkpoint_scorer_in_the_detector(tmp_path: Path) -> None:
     assert all(sum(c.verified for c in r.candidates) <= 1 for r in results)
     assert [e[0] for e in detector.store.embeddings()] == list(range(len(poses)))
     assert any(r.timings_ms["embed"] > 0.0 for r in results)
-
-
-def test_verified_rank_gates_and_orders() -> None:
-    from loopgnn_ros.core.scoring import VERIFIED_SCORES, verified_rank
-
-    assert VERIFIED_SCORES == ("inlier-ratio", "clique", "fused")
-    assert verified_rank(0.3, True, 0.8, "fused") == pytest.approx(1.55)
-    assert verified_rank(0.3, True, 0.8) == pytest.approx(1.8)  # the paper's: 1 + inlier ratio
-    assert verified_rank(0.3, True, 0.8, "clique") == pytest.approx(1.3)  # RANSAC gates, the score orders
-    assert verified_rank(0.99, False, 0.9, "clique") == 0.0 == verified_rank(0.99, False, 0.9)
-    assert verified_rank(1.7, True, 0.6, "clique") == 2.0  # scores clip to [0, 1]: accepted stay in [1, 2]
-    with pytest.raises(ValueError, match="verified score"):
-        verified_rank(0.5, True, 0.5, "product")

@@ -12,6 +12,7 @@ import pytest
 from loopgnn_ros.core.features import create_extractor
 from loopgnn_ros.core.geometry import BODY_T_OPTICAL, make_pose
 from loopgnn_ros.core.index import RetrievalConfig
+from loopgnn_ros.core.loop_rule import LoopRule
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
 from loopgnn_ros.core.types import CameraIntrinsics, Keyframe
 from loopgnn_ros.core.vlad import VladVocabulary
@@ -320,6 +321,43 @@ def checkpoints(tmp_path_factory):
     return tuple(paths.items())
 
 
+def _expected_verification(
+    protocol: str, rule: LoopRule, gnn: PairScores, vlad: PairScores, ransac: PairScores
+) -> tuple[np.ndarray, np.ndarray]:
+    """Re-derive which pairs loopgnn-ransac verifies: (picked by score, picked or following a loop).
+
+    paper: the top 5 % of all GNN scores (plus any above 0.9); online: the node's loop rule keyframe by
+    keyframe (score >= threshold, best first, at most ``max_verifications`` including followed loops).
+    """
+    strong: list[tuple[int, int]] = []  # loops accepted with an inlier ratio >= 0.5, in keyframe order
+
+    def follows(q: int, m: int) -> bool:
+        return any(q - 3 <= q2 < q and abs(m - m2) <= 2 for q2, m2 in strong)
+
+    picked = np.zeros(len(gnn), dtype=bool)
+    expected = np.zeros(len(gnn), dtype=bool)
+    top = np.zeros(len(gnn), dtype=bool)
+    top[select_for_verification(gnn.score, 0.05, 0.9)] = True
+    for q in np.unique(gnn.query):
+        idx = np.flatnonzero(gnn.query == q)
+        if protocol == "paper":
+            chosen = [k for k in range(idx.size) if top[idx[k]] or follows(int(q), int(gnn.match[idx[k]]))]
+            picked[idx[top[idx]]] = True
+        else:
+            scores = gnn.score[idx].astype(np.float32)
+            _, chosen = rule.select(scores, vlad.score[idx].astype(np.float32), lambda k: False)
+            picked[idx[chosen]] = True
+            matches = gnn.match[idx]
+            _, chosen = rule.select(
+                scores,
+                vlad.score[idx].astype(np.float32),
+                lambda k, q=q, m=matches: follows(int(q), int(m[k])),
+            )
+        expected[idx[chosen]] = True
+        strong += [(int(q), int(gnn.match[i])) for i in idx[chosen] if ransac.score[i] >= 1.5]
+    return picked, expected
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("protocol", ["online", "paper"])
 def test_gnn_rows_through_the_scorer_interface(sequence, checkpoints, feature_cache, protocol):
@@ -335,6 +373,11 @@ def test_gnn_rows_through_the_scorer_interface(sequence, checkpoints, feature_ca
         sequence=SequenceGuideConfig(depth=3, width=2, min_inlier_ratio=0.5),
         cache_dir=feature_cache,
     )
+    # an untrained GNN's scores sit in a narrow band: the node's rule verifies its top fifth, 3 a keyframe
+    untrained = evaluate_sequence(sequence, [create_method("loopgnn")], settings).runs["loopgnn"].pairs
+    threshold = float(np.quantile(untrained.score, 0.8))
+    rule = LoopRule(score_threshold=threshold, max_verifications=3, verified_score="inlier-ratio")
+    settings = dataclasses.replace(settings, rule=rule)
     names = ("pair-netvlad", "loopgnn", "loopgnn-ransac", "vlad")
     result = evaluate_sequence(sequence, [create_method(n) for n in names], settings, keep_data=True)
     assert not result.skipped
@@ -344,37 +387,28 @@ def test_gnn_rows_through_the_scorer_interface(sequence, checkpoints, feature_ca
     # the GNN rows score the same VLAD neighbourhoods as the vlad row
     assert result.runs["loopgnn"].pairs.keys() == result.runs["vlad"].pairs.keys()
     assert rows["loopgnn"]["pairs_verified"] == 0
-    # loopgnn-ransac verifies its top 5 % only (no untrained score passes 0.9 reliably, so allow a few)
     n = rows["loopgnn"]["pairs_scored"]
-    assert math.ceil(0.05 * n) <= rows["loopgnn-ransac"]["pairs_verified"] < n
+    assert 0 < rows["loopgnn-ransac"]["pairs_verified"] < n
     ransac = result.runs["loopgnn-ransac"].pairs
     gnn = result.runs["loopgnn"].pairs
     assert ransac.keys() == gnn.keys()
-    # verified = the top-scored pairs plus exactly those continuing a loop accepted (inlier ratio >= 0.5)
-    # for one of the 3 keyframes before, with a match at most 2 keyframes from that loop's match
-    seeds = np.zeros(len(gnn), dtype=bool)
-    seeds[select_for_verification(gnn.score, 0.05, 0.9)] = True
-    strong = [(q, m) for q, m, s in zip(ransac.query, ransac.match, ransac.score, strict=True) if s >= 1.5]
-    follows = np.array(
-        [
-            any(q - 3 <= q2 < q and abs(m - m2) <= 2 for q2, m2 in strong)
-            for q, m in zip(gnn.query, gnn.match, strict=True)
-        ],
-        dtype=bool,
-    )
-    np.testing.assert_array_equal(ransac.verified, seeds | follows)
+    # verified = what the protocol picks plus exactly the pairs continuing a loop accepted (inlier ratio
+    # >= 0.5, i.e. scored >= 1.5) for one of the 3 keyframes before, with a match at most 2 from its match
+    picked, expected = _expected_verification(protocol, settings.rule, gnn, result.runs["vlad"].pairs, ransac)
+    np.testing.assert_array_equal(ransac.verified, expected)
+    assert (expected & ~picked).any(), "no pair was verified by following a loop"
     # loopgnn-ransac's closures: accepted verified pairs (scored 1 + inlier ratio), none for the GNN rows
     _check_operating_point(result.runs["loopgnn-ransac"])
     assert rows["loopgnn-ransac"]["closures"] > 0
     assert np.all(ransac.score[ransac.accepted] >= 1.0)
     assert all(rows["loopgnn"][k] is None for k in CLOSURE_KEYS) and gnn.accepted is None
-    assert (follows & ~seeds).any(), "no pair was verified by following a loop"
-    # the paper's rule alone verifies in loopgnn score order: top-scored pairs only
+    # the pick alone, without following loops
     plain = GnnRansacMethod(guided=False).run(result.data)
-    np.testing.assert_array_equal(plain.verified, seeds)
-    assert gnn.score[plain.verified].min() >= gnn.score[~plain.verified].max()
+    np.testing.assert_array_equal(plain.verified, picked)
     # RANSAC as a gate only: the same pairs verified and accepted, the accepted ones ranked by their GNN score
-    result.data.settings = dataclasses.replace(settings, verified_score="clique")
+    result.data.settings = dataclasses.replace(
+        settings, rule=dataclasses.replace(settings.rule, verified_score="clique")
+    )
     gated = GnnRansacMethod().run(result.data)
     np.testing.assert_array_equal(gated.verified, ransac.verified)
     assert gated.accepted is not None and ransac.accepted is not None
@@ -527,7 +561,12 @@ def test_efficiency_curve_and_experiment_rows(sequence, checkpoints, feature_cac
 
     torch.set_num_threads(1)
     settings = _settings(
-        "paper", extractor="xfeat", vocabulary=None, checkpoints=checkpoints, cache_dir=feature_cache
+        "paper",
+        extractor="xfeat",
+        vocabulary=None,
+        checkpoints=checkpoints,
+        cache_dir=feature_cache,
+        rule=LoopRule(verified_score="inlier-ratio"),  # the paper's score: all verified = xfeat-ransac
     )
     result = evaluate_sequence(sequence, experiment_methods("efficiency"), settings, keep_data=True)
     calls = []
@@ -588,3 +627,33 @@ def test_neighbourhood_rows_scale_the_clique_floor_with_the_ratio():
     assert GnnMethod()._retrieval(data) is base
     capped = SimpleNamespace(settings=SimpleNamespace(retrieval=RetrievalConfig(0.01, 80, 100, 20)))
     assert GnnMethod(retrieval_ratio=0.015)._retrieval(capped).min_neighbours == 100
+
+
+@pytest.mark.parametrize("protocol", ["online", "paper"])
+def test_verification_outcomes_are_cached_on_disk(sequence, tmp_path, monkeypatch, protocol):
+    import loopgnn_ros.core.verify as verify_module
+
+    settings = _settings(protocol, cache_dir=tmp_path)
+    first = evaluate_sequence(sequence, [create_method("xfeat-ransac")], settings).runs["xfeat-ransac"]
+    files = sorted(tmp_path.rglob("verify_orb_*.npz"))
+    assert len(files) == 1
+    with np.load(files[0]) as stored:
+        assert stored["pairs"].shape == (first.metrics["pairs_verified"], 2)
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("a cached pair was verified again")
+
+    # a second run verifies nothing: every outcome comes from the file, and the row is identical
+    monkeypatch.setattr(verify_module, "verify_pair", refuse)
+    again = evaluate_sequence(sequence, [create_method("xfeat-ransac")], settings).runs["xfeat-ransac"]
+    assert again.pairs.keys() == first.pairs.keys()
+    np.testing.assert_array_equal(again.pairs.score, first.pairs.score)
+    assert first.pairs.accepted is not None and again.pairs.accepted is not None
+    np.testing.assert_array_equal(again.pairs.accepted, first.pairs.accepted)
+    assert again.metrics == {**first.metrics, "seconds": again.metrics["seconds"]}
+    # another verification setting never reads those outcomes
+    stricter = dataclasses.replace(
+        settings, verification=dataclasses.replace(settings.verification, min_inlier_ratio=0.9)
+    )
+    with pytest.raises(AssertionError, match="verified again"):
+        evaluate_sequence(sequence, [create_method("xfeat-ransac")], stricter)

@@ -17,13 +17,8 @@ from typing import Any
 import numpy as np
 
 from loopgnn_ros.core.index import RetrievalConfig
-from loopgnn_ros.core.scoring import verified_rank
 from loopgnn_ros.core.sequence_guide import SequenceGuide, SequenceGuideConfig
-from loopgnn_ros.learn.methods.runners import (
-    cliques_to_pairs,
-    node_accept_rule,
-    run_detector,
-)
+from loopgnn_ros.learn.methods.runners import cliques_to_pairs, node_accepts, run_detector
 from loopgnn_ros.learn.methods.scores import PairScores
 from loopgnn_ros.learn.methods.sequence_data import MethodUnavailableError, SequenceData
 
@@ -139,7 +134,7 @@ class GnnMethod:
         scorer = load_gnn_scorer(data, self.model, ext)
         if data.settings.protocol == "online":
             pairs = run_detector(
-                data, scorer, extractor=ext, verify_all=False, retrieval=retrieval, desc=self.name
+                data, scorer, extractor=ext, mode="scores", retrieval=retrieval, desc=self.name
             )
         else:
             pairs = self._paper(data, scorer, ext, retrieval)
@@ -193,19 +188,20 @@ def select_for_verification(scores: np.ndarray, fraction: float, threshold: floa
 
 
 class GnnRansacMethod:
-    """Verify the top ``ransac_fraction`` of the GNN scores plus every score above ``ransac_threshold``.
+    """LoopGNN + RANSAC: verify the pairs the GNN ranks best, follow confirmed loops, rank by the loop rule.
 
-    As in the paper (verifying the top 0.5 % raises AP), unverified pairs keep their GNN score; a verified
-    pair scores ``1 + inlier ratio`` if accepted (above every unverified pair) and 0 if rejected. With
-    ``settings.sequence`` enabled the pairs are visited keyframe by keyframe and those continuing a loop
-    accepted for a recent keyframe are verified too (the detector's
-    :class:`~loopgnn_ros.core.sequence_guide.SequenceGuide`), so a revisit is followed through views
-    turned too far for their GNN score.
+    Online protocol: the detector node itself (:func:`run_detector` in ``rule`` mode), so the pairs
+    verified per keyframe, their rank and the closures published are exactly the node's
+    (:class:`~loopgnn_ros.core.loop_rule.LoopRule`, ``settings.rule``). Paper protocol (and any
+    ``top_n``): the paper's global pick, the top ``ransac_fraction`` of all scored pairs plus every score
+    above ``ransac_threshold`` (or the ``top_n`` best), visited keyframe by keyframe so that the
+    sequence guide adds the pairs continuing a loop confirmed for a recent keyframe; verified pairs are
+    then ranked and accepted by the same loop rule. Unverified pairs keep their GNN score.
 
     Args:
         model: the GNN model whose scores pick the pairs.
-        top_n: verify the ``top_n`` best scores instead of the settings' fraction and threshold.
-        guided: follow confirmed loops as the settings say; False = the paper's top-N only.
+        top_n: verify the ``top_n`` best scores (the efficiency curve) instead of the protocol's pick.
+        guided: follow confirmed loops as the settings say; False = the pick alone.
     """
 
     name = "loopgnn-ransac"
@@ -218,15 +214,29 @@ class GnnRansacMethod:
 
     def run(self, data: SequenceData) -> PairScores:
         """Score and verify the pairs of one sequence."""
+        if data.settings.protocol == "online" and self.top_n is None:
+            return self._node(data)
         base = self.base.run(data)
-        ext = data.settings.extractor
-        tic = time.perf_counter()
         if self.top_n is not None:
             chosen = np.argsort(-base.score, kind="stable")[: self.top_n]
         else:
             chosen = select_for_verification(
                 base.score, data.settings.ransac_fraction, data.settings.ransac_threshold
             )
+        return self._verify(data, base, chosen)
+
+    def _node(self, data: SequenceData) -> PairScores:
+        """Run the detector with the node's loop rule (``guided=False`` turns the sequence guide off)."""
+        ext = data.settings.extractor
+        scorer = load_gnn_scorer(data, self.base.model, ext)
+        guide = None if self.guided else SequenceGuideConfig(depth=0)
+        return run_detector(data, scorer, extractor=ext, mode="rule", sequence=guide, desc=self.name)
+
+    def _verify(self, data: SequenceData, base: PairScores, chosen: np.ndarray) -> PairScores:
+        """Verify ``chosen`` plus the pairs the guide suggests; rank and accept them by the loop rule."""
+        ext = data.settings.extractor
+        rule = data.settings.rule
+        tic = time.perf_counter()
         seeds = np.zeros(len(base), dtype=bool)
         seeds[chosen] = True
         guide = SequenceGuide(data.settings.sequence if self.guided else SequenceGuideConfig(depth=0))
@@ -235,7 +245,6 @@ class GnnRansacMethod:
         score = np.asarray(base.score, dtype=np.float64).copy()
         verified = np.zeros(len(base), dtype=bool)
         accepted = np.zeros(len(base), dtype=bool)  # what the node would publish (its accept rule)
-        accepts = node_accept_rule()
         poses = {}
         for group in data.progress(_groups(visit, base.query, by_query=guide.config.enabled), self.name):
             # the guide only looks at earlier keyframes: a keyframe's pairs are chosen before any is verified
@@ -244,17 +253,11 @@ class GnnRansacMethod:
             ]
             outcomes = data.verify_many(ext, [(int(base.query[i]), int(base.match[i])) for i in todo])
             for idx, outcome in zip(todo, outcomes, strict=True):
-                guide.observe(
-                    int(base.query[idx]), int(base.match[idx]), outcome.accepted, outcome.inlier_ratio
-                )
-                score[idx] = verified_rank(
-                    float(base.score[idx]),
-                    outcome.accepted,
-                    outcome.inlier_ratio,
-                    data.settings.verified_score,
-                )
+                confirmed = rule.confirms(outcome.accepted, outcome.T_query_match)
+                guide.observe(int(base.query[idx]), int(base.match[idx]), confirmed, outcome.inlier_ratio)
+                score[idx] = rule.rank(float(base.score[idx]), outcome.accepted, outcome.inlier_ratio)
                 verified[idx] = True
-                accepted[idx] = accepts(outcome)
+                accepted[idx] = node_accepts(rule, float(base.score[idx]), outcome)
                 if outcome.T_query_match is not None:
                     poses[idx] = outcome.T_query_match
         _LOG.debug(

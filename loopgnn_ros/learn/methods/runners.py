@@ -9,36 +9,32 @@ import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.index import RetrievalConfig
+from loopgnn_ros.core.loop_rule import LoopRule
+from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
 from loopgnn_ros.core.types import Keyframe
 from loopgnn_ros.learn.methods.scores import PairScores, Verified
 
 if TYPE_CHECKING:
     from loopgnn_ros.learn.methods.sequence_data import SequenceData
 
-__all__ = ["cliques_to_pairs", "node_accept_rule", "run_detector", "verified_score"]
+__all__ = ["DETECTOR_MODES", "cliques_to_pairs", "node_accepts", "run_detector", "verified_score"]
+
+#: how :func:`run_detector` drives the detector: ``scores`` (score only, verify nothing), ``verify-all``
+#: (verify every retrieved candidate: xfeat-ransac) or ``rule`` (the node's loop rule: loopgnn-ransac)
+DETECTOR_MODES = ("scores", "verify-all", "rule")
 
 
 def verified_score(outcome: Verified) -> float:
-    """Return the score of a verified pair: its inlier ratio if accepted, else 0."""
+    """Return the paper's score of a verified pair (xfeat-ransac): its inlier ratio if accepted, else 0."""
     return outcome.inlier_ratio if outcome.accepted else 0.0
 
 
-def node_accept_rule() -> Callable[[Verified], bool]:
-    """Return the detector node's accept rule for one verified pair, at the detector's default settings.
+def node_accepts(rule: LoopRule, score: float, outcome: Verified) -> bool:
+    """Return whether the detector node would publish a verified pair (its :meth:`LoopRule.accepts`).
 
-    The rule is :func:`loopgnn_ros.core.detector.accepts_loop` with ``DetectorConfig``'s default
-    ``max_rotation_deg`` (what :func:`run_detector` runs the node with). The per-keyframe cap
-    ``max_closures`` is not part of it: it needs all of a keyframe's candidates, which offline rows
-    do not verify.
+    ``max_closures``, a per-keyframe cap over all of a keyframe's accepted candidates, is not part of it.
     """
-    from loopgnn_ros.core.detector import DetectorConfig, accepts_loop
-
-    max_rotation_deg = DetectorConfig.max_rotation_deg
-
-    def accepts(outcome: Verified) -> bool:
-        return accepts_loop(outcome.accepted, outcome.T_query_match, max_rotation_deg)
-
-    return accepts
+    return rule.accepts(score, outcome.accepted, outcome.inlier_ratio, outcome.T_query_match)
 
 
 def cliques_to_pairs(
@@ -63,20 +59,33 @@ def run_detector(
     scorer: Any,
     *,
     extractor: str,
-    verify_all: bool,
+    mode: str,
     retrieval: RetrievalConfig | None = None,
+    sequence: SequenceGuideConfig | None = None,
     desc: str,
 ) -> PairScores:
     """Feed every keyframe's precomputed features to a ``LoopDetector`` (the node's code path).
 
-    With ``verify_all`` every retrieved candidate is verified and scored by its inlier ratio (0 when
-    rejected), and a pair is ``accepted`` when the detector published a closure for it; otherwise
-    candidates keep the scorer's score unverified (no accept mask).
+    ``mode`` (:data:`DETECTOR_MODES`): ``scores`` keeps every candidate's clique score, unverified (no
+    accept mask); ``verify-all`` verifies every candidate and scores it by its inlier ratio (0 when
+    rejected); ``rule`` verifies what the node's loop rule (``settings.rule`` and ``settings.sequence``)
+    picks, a verified pair scoring its rank (:meth:`LoopRule.rank`) and the others their clique score.
+    In both verifying modes a pair is ``accepted`` when the detector published a closure for it.
+    ``retrieval`` and ``sequence`` override the settings' neighbourhood and (``rule`` mode) guide.
+
+    Raises:
+        ValueError: if ``mode`` is unknown.
     """
     import time
 
     from loopgnn_ros.core.detector import DetectorConfig, LoopDetector
+    from loopgnn_ros.core.verify import Verification
 
+    if mode not in DETECTOR_MODES:
+        raise ValueError(f"unknown detector mode {mode!r}: choose one of {', '.join(DETECTOR_MODES)}")
+    rule = data.settings.rule
+    verifying = mode != "scores"
+    threshold = {"scores": 2.0, "verify-all": 0.0, "rule": rule.score_threshold}[mode]
     config = DetectorConfig(
         extractor=extractor,
         max_keypoints=data.settings.max_keypoints,
@@ -85,15 +94,27 @@ def run_detector(
         retrieval=retrieval or data.settings.retrieval,
         verification=data.settings.verification,
         scorer=str(getattr(scorer, "name", "vlad")),
-        score_threshold=0.0 if verify_all else 2.0,
-        max_verifications=0,
-        accept_unverified=not verify_all,
+        score_threshold=threshold,
+        max_verifications=rule.max_verifications if mode == "rule" else 0,
+        verified_score=rule.verified_score,
+        min_verified_score=rule.min_verified_score,
+        max_rotation_deg=rule.max_rotation_deg,
+        accept_unverified=not verifying,
+        sequence=(sequence or data.settings.sequence) if mode == "rule" else SequenceGuideConfig(depth=0),
         verification_threads=data.settings.verification_threads,
     )
     feats = data.features(extractor)
     vocab = data.vocabulary(extractor)
     tic = time.perf_counter()
-    detector = LoopDetector(config, data.sequence.intrinsics, None, vocab, scorer)
+
+    def verify(query: int, match: int) -> Verification:
+        outcome = data.verify(extractor, query, match)
+        T = outcome.T_query_match
+        return Verification(outcome.accepted, outcome.inlier_ratio, outcome.inliers, 0, T, "")
+
+    detector = LoopDetector(
+        config, data.sequence.intrinsics, None, vocab, scorer, pair_verifier=verify if verifying else None
+    )
     records: list[tuple[int, int, float]] = []
     verified: dict[tuple[int, int], bool] = {}
     poses: dict[tuple[int, int], np.ndarray] = {}
@@ -106,21 +127,21 @@ def run_detector(
         by_match = {c.match_id: c for c in result.closures}
         for cand in result.candidates:
             key = (i, int(cand.match_id))
-            if verify_all:
-                closure = by_match.get(cand.match_id)
-                T = None if closure is None else np.asarray(closure.T_query_match, dtype=np.float64)
-                outcome = Verified(bool(cand.accepted), float(cand.inlier_ratio), T)
-                data.remember_verification(extractor, i, int(cand.match_id), outcome)
-                records.append((*key, verified_score(outcome)))
-                verified[key] = cand.verified
-                accepted[key] = closure is not None
-                if outcome.accepted and T is not None:
-                    poses[key] = T
-            else:
+            if not cand.verified:
                 records.append((*key, float(cand.score)))
+                continue
+            closure = by_match.get(cand.match_id)
+            ransac_accepted = cand.rank > 0  # the rank is 0 exactly when RANSAC rejected the pair
+            paper_score = float(cand.inlier_ratio) if ransac_accepted else 0.0
+            records.append((*key, paper_score if mode == "verify-all" else float(cand.rank)))
+            verified[key] = True
+            accepted[key] = closure is not None
+            if closure is not None:
+                poses[key] = np.asarray(closure.T_query_match, dtype=np.float64)
     detector.close()
+    data.save_verifications()
     pairs = PairScores.from_records(
-        records, verified=verified, poses=poses, accepted=accepted if verify_all else None
+        records, verified=verified, poses=poses, accepted=accepted if verifying else None
     )
     pairs.seconds = time.perf_counter() - tic
     return pairs

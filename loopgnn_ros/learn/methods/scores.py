@@ -81,8 +81,9 @@ class PairScores:
 
 @dataclass(frozen=True)
 class Verified:
-    """A cached verification outcome of one pair."""
+    """A cached verification outcome of one pair (``inliers``: fundamental-matrix inliers)."""
 
     accepted: bool
     inlier_ratio: float
     T_query_match: npt.NDArray[np.float64] | None
+    inliers: int = 0

@@ -23,6 +23,7 @@ from loopgnn_ros.core.types import CameraIntrinsics, Features, Keyframe
 from loopgnn_ros.learn.methods.feature_cache import load_features, safe_name, save_features
 from loopgnn_ros.learn.methods.scores import Verified
 from loopgnn_ros.learn.methods.settings import EvalSettings
+from loopgnn_ros.learn.methods.verification_cache import VerificationCache, verification_key
 
 __all__ = ["MethodUnavailableError", "SequenceData", "SequenceLike"]
 
@@ -80,7 +81,7 @@ class SequenceData:
         self._features: dict[str, list[Features]] = {}
         self._vocabularies: dict[str, Any] = {}
         self._vlad: dict[str, np.ndarray] = {}
-        self._verified: dict[tuple[str, int, int], Verified] = {}
+        self._verified: dict[str, VerificationCache] = {}
         self.memo: dict[Any, Any] = {}  # method-level results shared between rows (e.g. GNN scores)
         self.extraction_seconds = 0.0
 
@@ -242,35 +243,59 @@ class SequenceData:
         ]
 
     # -------------------------------------------------------------------------------- verification
+    def verifications(self, extractor: str) -> VerificationCache:
+        """Return the verification outcomes of ``extractor``'s features (on disk with a cache folder)."""
+        if extractor not in self._verified:
+            features = self._cache_path(extractor)
+            path = None
+            if features is not None:
+                key = verification_key(
+                    self.stamps,
+                    extractor,
+                    self.settings.max_keypoints,
+                    self.sequence.intrinsics.matrix,
+                    self.settings.verification,
+                )
+                path = features.with_name(f"verify_{extractor}_{key}.npz")
+            self._verified[extractor] = VerificationCache(path)
+        return self._verified[extractor]
+
     def verify(self, extractor: str, query: int, match: int) -> Verified:
         """Verify a pair (cached per extractor): mutual matches, RANSAC, relative pose."""
-        key = (extractor, query, match)
-        if key not in self._verified:
-            from loopgnn_ros.core.features import extractor_metric
-            from loopgnn_ros.core.verify import verify_pair
+        cache = self.verifications(extractor)
+        known = cache.get((query, match))
+        if known is not None:
+            return known
+        from loopgnn_ros.core.features import extractor_metric
+        from loopgnn_ros.core.verify import verify_pair
 
-            feats = self.features(extractor)
-            K = self.sequence.intrinsics.matrix
-            res = verify_pair(
-                feats[query], feats[match], K, K, extractor_metric(extractor), self.settings.verification
-            )
-            T = None if res.T_query_match is None or not res.accepted else np.asarray(res.T_query_match)
-            self._verified[key] = Verified(bool(res.accepted), float(res.inlier_ratio), T)
-        return self._verified[key]
+        feats = self.features(extractor)
+        K = self.sequence.intrinsics.matrix
+        res = verify_pair(
+            feats[query], feats[match], K, K, extractor_metric(extractor), self.settings.verification
+        )
+        T = None if res.T_query_match is None or not res.accepted else np.asarray(res.T_query_match)
+        outcome = Verified(bool(res.accepted), float(res.inlier_ratio), T, int(res.inliers))
+        cache.put((query, match), outcome)
+        return outcome
 
     def verify_many(self, extractor: str, pairs: Sequence[tuple[int, int]]) -> list[Verified]:
         """Verify several pairs, on ``settings.verification_threads`` threads (same outcomes, in order)."""
         threads = self.settings.verification_threads
-        todo = [(q, m) for q, m in pairs if (extractor, q, m) not in self._verified]
+        cache = self.verifications(extractor)
+        todo = [(q, m) for q, m in pairs if (q, m) not in cache]
         if threads > 1 and len(todo) > 1:
             self.features(extractor)  # extracted (or loaded) once, before the threads share it
             with ThreadPoolExecutor(min(threads, len(todo))) as pool:
                 list(pool.map(lambda pair: self.verify(extractor, *pair), todo))
-        return [self.verify(extractor, q, m) for q, m in pairs]
+        outcomes = [self.verify(extractor, q, m) for q, m in pairs]
+        cache.save(min_new=500)  # a long run keeps most of what it verified if it is stopped
+        return outcomes
 
-    def remember_verification(self, extractor: str, query: int, match: int, outcome: Verified) -> None:
-        """Store a verification done elsewhere (e.g. inside ``LoopDetector``) for reuse."""
-        self._verified.setdefault((extractor, query, match), outcome)
+    def save_verifications(self) -> None:
+        """Write every new verification outcome to the cache folder (no-op without one)."""
+        for cache in self._verified.values():
+            cache.save()
 
     def progress(self, items: Sequence[Any] | range, desc: str) -> Iterable[Any]:
         """Wrap ``items`` in a progress bar when enabled."""

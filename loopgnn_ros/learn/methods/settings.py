@@ -6,13 +6,20 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from loopgnn_ros.core.index import RetrievalConfig
-from loopgnn_ros.core.scoring import VERIFIED_SCORES
+from loopgnn_ros.core.loop_rule import LoopRule
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
 from loopgnn_ros.core.verify import VerificationConfig
 
 __all__ = ["PROTOCOLS", "EvalSettings"]
 
 PROTOCOLS = ("online", "paper")
+
+
+def _node_rule() -> LoopRule:
+    """Return the detector's default loop rule (what the node runs with its shipped parameters)."""
+    from loopgnn_ros.core.detector import DetectorConfig
+
+    return DetectorConfig().rule
 
 
 @dataclass(frozen=True)
@@ -31,9 +38,12 @@ class EvalSettings:
         checkpoints: method name -> checkpoint path (None = shipped).
         weights_dir: folder searched before the shipped weights for ``vlad_<extractor>.npz`` and
             ``<model>_<extractor>.pt`` (``<model>.pt`` for xfeat), e.g. for the extractor ablation.
-        ransac_fraction: loopgnn-ransac verifies this fraction of the scored pairs, best first ...
+        ransac_fraction: in the paper protocol loopgnn-ransac verifies this fraction of the scored pairs,
+            best first (the paper's top 0.5 %) ...
         ransac_threshold: ... plus every pair scoring above this ...
-        verified_score: how loopgnn-ransac ranks a verified pair (``core.scoring.VERIFIED_SCORES``).
+        rule: the detector's loop rule (``core.loop_rule``): which candidates loopgnn-ransac verifies per
+            keyframe in the online protocol, and, in both protocols, how a verified pair ranks and which
+            pairs the node would publish (the closure columns). Default: the detector's defaults.
         sequence: ... plus the pairs continuing a loop it confirmed for a recent keyframe (the detector's
             sequence-guided verification; ``depth = 0`` verifies the paper's top-N only).
         verification_threads: threads the verifying rows (xfeat-ransac, loopgnn-ransac) verify on (the
@@ -55,7 +65,7 @@ class EvalSettings:
     weights_dir: Path | None = None
     ransac_fraction: float = 0.005
     ransac_threshold: float = 0.9
-    verified_score: str = "inlier-ratio"
+    rule: LoopRule = field(default_factory=_node_rule)
     sequence: SequenceGuideConfig = field(default_factory=SequenceGuideConfig)
     verification_threads: int = 1
     allow_fit: bool = True
@@ -68,8 +78,6 @@ class EvalSettings:
             raise ValueError(f"protocol must be one of {PROTOCOLS}, not {self.protocol!r}")
         if not 0.0 <= self.ransac_fraction <= 1.0:
             raise ValueError(f"ransac_fraction must be in [0, 1], got {self.ransac_fraction}")
-        if self.verified_score not in VERIFIED_SCORES:
-            raise ValueError(f"verified_score must be one of {VERIFIED_SCORES}, not {self.verified_score!r}")
         if self.verification_threads < 1:
             raise ValueError(f"verification_threads must be >= 1, got {self.verification_threads}")
 

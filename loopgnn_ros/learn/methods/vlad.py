@@ -33,7 +33,7 @@ class VladMethod:
 
         ext = self.extractor or data.settings.extractor
         if data.settings.protocol == "online":
-            return run_detector(data, VladScorer(), extractor=ext, verify_all=False, desc=self.name)
+            return run_detector(data, VladScorer(), extractor=ext, mode="scores", desc=self.name)
         sim = data.similarity(ext)
         tic = time.perf_counter()
         pairs = cliques_to_pairs(

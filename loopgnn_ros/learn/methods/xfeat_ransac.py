@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 
-from loopgnn_ros.learn.methods.runners import node_accept_rule, run_detector, verified_score
+from loopgnn_ros.learn.methods.runners import node_accepts, run_detector, verified_score
 from loopgnn_ros.learn.methods.scores import PairScores
 from loopgnn_ros.learn.methods.sequence_data import SequenceData
 
@@ -30,21 +30,21 @@ class XFeatRansacMethod:
 
         ext = data.settings.extractor
         if data.settings.protocol == "online":
-            return run_detector(data, VerifyAllScorer(), extractor=ext, verify_all=True, desc=self.name)
+            return run_detector(data, VerifyAllScorer(), extractor=ext, mode="verify-all", desc=self.name)
         sim = data.similarity(ext)
         neighbourhoods = data.neighbourhoods(sim)
         tic = time.perf_counter()
         keys = sorted(
             {(max(q, int(c)), min(q, int(c))) for q, cands in enumerate(neighbourhoods) for c in cands}
         )
-        accepts = node_accept_rule()
+        rule = data.settings.rule
         records, verified, poses, accepted = [], {}, {}, {}
         chunks = [keys[i : i + 64] for i in range(0, len(keys), 64)]
         for chunk in data.progress(chunks, self.name):
             for (q, m), outcome in zip(chunk, data.verify_many(ext, chunk), strict=True):
                 records.append((q, m, verified_score(outcome)))
                 verified[(q, m)] = True
-                accepted[(q, m)] = accepts(outcome)
+                accepted[(q, m)] = node_accepts(rule, 1.0, outcome)  # the scorer scores every pair 1
                 if outcome.T_query_match is not None:
                     poses[(q, m)] = outcome.T_query_match
         pairs = PairScores.from_records(records, verified=verified, poses=poses, accepted=accepted)

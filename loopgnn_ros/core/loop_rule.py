@@ -1,0 +1,138 @@
+"""The loop rule: which candidates RANSAC verifies, how a verified pair scores, which pairs become loops.
+
+One copy, shared by the detector node and ``loopgnn evaluate``. Per keyframe the candidates are visited
+best clique score first; those scoring at least ``score_threshold``, and those continuing a loop just
+confirmed (:mod:`loopgnn_ros.core.sequence_guide`), are verified, at most ``max_verifications`` of them.
+A verified pair ranks by :func:`verified_rank` (``verified_score``: the paper's inlier ratio, the clique
+score, or their mean), above every unverified pair; it becomes a loop closure when RANSAC accepted it,
+its rotation is within ``max_rotation_deg`` and its verified score reaches ``min_verified_score``.
+
+The online protocol of ``loopgnn evaluate`` runs the detector itself, so it applies this rule verbatim;
+the paper protocol picks the pairs to verify from the whole sequence (the paper's top 0.5 %) and then
+scores and accepts them with the same :meth:`LoopRule.rank` and :meth:`LoopRule.accepts`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from loopgnn_ros.core.geometry import rotation_angle_deg
+
+__all__ = ["VERIFIED_SCORES", "LoopRule", "verified_rank"]
+
+#: how a verified pair ranks: ``inlier-ratio`` (the paper's: 1 + inlier ratio), ``clique`` (RANSAC only
+#: gates, the clique score orders the accepted pairs: 1 + score) or ``fused`` (1 + their mean)
+VERIFIED_SCORES = ("inlier-ratio", "clique", "fused")
+
+
+def verified_rank(score: float, accepted: bool, inlier_ratio: float, rule: str = "inlier-ratio") -> float:
+    """Return the rank score of a verified pair: 0 if rejected, else 1 + inlier ratio, score or their mean.
+
+    Accepted pairs rank above every unverified one (clique scores lie in ``[0, 1]``), rejected ones below.
+
+    Raises:
+        ValueError: if ``rule`` is not one of :data:`VERIFIED_SCORES`.
+    """
+    if rule not in VERIFIED_SCORES:
+        raise ValueError(f"unknown verified score {rule!r}: choose one of {', '.join(VERIFIED_SCORES)}")
+    if not accepted:
+        return 0.0
+    clique = min(max(float(score), 0.0), 1.0)
+    if rule == "inlier-ratio":
+        return 1.0 + float(inlier_ratio)
+    return 1.0 + (clique if rule == "clique" else 0.5 * (clique + float(inlier_ratio)))
+
+
+@dataclass(frozen=True)
+class LoopRule:
+    """Select, score and accept the verified candidates of one keyframe (see the module docstring).
+
+    The defaults were chosen on the two synthetic validation worlds (``--split val --seed 0``, aliasing
+    ``none`` and ``heavy``; README "The loop rule"), never on a test world: the most AP with at least
+    5x fewer pairs verified than xfeat-ransac, and the accept threshold at which the closures published
+    on them are (all but a few near-misses 4-6 m apart) true.
+
+    Attributes:
+        score_threshold: candidates scoring at least this are verified, best first ...
+        max_verifications: ... at most this many per keyframe, followed loops included (0 = no limit).
+        verified_score: how a verified pair ranks (:data:`VERIFIED_SCORES`).
+        min_verified_score: a RANSAC-accepted pair becomes a loop only if its verified score (the rank
+            minus 1: inlier ratio, clique score or their mean) is at least this.
+        max_rotation_deg: reject loops whose estimated rotation exceeds this (0 = no limit).
+    """
+
+    score_threshold: float = 0.95
+    max_verifications: int = 10
+    verified_score: str = "fused"
+    min_verified_score: float = 0.92
+    max_rotation_deg: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.verified_score not in VERIFIED_SCORES:
+            raise ValueError(
+                f"verified_score must be one of {', '.join(VERIFIED_SCORES)}, not {self.verified_score!r}"
+            )
+        if self.max_verifications < 0 or self.min_verified_score < 0 or self.max_rotation_deg < 0:
+            raise ValueError("max_verifications, min_verified_score and max_rotation_deg must be >= 0")
+
+    def order(self, scores: npt.NDArray[np.float32], similarities: npt.NDArray[np.float32]) -> list[int]:
+        """Return the candidate indices best first: clique score, then VLAD similarity."""
+        return sorted(range(len(scores)), key=lambda k: (-float(scores[k]), -float(similarities[k])))
+
+    def select(
+        self,
+        scores: npt.NDArray[np.float32],
+        similarities: npt.NDArray[np.float32],
+        continues_loop: Callable[[int], bool],
+    ) -> tuple[list[int], list[int]]:
+        """Return ``(order, to_verify)``: every candidate best first, and those to verify, in that order.
+
+        Args:
+            scores: ``[K]`` clique scores.
+            similarities: ``[K]`` VLAD similarities (tie-break).
+            continues_loop: candidate index -> whether it continues a loop confirmed for a recent
+                keyframe (the sequence guide); asked only of candidates the score alone does not pick.
+        """
+        order = self.order(scores, similarities)
+        budget = self.max_verifications if self.max_verifications > 0 else len(order)
+        chosen: list[int] = []
+        for k in order:
+            if len(chosen) >= budget:
+                break
+            if float(scores[k]) >= self.score_threshold or continues_loop(k):
+                chosen.append(k)
+        return order, chosen
+
+    def rank(self, score: float, accepted: bool, inlier_ratio: float) -> float:
+        """Return the rank score of a verified pair (:func:`verified_rank` with this rule)."""
+        return verified_rank(score, accepted, inlier_ratio, self.verified_score)
+
+    def confirms(self, accepted: bool, T_query_match: npt.NDArray[np.float64] | None) -> bool:
+        """Return whether RANSAC confirmed the pair's geometry: accepted, pose recovered, rotation in range.
+
+        Confirmed loops guide verification of the next keyframes (the sequence guide) whether or not
+        :meth:`accepts` publishes them.
+        """
+        if not accepted or T_query_match is None:
+            return False
+        return self.max_rotation_deg <= 0 or rotation_angle_deg(T_query_match) <= self.max_rotation_deg
+
+    def accepts(
+        self,
+        score: float,
+        accepted: bool,
+        inlier_ratio: float,
+        T_query_match: npt.NDArray[np.float64] | None,
+    ) -> bool:
+        """Return whether a verified pair becomes a loop closure (what the node publishes).
+
+        RANSAC confirmed it (:meth:`confirms`) and its verified score (:meth:`rank` minus 1) is at least
+        ``min_verified_score``.
+        """
+        if not self.confirms(accepted, T_query_match):
+            return False
+        return self.rank(score, accepted, inlier_ratio) - 1.0 >= self.min_verified_score - 1e-12
