@@ -376,7 +376,9 @@ def test_gnn_rows_through_the_scorer_interface(sequence, checkpoints, feature_ca
     # an untrained GNN's scores sit in a narrow band: the node's rule verifies its top fifth, 3 a keyframe
     untrained = evaluate_sequence(sequence, [create_method("loopgnn")], settings).runs["loopgnn"].pairs
     threshold = float(np.quantile(untrained.score, 0.8))
-    rule = LoopRule(score_threshold=threshold, max_verifications=3, verified_score="inlier-ratio")
+    rule = LoopRule(
+        score_threshold=threshold, max_verifications=3, verified_score="inlier-ratio", min_verified_score=0.0
+    )
     settings = dataclasses.replace(settings, rule=rule)
     names = ("pair-netvlad", "loopgnn", "loopgnn-ransac", "vlad")
     result = evaluate_sequence(sequence, [create_method(n) for n in names], settings, keep_data=True)
@@ -416,6 +418,16 @@ def test_gnn_rows_through_the_scorer_interface(sequence, checkpoints, feature_ca
     np.testing.assert_allclose(gated.score[gated.accepted], 1.0 + np.clip(gnn.score[gated.accepted], 0, 1))
     np.testing.assert_array_equal(gated.score[~gated.verified], gnn.score[~gated.verified])
     assert np.all(gated.score[gated.verified & ~gated.accepted] == 0.0)
+    # the node's accept threshold publishes only the accepted pairs whose verified score reaches it
+    cut = float(np.median(gated.score[gated.accepted]) - 1.0)
+    result.data.settings = dataclasses.replace(
+        settings, rule=dataclasses.replace(settings.rule, verified_score="clique", min_verified_score=cut)
+    )
+    strict = GnnRansacMethod().run(result.data)
+    assert strict.accepted is not None
+    np.testing.assert_array_equal(strict.verified, gated.verified)
+    np.testing.assert_array_equal(strict.accepted, gated.accepted & (gated.score - 1.0 >= cut))
+    assert 0 < strict.accepted.sum() < gated.accepted.sum()
     # verifying on two threads (loopgnn-ransac always, xfeat-ransac in both protocols) changes nothing
     single = evaluate_sequence(sequence, [create_method("xfeat-ransac")], settings).runs["xfeat-ransac"].pairs
     threaded_settings = dataclasses.replace(settings, verification_threads=2)

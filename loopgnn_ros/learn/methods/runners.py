@@ -54,6 +54,39 @@ def cliques_to_pairs(
     return PairScores.from_records(records)
 
 
+def _detector_config(
+    data: SequenceData,
+    scorer: Any,
+    *,
+    extractor: str,
+    mode: str,
+    retrieval: RetrievalConfig | None,
+    sequence: SequenceGuideConfig | None,
+) -> Any:
+    """Return the ``DetectorConfig`` :func:`run_detector` runs in ``mode`` (the settings' loop rule)."""
+    from loopgnn_ros.core.detector import DetectorConfig
+
+    rule = data.settings.rule
+    threshold = {"scores": 2.0, "verify-all": 0.0, "rule": rule.score_threshold}[mode]
+    return DetectorConfig(
+        extractor=extractor,
+        max_keypoints=data.settings.max_keypoints,
+        image_width=data.sequence.intrinsics.width,
+        image_height=data.sequence.intrinsics.height,
+        retrieval=retrieval or data.settings.retrieval,
+        verification=data.settings.verification,
+        scorer=str(getattr(scorer, "name", "vlad")),
+        score_threshold=threshold,
+        max_verifications=rule.max_verifications if mode == "rule" else 0,
+        verified_score=rule.verified_score,
+        min_verified_score=rule.min_verified_score,
+        max_rotation_deg=rule.max_rotation_deg,
+        accept_unverified=mode == "scores",
+        sequence=(sequence or data.settings.sequence) if mode == "rule" else SequenceGuideConfig(depth=0),
+        verification_threads=data.settings.verification_threads,
+    )
+
+
 def run_detector(
     data: SequenceData,
     scorer: Any,
@@ -78,30 +111,14 @@ def run_detector(
     """
     import time
 
-    from loopgnn_ros.core.detector import DetectorConfig, LoopDetector
+    from loopgnn_ros.core.detector import LoopDetector
     from loopgnn_ros.core.verify import Verification
 
     if mode not in DETECTOR_MODES:
         raise ValueError(f"unknown detector mode {mode!r}: choose one of {', '.join(DETECTOR_MODES)}")
-    rule = data.settings.rule
     verifying = mode != "scores"
-    threshold = {"scores": 2.0, "verify-all": 0.0, "rule": rule.score_threshold}[mode]
-    config = DetectorConfig(
-        extractor=extractor,
-        max_keypoints=data.settings.max_keypoints,
-        image_width=data.sequence.intrinsics.width,
-        image_height=data.sequence.intrinsics.height,
-        retrieval=retrieval or data.settings.retrieval,
-        verification=data.settings.verification,
-        scorer=str(getattr(scorer, "name", "vlad")),
-        score_threshold=threshold,
-        max_verifications=rule.max_verifications if mode == "rule" else 0,
-        verified_score=rule.verified_score,
-        min_verified_score=rule.min_verified_score,
-        max_rotation_deg=rule.max_rotation_deg,
-        accept_unverified=not verifying,
-        sequence=(sequence or data.settings.sequence) if mode == "rule" else SequenceGuideConfig(depth=0),
-        verification_threads=data.settings.verification_threads,
+    config = _detector_config(
+        data, scorer, extractor=extractor, mode=mode, retrieval=retrieval, sequence=sequence
     )
     feats = data.features(extractor)
     vocab = data.vocabulary(extractor)
