@@ -69,6 +69,7 @@ def _detector_params(map_path: Path) -> list[Any]:
 
     values: dict[str, Any] = {
         "scorer": "xfeat-ransac",
+        "min_verified_score": 0.0,  # every RANSAC-accepted loop: the default threshold is chosen for loopgnn
         "max_keypoints": 512,
         "max_verifications": 3,
         "retrieval.exclude_recent": 8,
