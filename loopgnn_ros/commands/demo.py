@@ -14,12 +14,10 @@ from pathlib import Path
 
 from loopgnn_ros.demo.evaluation import Evaluation, ate_m, evaluate_run, ground_truth_poses, nearest_poses
 from loopgnn_ros.demo.inputs import (
-    DEMO_DETECTOR,
     default_cache,
     demo_sequence,
-    detector_params,
+    params_file,
     pose_graph_available,
-    pose_graph_params,
     synth_bag,
 )
 from loopgnn_ros.demo.outputs import plot_run, write_outputs, write_tum
@@ -27,8 +25,8 @@ from loopgnn_ros.demo.processes import NodeProcess, console_script, random_domai
 from loopgnn_ros.demo.session import LiveRun, LiveSession
 
 __all__ = [
-    "DEMO_DETECTOR",
     "DEMO_LAPS",
+    "DEMO_PARAMS_FILES",
     "DEMO_SEED",
     "Evaluation",
     "LiveRun",
@@ -39,13 +37,13 @@ __all__ = [
     "console_script",
     "default_cache",
     "demo_sequence",
-    "detector_params",
     "evaluate_run",
     "ground_truth_poses",
     "nearest_poses",
+    "node_arguments",
+    "params_file",
     "plot_run",
     "pose_graph_available",
-    "pose_graph_params",
     "random_domain_id",
     "ros_args",
     "run",
@@ -56,6 +54,14 @@ __all__ = [
 
 DEMO_SEED = 7
 DEMO_LAPS = 3
+#: the shipped parameter files (``config/<name>.yaml``) each demo node starts with; later files win
+DEMO_PARAMS_FILES = {"detector": ("td2", "demo"), "pose_graph": ("td2",)}
+
+
+def node_arguments(node: str, params: dict[str, bool | int | float | str] | None = None) -> list[str]:
+    """Return the ``--ros-args`` a demo node starts with: its shipped parameter files, then ``params``."""
+    files = [params_file(name) for name in DEMO_PARAMS_FILES[node]]
+    return ros_args(params or {}, {"__node": node}, files)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -67,7 +73,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--frame-rate", type=float, default=2.0, help="camera rate of the synthetic bag (Hz)")
     parser.add_argument("--seed", type=int, default=DEMO_SEED, help="seed of the synthetic world")
     parser.add_argument("--rate", type=float, default=1.0, help="replay speed factor")
-    parser.add_argument("--scorer", default="loopgnn", help="loopgnn | pair-netvlad | xfeat-ransac | vlad")
+    parser.add_argument(
+        "--scorer",
+        default=None,
+        help="loopgnn | pair-netvlad | xfeat-ransac | vlad (default: the parameter files')",
+    )
     parser.add_argument("--timeout", type=float, default=280.0, help="give up after this many seconds")
 
 
@@ -87,11 +97,12 @@ def run(args: argparse.Namespace) -> int:
     with LiveSession(workdir) as session:
         print(f"ROS_DOMAIN_ID={session.domain_id}; logs in {workdir}")
         session.start_collector()
-        params = detector_params("td2", {"scorer": args.scorer, **DEMO_DETECTOR})
-        watch = [session.start_node("detector", "detector", ros_args(params, {"__node": "detector"}))]
+        params: dict[str, bool | int | float | str] = {} if args.scorer is None else {"scorer": args.scorer}
+        detector_args = node_arguments("detector", params)
+        print("detector " + " ".join(detector_args))
+        watch = [session.start_node("detector", "detector", detector_args)]
         if with_graph:
-            graph_args = ros_args(pose_graph_params(), {"__node": "pose_graph"})
-            watch.append(session.start_node("pose_graph", "pose_graph", graph_args))
+            watch.append(session.start_node("pose_graph", "pose_graph", node_arguments("pose_graph")))
         session.wait_for_nodes(with_graph, watch)
         remaining = args.timeout - (time.monotonic() - started)
         session.replay(bag, rate=args.rate, timeout=max(remaining, 10.0))

@@ -1,62 +1,35 @@
-"""Demo settings and inputs: node parameters and the cached synthetic td2 bag."""
+"""Demo inputs: the shipped parameter files the nodes start with and the cached synthetic td2 bag."""
 
 from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 __all__ = [
-    "DEMO_DETECTOR",
     "default_cache",
     "demo_sequence",
-    "detector_params",
+    "params_file",
     "pose_graph_available",
-    "pose_graph_params",
     "synth_bag",
 ]
 
 _LOG = logging.getLogger(__name__)
 
 
-def detector_params(
-    dataset: str = "td2", overrides: Mapping[str, bool | int | float | str] | None = None
-) -> dict[str, bool | int | float | str]:
-    """Return the detector parameters for a dataset's topics and camera (plus overrides)."""
-    from scipy.spatial.transform import Rotation
+def params_file(name: str) -> Path:
+    """Return the shipped parameter file ``config/<name>.yaml`` (``td2``, ``nclt``, ``demo``, ...).
 
-    from loopgnn_ros.data.datasets import load_dataset_config
+    Raises:
+        FileNotFoundError: if there is no such file.
+    """
+    from loopgnn_ros.data.datasets import config_dir
 
-    cfg = load_dataset_config(dataset)
-    rpy = Rotation.from_matrix(cfg.body_t_camera[:3, :3]).as_euler("xyz", degrees=True)
-    params: dict[str, bool | int | float | str] = {
-        "use_sim_time": True,
-        "image_topic": cfg.topics.image,
-        "camera_info_topic": cfg.topics.camera_info,
-        "odometry_topic": cfg.topics.odometry,
-        "valid_rows": cfg.valid_rows if cfg.valid_rows < cfg.height else 0,
-        "keyframe_distance_m": cfg.keyframe_distance_m,
-        "pairing_tolerance_s": cfg.pairing_tolerance_ns / 1e9,
-        "retrieval.retrieval_ratio": cfg.retrieval_ratio,
-        "body_t_camera.x": float(cfg.body_t_camera[0, 3]),
-        "body_t_camera.y": float(cfg.body_t_camera[1, 3]),
-        "body_t_camera.z": float(cfg.body_t_camera[2, 3]),
-        "body_t_camera.roll_deg": float(rpy[0]),
-        "body_t_camera.pitch_deg": float(rpy[1]),
-        "body_t_camera.yaw_deg": float(rpy[2]),
-        "num_threads": 1,
-    }
-    params.update(overrides or {})
-    return params
-
-
-def pose_graph_params(**overrides: bool | int | float | str) -> dict[str, bool | int | float | str]:
-    """Return the pose_graph parameters of a live session (plus overrides)."""
-    params: dict[str, bool | int | float | str] = {"use_sim_time": True}
-    params.update(overrides)
-    return params
+    path = config_dir() / f"{name}.yaml"
+    if not path.is_file():
+        raise FileNotFoundError(f"no parameter file {path}: run `python -m loopgnn_ros.nodes.param_files`")
+    return path
 
 
 def pose_graph_available() -> bool:
@@ -125,15 +98,3 @@ def default_cache() -> Path:
         return home
     except OSError:
         return Path("demo_output") / "cache"
-
-
-#: demo settings: the loop definition's rotation limit, the nearest verified view only, a strict
-#: inlier ratio, and fewer keypoints / verifications to fit the time budget on a shared CPU
-DEMO_DETECTOR: dict[str, bool | int | float | str] = {
-    "verification.min_inlier_ratio": 0.88,
-    "max_rotation_deg": 30.0,
-    "max_closures": 1,
-    "max_verifications": 5,
-    "max_keypoints": 1024,
-    "queue_size": 64,
-}

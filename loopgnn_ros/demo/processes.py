@@ -10,7 +10,7 @@ import shutil
 import signal
 import subprocess
 import sys
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,6 +23,7 @@ _ENTRY_POINTS = {
     "detector": "loopgnn_ros.nodes.detector_node",
     "pose_graph": "loopgnn_ros.nodes.pose_graph_node",
     "replay": "loopgnn_ros.nodes.replay_node",
+    "loopgnn": "loopgnn_ros.cli",
 }
 
 
@@ -39,7 +40,8 @@ def console_script(name: str) -> list[str]:
     if found is not None:
         return [found]
     module = _ENTRY_POINTS[name]
-    return [sys.executable, "-c", f"import sys; from {module} import main; sys.argv[0] = {name!r}; main()"]
+    code = f"import sys; from {module} import main; sys.argv[0] = {name!r}; sys.exit(main())"
+    return [sys.executable, "-c", code]
 
 
 def ros_env(domain_id: int) -> dict[str, str]:
@@ -107,10 +109,14 @@ class NodeProcess:
 
 
 def ros_args(
-    params: Mapping[str, bool | int | float | str], remaps: Mapping[str, str] | None = None
+    params: Mapping[str, bool | int | float | str],
+    remaps: Mapping[str, str] | None = None,
+    params_files: Sequence[str | Path] = (),
 ) -> list[str]:
-    """Return ``--ros-args`` arguments setting parameters and remappings."""
+    """Return ``--ros-args`` arguments: parameter files (later ones win), then parameters and remappings."""
     out = ["--ros-args"]
+    for path in params_files:
+        out += ["--params-file", str(path)]
     for name, value in params.items():
         text = ("true" if value else "false") if isinstance(value, bool) else str(value)
         if isinstance(value, str):

@@ -184,6 +184,7 @@ def replay(node: Any, options: ReplayOptions) -> int:
         clock_pub = node.create_publisher(Clock, "/clock", 10)
         image_topics = [t for t in (dataset.topics.image, *compressed) if t in streams]
         _wait_for_subscribers(node, [streams[t].publisher for t in image_topics], options.wait_subscribers_s)
+        _report_subscribers(node, streams, image_topics, dataset.name)
 
         start_ns = int(reader.start_time + options.start_s * 1e9)
         end_ns = None if options.duration_s is None else int(start_ns + options.duration_s * 1e9)
@@ -225,6 +226,43 @@ def _wait_for_subscribers(node: Any, publishers: list[Any], timeout_s: float) ->
         time.sleep(0.05)
     if timeout_s > 0:
         _LOG.warning("no subscriber on the image topic after %.1f s: replaying anyway", timeout_s)
+
+
+def _waiting_topics(node: Any, published: Sequence[str]) -> dict[str, list[str]]:
+    """Return ``{node name: topics}`` of the graph's other nodes' subscriptions this replay does not feed."""
+    ignored = {"/clock", "/parameter_events", "/rosout", *published}
+    out: dict[str, list[str]] = {}
+    for name, namespace in node.get_node_names_and_namespaces():
+        if name == node.get_name() and namespace == node.get_namespace():
+            continue
+        try:
+            subscribed = node.get_subscriber_names_and_types_by_node(name, namespace)
+        except Exception:  # the node left the graph meanwhile
+            continue
+        topics = sorted(topic for topic, _ in subscribed if topic not in ignored and "/_" not in topic)
+        if topics:
+            out[f"{namespace.rstrip('/')}/{name}"] = topics
+    return out
+
+
+def _report_subscribers(
+    node: Any, streams: dict[str, _Stream], image_topics: list[str], dataset: str
+) -> None:
+    """Log the replayed topics nobody subscribes to and the topics the graph's nodes wait on instead."""
+    unheard = [t for t, s in streams.items() if s.publisher.get_subscription_count() == 0]
+    if not unheard:
+        return
+    if not any(t in unheard for t in image_topics):
+        _LOG.info("nobody subscribes to %s (replayed anyway)", ", ".join(unheard))
+        return
+    waiting = _waiting_topics(node, list(streams))
+    hint = "; ".join(f"{name} subscribes to {', '.join(topics)}" for name, topics in waiting.items())
+    _LOG.warning(
+        "nobody subscribes to %s; %s: start the detector with `--ros-args --params-file config/%s.yaml`",
+        ", ".join(unheard),
+        hint or "no node subscribes to anything this bag holds",
+        dataset,
+    )
 
 
 def main(argv: Sequence[str] | None = None) -> None:

@@ -11,14 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from loopgnn_ros.commands.demo import (
-    DEMO_DETECTOR,
-    LiveSession,
-    detector_params,
-    evaluate_run,
-    ros_args,
-    synth_bag,
-)
+from loopgnn_ros.commands.demo import LiveSession, evaluate_run, node_arguments, synth_bag
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 
@@ -34,19 +27,17 @@ def bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def _detector(session: LiveSession, name: str, map_path: Path | None = None) -> None:
-    params = detector_params("td2", {"scorer": "xfeat-ransac", **DEMO_DETECTOR})
+    params: dict[str, bool | int | float | str] = {"scorer": "xfeat-ransac"}  # the demo's files, plus:
     if map_path is not None:
         params["map_path"] = str(map_path)
-    session.start_node(name, "detector", ros_args(params, {"__node": "detector"}))
+    session.start_node(name, "detector", node_arguments("detector", params))
 
 
 def test_replay_into_detector_and_pose_graph(ros_domain: int, tmp_path: Path, bag: Path) -> None:
     with LiveSession(tmp_path / "logs", domain_id=ros_domain) as session:
         session.start_collector()
         _detector(session, "detector")
-        session.start_node(
-            "pose_graph", "pose_graph", ros_args({"use_sim_time": True}, {"__node": "pose_graph"})
-        )
+        session.start_node("pose_graph", "pose_graph", node_arguments("pose_graph"))
         session.wait_for_nodes(True, session.processes)
         session.replay(bag, rate=1.0, progress=False)
         session.wait_idle(timeout=300.0)

@@ -101,3 +101,29 @@ def test_replay_publishes_bag_topics(ros_context: Any, spin_until: Any, tmp_path
     np.testing.assert_allclose(last.pose[:3, 3], [N - 1, 0.5 * (N - 1), 0.0])
     assert clocks and clocks == sorted(clocks) and clocks[-1] == T0 + (N - 1) * PERIOD_NS
     assert time.monotonic() - started >= (N - 2) * PERIOD_NS / 1e9 / options.rate  # paced, not dumped
+
+
+@pytest.mark.ros
+def test_replay_names_unheard_topics_and_what_the_nodes_wait_on(
+    ros_context: Any, tmp_path: Path, caplog: pytest.LogCaptureFixture
+) -> None:
+    import rclpy
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import Image
+
+    bag = _write_bag(tmp_path / "bag.bag", "ros1")
+    idle = rclpy.create_node("detector", context=ros_context)  # a detector started without config/td2.yaml
+    idle.create_subscription(
+        Image, "/image", lambda _: None, QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+    )
+    player = rclpy.create_node("replay", context=ros_context)
+    try:
+        with caplog.at_level("INFO", logger="loopgnn_ros.nodes.replay_node"):
+            replay(player, ReplayOptions(bag=bag, rate=10.0, progress=False, wait_subscribers_s=3.0))
+    finally:
+        player.destroy_node()
+        idle.destroy_node()
+    topics = load_dataset_config("td2").topics
+    warning = next(r.getMessage() for r in caplog.records if "nobody subscribes" in r.getMessage())
+    assert topics.image in warning and topics.odometry in warning, warning
+    assert "/detector subscribes to /image" in warning and "config/td2.yaml" in warning, warning
