@@ -32,7 +32,7 @@ detector:
     max_verifications: 10  # most candidates verified per keyframe (0 = no limit) [0, 10000]
     accept_unverified: false  # report scores without verification (evaluation only)
     max_rotation_deg: 0.0  # reject loops whose estimated rotation exceeds this (deg; 0 = no limit) [0, 180]
-    max_closures: 0  # accepted loops kept per keyframe, most inliers first (0 = all) [0, 10000]
+    max_closures: 3  # accepted loops kept per keyframe, most inliers first (0 = all) [0, 10000]
     sequence:
       depth: 2  # loops accepted for the last this many keyframes guide verification (0 = off) [0, 100000]
       width: 2  # verify candidates within this many ids of a guiding loop's match, whatever their score [0, 100000]

@@ -39,3 +39,5 @@ pose_graph:
     trajectory_path: pose_graph_trajectory.tum  # TUM file written by the ~/save_trajectory service
     extrinsic_from_messages: true  # adopt the extrinsic carried by LoopClosure messages when it differs from body_t_camera
     queue_depth: 1000  # history depth of the RELIABLE input subscriptions [1, 100000]
+    max_queued_loops: 1000  # loop closures waiting for the graph; the oldest is dropped when full (see /diagnostics) [1, 1e+06]
+    diagnostics_period_s: 1.0  # period of /diagnostics (s) [0.05, 3600]

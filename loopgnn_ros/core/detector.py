@@ -64,7 +64,8 @@ class DetectorConfig:
         max_rotation_deg: reject verified loops whose estimated relative rotation exceeds this (the
             ground-truth loop definition allows 30°); 0 = no limit.
         max_closures: keep at most this many accepted loops per keyframe, those with the most RANSAC
-            inliers (the nearest views); 0 = keep all.
+            inliers (the nearest views); 0 = keep all. Bounded by default (3) so that a revisit seen
+            from many neighbouring keyframes does not flood the pose graph; a bound, not a tuned value.
         sequence: which candidates below ``score_threshold`` are verified anyway because they continue
             a loop confirmed for one of the last keyframes (``sequence.depth = 0`` turns it off).
         verification_threads: verify a keyframe's candidates on this many threads (OpenCV and NumPy
@@ -87,7 +88,7 @@ class DetectorConfig:
         0.0, "reject loops whose estimated rotation exceeds this (deg; 0 = no limit)", low=0.0, high=180.0
     )
     max_closures: int = setting(
-        0, "accepted loops kept per keyframe, most inliers first (0 = all)", low=0, high=10000
+        3, "accepted loops kept per keyframe, most inliers first (0 = all)", low=0, high=10000
     )
     sequence: SequenceGuideConfig = field(default_factory=SequenceGuideConfig)
     verification_threads: int = setting(

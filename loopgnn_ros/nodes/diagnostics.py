@@ -52,14 +52,21 @@ def detector_diagnostics(
     return values
 
 
-def diagnostic_array(name: str, values: Mapping[str, str], stamp: object) -> object:
-    """Return a DiagnosticArray with one status: WARN if inputs were dropped or skipped, else OK."""
+def diagnostic_array(
+    name: str, values: Mapping[str, str], stamp: object, problems: int | None = None
+) -> object:
+    """Return a DiagnosticArray with one status: WARN if inputs were dropped or skipped, else OK.
+
+    ``problems`` counts the dropped or skipped inputs (default: the detector's ``dropped_keyframes`` plus
+    ``skipped_total``).
+    """
     from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
     status = DiagnosticStatus()
     status.name = name
     status.hardware_id = "loopgnn_ros"
-    problems = int(values["dropped_keyframes"]) + int(values["skipped_total"])
+    if problems is None:
+        problems = int(values["dropped_keyframes"]) + int(values["skipped_total"])
     status.level = DiagnosticStatus.WARN if problems else DiagnosticStatus.OK
     status.message = "running" if not problems else "running; dropped or skipped inputs (see values)"
     status.values = [KeyValue(key=k, value=v) for k, v in values.items()]

@@ -28,6 +28,13 @@ class PoseGraphNodeConfig:
         True, "adopt the extrinsic carried by LoopClosure messages when it differs from body_t_camera"
     )
     queue_depth: int = setting(1000, "history depth of the RELIABLE input subscriptions", low=1, high=100000)
+    max_queued_loops: int = setting(
+        1000,
+        "loop closures waiting for the graph; the oldest is dropped when full (see /diagnostics)",
+        low=1,
+        high=1000000,
+    )
+    diagnostics_period_s: float = setting(1.0, "period of /diagnostics (s)", low=0.05, high=3600.0)
 
     def __post_init__(self) -> None:
         validate(self)

@@ -2,18 +2,25 @@
 
 Wiring only: the graph is :class:`loopgnn_ros.core.posegraph.PoseGraph`. Parameters mirror
 :class:`PoseGraphConfig` and :class:`PoseGraphNodeConfig` one-to-one (see ``config/pose_graph.yaml``).
+The callbacks only queue (:class:`~loopgnn_ros.nodes.pose_graph_inbox.Inbox`); a worker thread drains
+the queue in batches, so a keyframe's loop closures enter the graph in one update and the graph never
+falls more than ``max_queued_loops`` closures behind. ``/diagnostics`` reports the backlog.
 """
 
 from __future__ import annotations
 
-from collections import Counter
+import threading
+import time
+from collections import Counter, deque
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from diagnostic_msgs.msg import DiagnosticArray
 from loopgnn_interfaces.msg import Keyframe as KeyframeMsg
 from loopgnn_interfaces.msg import LoopClosure as LoopClosureMsg
 from nav_msgs.msg import Path as PathMsg
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_srvs.srv import Trigger
@@ -28,9 +35,11 @@ from loopgnn_ros.core.posegraph import (
     PoseGraphStoreError,
     write_tum,
 )
+from loopgnn_ros.nodes.diagnostics import diagnostic_array, percentile
 from loopgnn_ros.nodes.markers import line_list
 from loopgnn_ros.nodes.params import declare_parameters, read_parameters
 from loopgnn_ros.nodes.pose_graph_config import PoseGraphNodeConfig, pose_graph_settings
+from loopgnn_ros.nodes.pose_graph_inbox import Batch, Inbox
 from loopgnn_ros.nodes.runner import run_node
 
 __all__ = ["PoseGraphNode", "create_node", "main"]
@@ -49,6 +58,9 @@ class PoseGraphNode(Node):
         self.graph = PoseGraph.open(nc.map_path, self.config)
         self.skipped: Counter[str] = Counter()
         self.received = Counter[str]()
+        self.inbox = Inbox(nc.max_queued_loops)
+        self.update_ms: deque[float] = deque(maxlen=1000)
+        self._graph_lock = threading.Lock()
         reliable = QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=nc.queue_depth, reliability=ReliabilityPolicy.RELIABLE
         )
@@ -63,6 +75,9 @@ class PoseGraphNode(Node):
         self.create_subscription(KeyframeMsg, nc.keyframes_topic, self._on_keyframe, reliable)
         self.create_subscription(LoopClosureMsg, nc.loop_closures_topic, self._on_loop, reliable)
         self.create_service(Trigger, "~/save_trajectory", self._on_save)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)  # keeps ticking when a replay's /clock stops
+        self.create_timer(nc.diagnostics_period_s, self._publish_diagnostics, clock=steady)
         self.get_logger().info(
             f"pose graph ready: {len(self.graph)} keyframes, {self.graph.stats.loops} loops "
             f"({nc.map_path or 'in memory'}), guard {self.config.outlier_guard}, "
@@ -71,52 +86,93 @@ class PoseGraphNode(Node):
         )
         if len(self.graph):
             self._publish()
+        self._running = True
+        self._worker = threading.Thread(target=self._work_loop, name="pose-graph-worker", daemon=True)
+        self._worker.start()
 
     # --------------------------------------------------------------- inputs
     def _skip(self, reason: str, detail: str) -> None:
         self.skipped[reason] += 1
-        self.get_logger().warning(f"skipped {reason} ({self.skipped[reason]} so far): {detail}")
+        self._log("warning", f"skipped {reason} ({self.skipped[reason]} so far): {detail}")
+
+    def _log(self, level: str, text: str) -> None:
+        """Log through rclpy while the context lives (the worker may finish a batch after Ctrl-C)."""
+        if not self.context.ok():
+            return
+        if level == "warning":  # one call site per severity: rclpy's logger insists
+            self.get_logger().warning(text)
+        else:
+            self.get_logger().info(text)
 
     def _on_keyframe(self, msg: Any) -> None:
         self.received["keyframes"] += 1
-        try:
-            keyframe = ma.keyframe_from_msg(msg)
-            added = self.graph.add_keyframe(keyframe)
-        except (ValueError, InvalidInputError) as exc:
-            self._skip("invalid_keyframe", str(exc))
-            return
-        except RuntimeError as exc:  # gtsam (e.g. an indeterminant system): keep the node alive
-            self._skip("graph_error", f"keyframe {msg.id}: {exc}")
-            return
-        if added:
-            self._publish()
+        self.inbox.put_keyframe(msg)
 
     def _on_loop(self, msg: Any) -> None:
         self.received["loop_closures"] += 1
-        try:
-            closure = ma.loop_closure_from_msg(msg)
+        if not self.inbox.put_loop(msg):
+            self.get_logger().warning(
+                f"pose graph behind: dropped a queued loop closure ({self.inbox.dropped_loops} so far)"
+            )
+
+    # --------------------------------------------------------------- the graph's worker
+    def _work_loop(self) -> None:
+        while self._running:
+            batch = self.inbox.take(timeout=0.2)
+            if not batch:
+                continue
+            try:
+                with self._graph_lock:
+                    tic = time.perf_counter()
+                    changed = self._apply(batch)
+                    if changed:
+                        self._publish()
+                    self.update_ms.append((time.perf_counter() - tic) * 1e3)
+            except Exception as exc:  # the context went away under a busy worker: stop quietly
+                if not self.context.ok():
+                    return
+                self._skip("graph_error", f"{type(exc).__name__}: {exc}")
+            finally:
+                self.inbox.done()
+
+    def _apply(self, batch: Batch) -> bool:
+        """Add a batch's keyframes, then its loop closures in one update; return True if the graph changed."""
+        changed = False
+        for msg in batch.keyframes:
+            try:
+                changed |= self.graph.add_keyframe(ma.keyframe_from_msg(msg))
+            except (ValueError, InvalidInputError) as exc:
+                self._skip("invalid_keyframe", str(exc))
+            except RuntimeError as exc:  # gtsam (e.g. an indeterminant system): keep the node alive
+                self._skip("graph_error", f"keyframe {msg.id}: {exc}")
+        closures = []
+        for msg in batch.loops:
+            try:
+                closure = ma.loop_closure_from_msg(msg)
+                PoseGraph.check_loop(closure)
+            except (ValueError, InvalidInputError) as exc:
+                self._skip("invalid_loop_closure", str(exc))
+                continue
             if self.node_config.extrinsic_from_messages:
                 self._adopt_extrinsic(msg)
-            status = self.graph.add_loop(closure)
-        except (ValueError, InvalidInputError) as exc:
-            self._skip("invalid_loop_closure", str(exc))
-            return
+            closures.append(closure)
+        if not closures:
+            return changed
+        try:
+            outcomes = self.graph.add_loops(closures)
         except RuntimeError as exc:
-            self._skip("graph_error", f"loop {msg.query_id} -> {msg.match_id}: {exc}")
-            return
-        if status is LoopOutcome.ADDED:
-            self.get_logger().info(
-                f"loop {closure.query_id} -> {closure.match_id} added "
-                f"({'metric' if closure.metric_scale else 'scale-free'}); "
-                f"{self.graph.stats.loops_rejected} of {self.graph.stats.loops} "
-                "rejected by the guard"
-            )
-            self._publish()
-        elif status is LoopOutcome.PENDING:
-            self.get_logger().info(
-                f"loop {closure.query_id} -> {closure.match_id} waits for its keyframes "
-                f"({self.graph.pending_loops} pending)"
-            )
+            self._skip("graph_error", f"{len(closures)} loop closures: {exc}")
+            return changed
+        added = sum(o is LoopOutcome.ADDED for o in outcomes)
+        pending = sum(o is LoopOutcome.PENDING for o in outcomes)
+        stats = self.graph.stats
+        self._log(
+            "info",
+            f"{added} of {len(closures)} loop closures added in one update ({pending} wait for their "
+            f"keyframes); {stats.loops_rejected} of {stats.loops} rejected by the guard; "
+            f"{self.inbox.queued_loops - len(closures)} queued",
+        )
+        return changed or added > 0
 
     def _adopt_extrinsic(self, msg: Any) -> None:
         try:
@@ -124,7 +180,7 @@ class PoseGraphNode(Node):
         except ValueError:
             return  # an unset extrinsic (zero quaternion): keep the parameter
         if self.graph.set_extrinsic(ext):
-            self.get_logger().info("adopted the camera extrinsic of the loop closure messages")
+            self._log("info", "adopted the camera extrinsic of the loop closure messages")
 
     # --------------------------------------------------------------- outputs
     def _publish(self) -> None:
@@ -158,7 +214,10 @@ class PoseGraphNode(Node):
 
     def _on_save(self, request: Any, response: Any) -> Any:
         path = Path(self.node_config.trajectory_path)
-        trajectory = self.graph.trajectory()
+        with self._graph_lock:
+            trajectory = self.graph.trajectory()
+            pending = self.graph.pending_loops
+        queued = self.inbox.queued_loops
         try:
             write_tum(path, [p.stamp_ns for p in trajectory], [p.pose for p in trajectory])
         except OSError as exc:
@@ -166,12 +225,50 @@ class PoseGraphNode(Node):
             response.message = f"cannot write {path}: {exc}"
             return response
         response.success = True
-        response.message = f"wrote {len(trajectory)} poses to {path}"
+        response.message = (
+            f"wrote {len(trajectory)} poses to {path}; {queued} loop closures queued, "
+            f"{pending} waiting for their keyframes"
+        )
         self.get_logger().info(response.message)
         return response
 
+    def diagnostics_values(self) -> dict[str, str]:
+        """Return the key/values of the pose graph's diagnostic status: graph, backlog and update time."""
+        stats = self.graph.stats
+        window = list(self.update_ms)
+        values = {
+            "keyframes": str(stats.keyframes),
+            "received_keyframes": str(self.received["keyframes"]),
+            "received_loops": str(self.received["loop_closures"]),
+            "loops": str(stats.loops),
+            "duplicates": str(stats.duplicates),
+            "loops_rejected": str(stats.loops_rejected),
+            "loops_pending": str(self.graph.pending_loops),
+            "queued_loops": str(self.inbox.queued_loops),
+            "queued_loops_peak": str(self.inbox.peak_loops),
+            "max_queued_loops": str(self.inbox.max_loops),
+            "queued_keyframes": str(self.inbox.queued_keyframes),
+            "dropped_loops": str(self.inbox.dropped_loops),
+            "skipped_total": str(sum(self.skipped.values())),
+            "update_ms_p50": f"{percentile(window, 50):.2f}",
+            "update_ms_p95": f"{percentile(window, 95):.2f}",
+        }
+        for reason, count in sorted(self.skipped.items()):
+            values[f"skipped: {reason}"] = str(count)
+        return values
+
+    def _publish_diagnostics(self) -> None:
+        values = self.diagnostics_values()
+        problems = int(values["dropped_loops"]) + int(values["skipped_total"])
+        name = f"{self.get_name()}: pose graph"
+        stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(diagnostic_array(name, values, stamp, problems))
+
     def shutdown(self) -> None:
-        """Close the graph's file."""
+        """Stop the worker (it finishes its batch), then close the graph's file."""
+        self._running = False
+        self.inbox.close()
+        self._worker.join(timeout=30.0)
         self.graph.close()
 
 

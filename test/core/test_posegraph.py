@@ -363,3 +363,28 @@ def test_set_extrinsic_rebuilds_and_persists(world, tmp_path: Path) -> None:
         assert ate(gt, again.estimate()) == pytest.approx(ate(gt, right.estimate()), abs=1e-9)
     with pytest.raises(ValueError, match="rigid"):
         PoseGraph().set_extrinsic(np.zeros((4, 4)))
+
+
+def test_a_batch_of_loops_is_one_update_with_the_outcomes_of_single_adds() -> None:
+    gt, odom, stamps = circle_world(20, radius=3.0, lap2_radius=3.4)
+    kfs = keyframes(odom, stamps)
+    closures = loops(gt, stamps, 20, metric=False, every=2)
+    one, batched = PoseGraph(), PoseGraph()
+    held = closures[-1].query_id  # keyframes from here on arrive after the loops
+    for kf in kfs[:held]:
+        one.add_keyframe(kf)
+        batched.add_keyframe(kf)
+    late = [c for c in closures if c.query_id >= held]
+    singles = [one.add_loop(c) for c in closures]
+    outcomes = batched.add_loops([*closures, closures[0]])  # a duplicate inside the batch
+    assert outcomes[:-1] == singles and outcomes[-1] is LoopOutcome.DUPLICATE
+    assert singles.count(LoopOutcome.PENDING) == len(late) >= 1
+    for graph in (one, batched):
+        for kf in kfs[held:]:
+            graph.add_keyframe(kf)  # the pending loop enters with its keyframe
+        assert graph.stats.loops == len(closures) and graph.pending_loops == 0
+    assert ate(gt, batched.estimate()) == pytest.approx(ate(gt, one.estimate()), abs=0.02)
+    assert ate(gt, batched.estimate()) < 0.7 * ate(gt, odom)
+    bad = dataclasses.replace(closures[0], query_id=closures[0].match_id)
+    with pytest.raises(InvalidInputError):
+        batched.add_loops([closures[1], bad])  # checked before any is added

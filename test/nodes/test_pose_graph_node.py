@@ -144,7 +144,7 @@ def test_node_optimises_over_dds(ros_context, spin_until, tmp_path: Path) -> Non
         io.loop(closures[0], nan=True)
         assert spin_until(
             executor, lambda: node.graph.stats.loops == len(closures) and io.path_size() == len(kfs), 30.0
-        )
+        ), (node.graph.stats, io.path_size(), node.skipped, node.diagnostics_values())
         assert spin_until(executor, lambda: node.skipped["invalid_loop_closure"] == 1, 10.0)
         assert node.skipped["invalid_keyframe"] == 1
         assert node.graph.pending_loops == 0
@@ -230,3 +230,80 @@ def test_node_process_restarts_on_its_map(
         np.testing.assert_allclose(_positions(io.paths[-1]), before, atol=1e-6)
     finally:
         io.node.destroy_node()
+
+
+def _many_loops(gt: np.ndarray, stamps: list[int], n_per_lap: int, per_query: int) -> list[LoopClosure]:
+    """Return ``per_query`` scale-free loops per second-lap keyframe (its nearest first-lap views)."""
+    from posegraph_synth import camera_relative_pose
+
+    out = []
+    for q in range(n_per_lap, len(gt)):
+        d = np.linalg.norm(gt[:n_per_lap, :2, 3] - gt[q, :2, 3], axis=1)
+        for m in np.argsort(d)[:per_query]:
+            T = camera_relative_pose(gt[q], gt[int(m)], BODY_T_OPTICAL)
+            T[:3, 3] /= np.linalg.norm(T[:3, 3])
+            out.append(LoopClosure(q, int(m), stamps[q], stamps[int(m)], T, metric_scale=False))
+    return out
+
+
+@pytest.mark.ros
+@pytest.mark.slow
+def test_busy_node_bounds_and_reports_its_backlog_and_stops_cleanly(
+    ros_context, ros_process, spin_until, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A flood of loop closures: the backlog stays within max_queued_loops (in /diagnostics and in
+    ~/save_trajectory's answer), every closure is accounted for, and SIGINT mid-work exits cleanly."""
+    import signal
+
+    from diagnostic_msgs.msg import DiagnosticArray
+    from std_srvs.srv import Trigger
+
+    n_per_lap, bound = 60, 25
+    gt, odom, stamps = circle_world(n_per_lap, radius=5.0, lap2_radius=5.4)
+    kfs = keyframes(odom, stamps)
+    closures = _many_loops(gt, stamps, n_per_lap, per_query=5)
+    args = [*PG_ARGS, "-p", f"max_queued_loops:={bound}", "-p", "diagnostics_period_s:=0.1"]
+    args += ["-p", f"trajectory_path:={tmp_path / 'traj.tum'}"]
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")])))
+    process = ros_process(args, cwd=str(REPO))
+    io = _Io(ros_context, "/proc")
+    status: list[dict[str, str]] = []
+
+    def on_diagnostics(msg: Any) -> None:
+        status.extend({kv.key: kv.value for kv in s.values} for s in msg.status if "pose graph" in s.name)
+
+    io.node.create_subscription(DiagnosticArray, "/diagnostics", on_diagnostics, 100)
+    try:
+        assert spin_until(io.node, io.matched, timeout_s=60.0), process.stderr
+        for kf in kfs:
+            io.keyframe(kf)
+        for closure in closures:
+            io.loop(closure)
+        assert io.save.wait_for_service(timeout_sec=10.0)
+        future = io.save.call_async(Trigger.Request())
+        assert spin_until(io.node, future.done, 30.0)
+        assert "loop closures queued" in future.result().message, future.result().message
+
+        def settled() -> bool:
+            return (
+                bool(status)
+                and status[-1]["queued_loops"] == "0"
+                and status[-1]["keyframes"] == str(len(kfs))
+            )
+
+        assert spin_until(io.node, settled, 120.0), status[-1:] or process.stderr
+        last = status[-1]
+        assert max(int(s["queued_loops"]) for s in status) <= bound
+        assert int(last["queued_loops_peak"]) <= bound and last["max_queued_loops"] == str(bound)
+        accounted = int(last["loops"]) + int(last["dropped_loops"]) + int(last["loops_pending"])
+        assert accounted == len(closures), last
+
+        for closure in closures[: len(closures) // 2]:  # busy again, then Ctrl-C
+            io.loop(closure)
+        spin_until(io.node, lambda: int(status[-1]["queued_loops"]) > 0, 5.0)
+        process.send_signal(signal.SIGINT)
+        out, err = process.communicate(timeout=60)
+    finally:
+        io.node.destroy_node()
+    assert process.returncode == 0, err
+    assert "Traceback" not in out + err and "context is invalid" not in out + err, err

@@ -244,6 +244,41 @@ class PoseGraph:
             InvalidInputError: for a non-finite/non-rigid transform, a zero translation on a scale-free loop
                 or a loop of a keyframe with itself.
         """
+        return self.add_loops([closure])[0]
+
+    def add_loops(self, closures: Sequence[LoopClosure]) -> list[LoopOutcome]:
+        """Add several loop closures (e.g. one keyframe's) in one iSAM2 update and one outlier check.
+
+        The outcome of each closure is that of :meth:`add_loop`; only the optimisation is shared.
+
+        Raises:
+            InvalidInputError: as :meth:`add_loop`, before any closure of the batch is added.
+        """
+        for closure in closures:
+            self.check_loop(closure)
+        outcomes: list[LoopOutcome] = []
+        ready: list[GuardedLoop] = []
+        for closure in closures:
+            q, m = int(closure.query_id), int(closure.match_id)
+            if (q, m) in self._loop_pairs:
+                self.stats.duplicates += 1
+                outcomes.append(LoopOutcome.DUPLICATE)
+            elif q not in self._nodes or m not in self._nodes:
+                self._buffer(closure)
+                outcomes.append(LoopOutcome.PENDING)
+            else:
+                ready.append(self._new_loop(closure))
+                outcomes.append(LoopOutcome.ADDED)
+        self._commit(ready)
+        return outcomes
+
+    @staticmethod
+    def check_loop(closure: LoopClosure) -> None:
+        """Check that a loop closure can enter a graph (whatever the graph holds).
+
+        Raises:
+            InvalidInputError: as :meth:`add_loop`.
+        """
         q, m = int(closure.query_id), int(closure.match_id)
         if q == m:
             raise InvalidInputError(f"loop closure of keyframe {q} with itself")
@@ -252,20 +287,15 @@ class PoseGraph:
             raise InvalidInputError(f"loop {q}->{m}: T_query_match is not a finite rigid 4x4 transform")
         if not closure.metric_scale and float(np.linalg.norm(T[:3, 3])) < 1e-9:
             raise InvalidInputError(f"loop {q}->{m}: scale-free loop with a zero translation direction")
-        if (q, m) in self._loop_pairs:
-            self.stats.duplicates += 1
-            return LoopOutcome.DUPLICATE
-        if q not in self._nodes or m not in self._nodes:
-            if self.config.max_pending_loops == 0:
-                self.stats.pending_dropped += 1
-                return LoopOutcome.PENDING
-            if len(self._pending) >= self.config.max_pending_loops:
-                self._pending.popleft()
-                self.stats.pending_dropped += 1
-            self._pending.append(closure)
-            return LoopOutcome.PENDING
-        self._insert_loop(closure)
-        return LoopOutcome.ADDED
+
+    def _buffer(self, closure: LoopClosure) -> None:
+        if self.config.max_pending_loops == 0:
+            self.stats.pending_dropped += 1
+            return
+        if len(self._pending) >= self.config.max_pending_loops:
+            self._pending.popleft()
+            self.stats.pending_dropped += 1
+        self._pending.append(closure)
 
     def _flush_pending(self) -> None:
         if not self._pending:
@@ -276,9 +306,11 @@ class PoseGraph:
         self._pending = deque(
             c for c in self._pending if not (c.query_id in self._nodes and c.match_id in self._nodes)
         )
+        loops: list[GuardedLoop] = []
         for closure in ready:
             if (closure.query_id, closure.match_id) not in self._loop_pairs:
-                self._insert_loop(closure)
+                loops.append(self._new_loop(closure))
+        self._commit(loops)
 
     def _odometry_camera_delta(self, a: int, b: int) -> FloatArray:
         return invert(self._nodes[a].camera_odom) @ self._nodes[b].camera_odom
@@ -288,7 +320,8 @@ class PoseGraph:
         others = (loop.closure for loop in self._loops)
         return best_triangulation(self.config, closure, others, self._odometry_camera_delta)
 
-    def _insert_loop(self, closure: LoopClosure) -> None:
+    def _new_loop(self, closure: LoopClosure) -> GuardedLoop:
+        """Build a loop's factor (metric if triangulated) and record it; :meth:`_commit` optimises."""
         cfg = self.config
         q, m = int(closure.query_id), int(closure.match_id)
         T = np.asarray(closure.T_query_match, dtype=np.float64).copy()
@@ -317,9 +350,15 @@ class PoseGraph:
         self._records.append(closure)
         if self._store is not None:
             self._store.append_loop(closure)
-        self._activate([loop], [])
+        return loop
+
+    def _commit(self, loops: Sequence[GuardedLoop]) -> None:
+        """Insert new loops into iSAM2 in one update, refine, and run the outlier guard once."""
+        if not loops:
+            return
+        self._activate(loops, [])
         self._refine()
-        if cfg.outlier_guard == "gnc" and not self._consistent():
+        if self.config.outlier_guard == "gnc" and not self._consistent():
             self._run_gnc()
             self._refine()
 

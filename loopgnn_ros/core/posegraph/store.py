@@ -73,12 +73,16 @@ def _array(blob: bytes, shape: tuple[int, ...], path: Path, what: str) -> np.nda
 
 
 class PoseGraphStore:
-    """Append keyframes and loop closures to a SQLite file and read them back in insertion order."""
+    """Append keyframes and loop closures to a SQLite file and read them back in insertion order.
+
+    The connection may be used from any thread, one at a time (the pose graph node serialises its worker
+    and its service behind one lock), like the map store's.
+    """
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
         try:
-            self._conn = connect(self.path)
+            self._conn = connect(self.path, check_same_thread=False)
         except (OSError, sqlite3.Error) as exc:
             raise PoseGraphStoreError(f"cannot open pose-graph file {self.path}: {exc}") from exc
         try:

@@ -87,6 +87,7 @@ def run_detector(
         scorer=str(getattr(scorer, "name", "vlad")),
         score_threshold=0.0 if verify_all else 2.0,
         max_verifications=0,
+        max_closures=0,  # every accepted pair is scored: the node's per-keyframe cap is not a ranking
         accept_unverified=not verify_all,
         verification_threads=data.settings.verification_threads,
     )
