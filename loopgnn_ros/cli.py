@@ -13,6 +13,8 @@ import logging
 import sys
 from collections.abc import Sequence
 
+from loopgnn_ros.console import setup_console
+
 __all__ = ["COMMANDS", "main"]
 
 #: sub-command -> (module, one-line help)
@@ -35,8 +37,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 
 def _build_parser() -> argparse.ArgumentParser:
+    from loopgnn_ros.console import package_version
+
     parser = argparse.ArgumentParser(prog="loopgnn", description=__doc__.splitlines()[0])
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
+    parser.add_argument("--version", action="version", version=f"loopgnn (loopgnn_ros) {package_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (_, text) in COMMANDS.items():
         sub.add_parser(name, help=text, add_help=False)
@@ -51,10 +57,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if head.command is None:
         parser.print_help()
         return 2
-    logging.basicConfig(
-        level=logging.DEBUG if head.verbose else logging.INFO,
-        format="%(levelname)s %(name)s: %(message)s",
-    )
+    setup_console(verbose=head.verbose)
     module_name, text = COMMANDS[head.command]
     try:
         module = importlib.import_module(module_name)
@@ -70,6 +73,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         return int(module.run(sub_args) or 0)
     except KeyboardInterrupt:
         return 130
+    except Exception as exc:  # one line naming what was wrong; --debug for the traceback
+        if head.debug:
+            raise
+        kind = "" if isinstance(exc, (ValueError, OSError)) else f"{type(exc).__name__}: "
+        logging.getLogger("loopgnn_ros.cli").error(
+            "loopgnn %s: %s%s (run with --debug for the traceback)", head.command, kind, exc
+        )
+        return 2
 
 
 if __name__ == "__main__":

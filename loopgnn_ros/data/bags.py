@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -56,16 +57,25 @@ class BagError(ValueError):
     """A bag cannot be used: missing topics, wrong message types, unreadable file."""
 
 
-def _open(path: Path) -> Any:
-    from rosbags.highlevel import AnyReader
+@contextmanager
+def _open(path: Path) -> Iterator[Any]:
+    """Open a bag with rosbags; an unreadable or damaged bag is a :class:`BagError` naming the file."""
+    from rosbags.highlevel import AnyReader, AnyReaderError
     from rosbags.typesys import Stores, get_typestore
 
     if not Path(path).exists():
         raise FileNotFoundError(f"bag {path} does not exist")
     try:
-        return AnyReader([Path(path)], default_typestore=get_typestore(Stores.ROS2_JAZZY))
+        reader = AnyReader([Path(path)], default_typestore=get_typestore(Stores.ROS2_JAZZY))
+        reader.open()
     except Exception as exc:
-        raise BagError(f"cannot open bag {path}: {exc}") from exc
+        raise BagError(f"cannot open bag {path}: {exc} (truncated or not a bag?)") from exc
+    try:
+        yield reader
+    except AnyReaderError as exc:
+        raise BagError(f"cannot read bag {path}: {exc} (truncated?)") from exc
+    finally:
+        reader.close()
 
 
 def bag_topics(path: Path) -> dict[str, str]:

@@ -40,11 +40,11 @@ from loopgnn_ros.nodes.detector_build import build_detector
 from loopgnn_ros.nodes.detector_config import DetectorNodeConfig, detector_settings
 from loopgnn_ros.nodes.diagnostics import detector_diagnostics, diagnostic_array
 from loopgnn_ros.nodes.markers import line_list
-from loopgnn_ros.nodes.params import declare_parameters, read_parameters
+from loopgnn_ros.nodes.params import declare_parameters, read_parameters, reject_unknown_parameters
 from loopgnn_ros.nodes.runner import run_node
 from loopgnn_ros.nodes.work_queue import DropOldestQueue
 
-__all__ = ["DetectorNode", "create_node", "main"]
+__all__ = ["INTERFACES", "DetectorNode", "create_node", "help_text", "main"]
 
 
 @dataclass(frozen=True)
@@ -70,6 +70,7 @@ class DetectorNode(Node):
         super().__init__("detector", **kwargs)
         settings = detector_settings()
         declare_parameters(self, [DetectorConfig(), DetectorNodeConfig()], settings)
+        reject_unknown_parameters(self)
         self.config: DetectorConfig = read_parameters(self, DetectorConfig, settings)
         self.node_config: DetectorNodeConfig = read_parameters(self, DetectorNodeConfig, settings)
         nc = self.node_config
@@ -307,9 +308,35 @@ def create_node(**kwargs: Any) -> DetectorNode:
     return DetectorNode(**kwargs)
 
 
+#: the detector's topics and services, for ``--help``
+INTERFACES = (
+    "subscribes  <image_topic> (sensor_msgs/Image; image_transport compressed: <image_topic>/compressed, "
+    "sensor_msgs/CompressedImage)",
+    "subscribes  <camera_info_topic> (sensor_msgs/CameraInfo), <odometry_topic> (nav_msgs/Odometry)",
+    "publishes   ~/keyframes (loopgnn_interfaces/Keyframe), ~/loop_closures (loopgnn_interfaces/LoopClosure)",
+    "publishes   ~/loop_markers (visualization_msgs/MarkerArray), /diagnostics "
+    "(diagnostic_msgs/DiagnosticArray)",
+    "service     ~/save_map (std_srvs/Trigger): flush the map file",
+)
+
+
+def help_text(prog: str) -> str:
+    """Return the ``detector --help`` text: parameters with defaults and ranges, topics, services."""
+    from loopgnn_ros.nodes.node_help import node_help
+
+    summary = (
+        "The loop-closure detector node: pairs images with odometry, selects a keyframe every "
+        "keyframe_distance_m, retrieves, scores and verifies loop candidates and publishes loop closures. "
+        "For a dataset's bags start it with its parameter file: "
+        f"{prog} --ros-args --params-file config/td2.yaml (or nclt.yaml)."
+    )
+    configs = [DetectorConfig(), DetectorNodeConfig()]
+    return node_help(prog, summary, configs, detector_settings(), INTERFACES)
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Run the ``detector`` console script (the ros2/demos ``main()`` idiom)."""
-    run_node(DetectorNode, "detector", (ValueError, FileNotFoundError, RuntimeError), argv)
+    run_node(DetectorNode, "detector", (ValueError, FileNotFoundError, RuntimeError), argv, help_text)
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ __all__ = [
     "flatten",
     "parameter_settings",
     "read_parameters",
+    "reject_unknown_parameters",
     "unflatten",
 ]
 
@@ -218,6 +219,30 @@ def declare_parameters(node: Any, configs: Sequence[object], settings: Mapping[s
             if spec is None:
                 raise ValueError(f"parameter {name} has no description: give its field a setting()")
             _declare(node, name, kind, defaults[name], spec)
+
+
+#: parameters every rclpy node declares itself (or may, for QoS overrides)
+_RCLPY_PARAMETERS = ("use_sim_time", "start_type_description_service")
+
+
+def reject_unknown_parameters(node: Any) -> None:
+    """Refuse parameters given on the command line or in a file that the node does not declare.
+
+    rclpy keeps such overrides silently (``allow_undeclared_parameters=False`` only refuses
+    ``set_parameters`` calls); a typo would then leave the default in place without a word.
+
+    Raises:
+        ValueError: ``unknown parameter(s) <names> (see `<node> --help`)``.
+    """
+    declared = set(node._parameters) | set(_RCLPY_PARAMETERS)
+    given = set(node._parameter_overrides)
+    unknown = sorted(n for n in given - declared if not n.startswith("qos_overrides."))
+    if unknown:
+        plural = "s" if len(unknown) > 1 else ""
+        raise ValueError(
+            f"unknown parameter{plural} {', '.join(unknown)} of node {node.get_name()} "
+            f"(see `{node.get_name()} --help` for the parameters)"
+        )
 
 
 def read_parameters(node: Any, cls: type[C], settings: Mapping[str, Setting]) -> C:

@@ -37,12 +37,12 @@ from loopgnn_ros.core.posegraph import (
 )
 from loopgnn_ros.nodes.diagnostics import diagnostic_array, percentile
 from loopgnn_ros.nodes.markers import line_list
-from loopgnn_ros.nodes.params import declare_parameters, read_parameters
+from loopgnn_ros.nodes.params import declare_parameters, read_parameters, reject_unknown_parameters
 from loopgnn_ros.nodes.pose_graph_config import PoseGraphNodeConfig, pose_graph_settings
 from loopgnn_ros.nodes.pose_graph_inbox import Batch, Inbox
 from loopgnn_ros.nodes.runner import run_node
 
-__all__ = ["PoseGraphNode", "create_node", "main"]
+__all__ = ["INTERFACES", "PoseGraphNode", "create_node", "help_text", "main"]
 
 
 class PoseGraphNode(Node):
@@ -52,6 +52,7 @@ class PoseGraphNode(Node):
         super().__init__("pose_graph", **kwargs)
         settings = pose_graph_settings()
         declare_parameters(self, [PoseGraphConfig(), PoseGraphNodeConfig()], settings)
+        reject_unknown_parameters(self)
         self.config: PoseGraphConfig = read_parameters(self, PoseGraphConfig, settings)
         self.node_config: PoseGraphNodeConfig = read_parameters(self, PoseGraphNodeConfig, settings)
         nc = self.node_config
@@ -277,9 +278,32 @@ def create_node(**kwargs: Any) -> PoseGraphNode:
     return PoseGraphNode(**kwargs)
 
 
+#: the pose graph's topics and services, for ``--help``
+INTERFACES = (
+    "subscribes  <keyframes_topic> (loopgnn_interfaces/Keyframe), <loop_closures_topic> "
+    "(loopgnn_interfaces/LoopClosure)",
+    "publishes   ~/path (nav_msgs/Path, latched), ~/graph_markers (visualization_msgs/MarkerArray, latched)",
+    "publishes   /diagnostics (diagnostic_msgs/DiagnosticArray): graph size, backlog, update time",
+    "service     ~/save_trajectory (std_srvs/Trigger): write trajectory_path (TUM); says what is queued",
+)
+
+
+def help_text(prog: str) -> str:
+    """Return the ``pose_graph --help`` text: parameters with defaults and ranges, topics, services."""
+    from loopgnn_ros.nodes.node_help import node_help
+
+    summary = (
+        "The pose graph node: keyframes and loop closures of the detector in, the optimised trajectory out "
+        "(gtsam iSAM2 with an outlier guard); a keyframe's loop closures enter in one update. "
+        f"For a dataset's bags: {prog} --ros-args --params-file config/td2.yaml (or nclt.yaml)."
+    )
+    configs = [PoseGraphConfig(), PoseGraphNodeConfig()]
+    return node_help(prog, summary, configs, pose_graph_settings(), INTERFACES)
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Run the ``pose_graph`` console script (the ros2/demos ``main()`` idiom)."""
-    run_node(PoseGraphNode, "pose graph", (ValueError, PoseGraphStoreError), argv)
+    run_node(PoseGraphNode, "pose graph", (ValueError, PoseGraphStoreError), argv, help_text)
 
 
 if __name__ == "__main__":

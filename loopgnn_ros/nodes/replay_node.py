@@ -73,6 +73,10 @@ def build_parser() -> argparse.ArgumentParser:
         help=_help("wait_subscribers_s"),
     )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
+    from loopgnn_ros.console import package_version
+
+    parser.add_argument("--version", action="version", version=f"replay (loopgnn_ros) {package_version()}")
     return parser
 
 
@@ -266,19 +270,26 @@ def _report_subscribers(
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    """Run the ``replay`` console script."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
+    """Run the ``replay`` console script (an error is one line naming the bag; ``--debug`` adds the trace)."""
     from rclpy.utilities import remove_ros_args
+
+    from loopgnn_ros.console import setup_console
 
     args_all = list(sys.argv if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(remove_ros_args(args_all)[1:])
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    setup_console()
     try:
         options = options_from_args(args)
     except ValueError as exc:
         parser.error(str(exc))  # exits with status 2
+    sys.exit(_run(options, args_all, args.debug))
+
+
+def _run(options: ReplayOptions, args_all: list[str], debug: bool) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
     rclpy.init(args=args_all)
     node = rclpy.create_node("replay")
     code = 0
@@ -289,9 +300,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     except ExternalShutdownException:
         code = 1
     except (FileNotFoundError, ValueError) as exc:
-        node.get_logger().error(str(exc))
+        _LOG.error("%s", exc, exc_info=debug)
+        code = 2
+    except Exception as exc:  # e.g. rosbags' AnyReaderError of a damaged bag
+        _LOG.error("cannot replay %s: %s: %s", options.bag, type(exc).__name__, exc, exc_info=debug)
         code = 2
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-    sys.exit(code)
+    return code
