@@ -24,7 +24,12 @@ def setup_console(verbose: bool = False, fmt: str = "%(levelname)s %(name)s: %(m
         if reconfigure is not None:
             reconfigure(line_buffering=True)
     os.environ.setdefault("RCUTILS_LOGGING_BUFFERED_STREAM", "1")  # rclpy's console: line-buffered
-    logging.basicConfig(level=logging.WARNING, format=fmt, force=True)
+    root = logging.getLogger()
+    if not root.handlers:  # a host (pytest, an embedding program) may have its own
+        handler = logging.StreamHandler()
+        handler.setFormatter(logging.Formatter(fmt))
+        root.addHandler(handler)
+    root.setLevel(logging.WARNING)
     for name in OWN_LOGGERS:
         logging.getLogger(name).setLevel(logging.DEBUG if verbose else logging.INFO)
 
