@@ -69,6 +69,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="fail a row instead of fitting a missing vocabulary on the evaluated frames",
     )
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    parser.add_argument(
+        "--allow-empty",
+        action="store_true",
+        help="evaluate inputs without ground-truth loops too (AP/MR undefined; exit 0, no plots for them)",
+    )
 
 
 def _add_retrieval_arguments(parser: argparse.ArgumentParser, retrieval: RetrievalConfig) -> None:
@@ -247,11 +252,16 @@ def run(args: argparse.Namespace) -> int:
     extra: dict[str, dict[str, object]] = {}
     seen: set[str] = set()
     try:
-        for _, sequence in iter_sequences(args, cache_dir=args.cache, progress=not args.no_progress):
+        for path, sequence in iter_sequences(args, cache_dir=args.cache, progress=not args.no_progress):
+            loops = _ground_truth_loops(sequence, base.retrieval.exclude_recent)
+            if loops == 0:
+                sys.stderr.write(_no_loops_text(path, base.retrieval.exclude_recent, args.allow_empty))
+                if not args.allow_empty:
+                    return 1
             if sequence.name in seen:  # two inputs of the same name must not collide in the JSON
                 sequence.name = f"{sequence.name}_{len(seen)}"
             seen.add(sequence.name)
-            results.append(_evaluate_input(args, sequence, methods, base, extra))
+            results.append(_evaluate_input(args, sequence, methods, base, extra, plots=loops > 0))
     except SourceError as exc:
         sys.stderr.write(f"loopgnn evaluate: {exc}\n")
         return 2
@@ -265,14 +275,39 @@ def run(args: argparse.Namespace) -> int:
     return 0 if any(r.runs for r in results) else 1
 
 
+def _no_loops_text(path: Path, exclude_recent: int, allow_empty: bool) -> str:
+    """Return the message for an input without ground-truth loops."""
+    return (
+        f"loopgnn evaluate: no ground-truth loops in {path}: AP/MR undefined (no revisit beyond the "
+        f"{exclude_recent} most recent keyframes; `loopgnn synth` says how many frames a revisit needs)"
+        + ("\n" if allow_empty else "; pass --allow-empty to evaluate it anyway\n")
+    )
+
+
+def _ground_truth_loops(sequence: KeyframeSequence, exclude_recent: int) -> int:
+    """Return the ground-truth loop pairs of a sequence outside the recent-keyframe window."""
+    from loopgnn_ros.data.labels import loop_pairs
+
+    try:
+        labels = sequence.labels()
+    except ValueError:
+        return -1  # no ground truth at all: the evaluation itself says so
+    return len(loop_pairs(labels, min_separation=max(1, exclude_recent)))
+
+
 def _evaluate_input(
     args: argparse.Namespace,
     sequence: KeyframeSequence,
     methods: list[Method],
     base: EvalSettings,
     extra: dict[str, dict[str, object]],
+    *,
+    plots: bool = True,
 ) -> SequenceResult:
-    """Evaluate one input sequence (its dataset's retrieval ratio); add its efficiency curve to ``extra``."""
+    """Evaluate one input sequence (its dataset's retrieval ratio); add its efficiency curve to ``extra``.
+
+    ``plots=False`` writes no figure for it (a sequence without loops has no PR curve to draw).
+    """
     from loopgnn_ros.learn import report
     from loopgnn_ros.learn.evaluate import evaluate_sequence
     from loopgnn_ros.learn.experiments import efficiency_curve
@@ -284,7 +319,7 @@ def _evaluate_input(
     )
     settings = dataclasses.replace(base, retrieval=dataclasses.replace(base.retrieval, retrieval_ratio=ratio))
     result = evaluate_sequence(sequence, methods, settings, keep_data=args.experiment == "efficiency")
-    if args.experiment == "efficiency" and result.data is not None:
+    if args.experiment == "efficiency" and result.data is not None and plots:
         if "loopgnn" in result.skipped:
             sys.stderr.write(f"efficiency: skipped on {sequence.name}: {result.skipped['loopgnn']}\n")
         else:
@@ -299,7 +334,7 @@ def _evaluate_input(
             )
             sys.stdout.write(_efficiency_text(sequence.name, curve) + f"  plot: {png}\n")
     result.data = None
-    if args.plots:
+    if args.plots and plots:
         report.plot_pr_curves(result, args.plots)
     return result
 

@@ -5,10 +5,14 @@ from __future__ import annotations
 import argparse
 import logging
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from loopgnn_ros.data.bags import BAG_FORMATS
 from loopgnn_ros.data.datasets import DATASET_NAMES
 from loopgnn_ros.data.synth.replicas import ALIASING_LEVELS
+
+if TYPE_CHECKING:
+    from loopgnn_ros.data.synth.generator import SynthSequence
 
 __all__ = ["DEFAULT_FRAMES", "add_arguments", "run"]
 
@@ -55,6 +59,26 @@ def _default_frames(generator: object, preset: str, split: str) -> int:
     return DEFAULT_FRAMES.get(preset, _FALLBACK_FRAMES)
 
 
+def _warn_without_revisit(sequence: SynthSequence) -> None:
+    """Warn when the sequence never revisits a place: it would hold no loop to detect or evaluate."""
+    from loopgnn_ros.data.synth.revisit import first_revisit_frame, frames_for_first_revisit
+
+    if first_revisit_frame(sequence) is not None:
+        return
+    needed = frames_for_first_revisit(sequence)
+    hint = (
+        f"the first revisit needs {needed} frames: pass --frames {needed} or more"
+        if needed
+        else ("no revisit within 100000 frames")
+    )
+    _LOG.warning(
+        "%s: %d frames never revisit a place (no loop to detect or evaluate); %s",
+        sequence.name,
+        sequence.n_frames,
+        hint,
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     """Generate the bag and log where it went and what it holds; return the exit code."""
     from loopgnn_ros.data.synth import generator
@@ -76,6 +100,7 @@ def run(args: argparse.Namespace) -> int:
         trajectory=args.trajectory,
         aliasing=args.aliasing or generator.default_aliasing(args.preset, args.split),
     )
+    _warn_without_revisit(sequence)
     report = write_synth_bag(sequence, out, progress=not args.no_progress, fmt=args.format)
     _LOG.info("wrote %s (%s)", report.path, report.format)
     _LOG.info(

@@ -25,6 +25,7 @@ from loopgnn_ros.data.synth.render import RenderConfig, Renderer
 from loopgnn_ros.data.synth.replicas import ALIASING_LEVELS, Replica, add_replicas
 from loopgnn_ros.data.synth.trajectory import (
     TRAJECTORIES,
+    DrivePlan,
     MotionProfile,
     plan_drive,
     sample_poses,
@@ -173,12 +174,17 @@ class SynthSequence:
 
     # ------------------------------------------------------------ world and motion
     @cached_property
-    def _plan_and_world(self) -> tuple[tuple[F64, ...], F64, World, list[Replica]]:
+    def _plan(self) -> DrivePlan:
+        """Return the drive plan (network and route) alone: the motion needs no world."""
         ss = _seed_sequence(self.dataset.name, self.split, self.seed, self.trajectory, 1)
         rng = np.random.default_rng(ss)
         dt = 1.0 / self.dataset.frame_rate_hz
         min_length = self.n_frames * dt * self.preset.motion.max_speed * 1.05 + 20.0
-        plan = plan_drive(self.trajectory, rng, self.preset.motion, min_length)
+        return plan_drive(self.trajectory, rng, self.preset.motion, min_length)
+
+    @cached_property
+    def _plan_and_world(self) -> tuple[tuple[F64, ...], F64, World, list[Replica]]:
+        plan = self._plan
         world_rng = np.random.default_rng(
             _seed_sequence(self.dataset.name, self.split, self.seed, self.trajectory, 2)
         )
@@ -206,9 +212,7 @@ class SynthSequence:
 
     @cached_property
     def _motion(self) -> _Motion:
-        from loopgnn_ros.data.synth.trajectory import DrivePlan
-
-        network, drive, _, _ = self._plan_and_world
+        network, drive = self._plan.network, self._plan.drive
         rng = np.random.default_rng(
             _seed_sequence(self.dataset.name, self.split, self.seed, self.trajectory, 3)
         )
