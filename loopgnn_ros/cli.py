@@ -33,6 +33,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("loopgnn_ros.commands.bench", "benchmark per-stage latency, memory and throughput"),
     "demo": ("loopgnn_ros.commands.demo", "run detector + pose graph on a synthetic bag over DDS"),
     "call": ("loopgnn_ros.commands.call", "call save_map / save_trajectory of a running node"),
+    "ate": ("loopgnn_ros.commands.ate", "score a TUM trajectory against ground truth (evo), with a plot"),
 }
 
 

@@ -110,3 +110,9 @@ def ros_process(ros_domain: int) -> Iterator[Callable[..., subprocess.Popen[str]
         except subprocess.TimeoutExpired:
             process.kill()
             process.communicate()
+
+
+@pytest.fixture(autouse=True)
+def _own_cache(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
+    """Give every test its own default cache (`loopgnn evaluate` / `train` cache by default)."""
+    monkeypatch.setenv("LOOPGNN_CACHE_DIR", str(tmp_path / "loopgnn_cache"))

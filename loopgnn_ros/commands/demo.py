@@ -79,6 +79,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="loopgnn | pair-netvlad | xfeat-ransac | vlad (default: the parameter files')",
     )
     parser.add_argument("--timeout", type=float, default=280.0, help="give up after this many seconds")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -87,6 +88,10 @@ def run(args: argparse.Namespace) -> int:
     out: Path = args.output
     out.mkdir(parents=True, exist_ok=True)
     cache = args.cache or default_cache()
+    if args.no_progress:
+        from loopgnn_ros.commands.sources import disable_progress_bars
+
+        disable_progress_bars()
     bag = synth_bag(
         cache, seed=args.seed, laps=args.laps, frame_rate_hz=args.frame_rate, lap_length_m=args.lap_length
     )
@@ -105,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
             watch.append(session.start_node("pose_graph", "pose_graph", node_arguments("pose_graph")))
         session.wait_for_nodes(with_graph, watch)
         remaining = args.timeout - (time.monotonic() - started)
-        session.replay(bag, rate=args.rate, timeout=max(remaining, 10.0))
+        session.replay(bag, rate=args.rate, timeout=max(remaining, 10.0), progress=not args.no_progress)
         try:
             session.wait_idle(timeout=max(args.timeout - (time.monotonic() - started), 10.0))
         except TimeoutError as exc:

@@ -9,7 +9,13 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from loopgnn_ros.commands.sources import SourceError, add_source_arguments, iter_sequences
+from loopgnn_ros.commands.sources import (
+    SourceError,
+    add_cache_arguments,
+    add_source_arguments,
+    cache_dir_of,
+    iter_sequences,
+)
 from loopgnn_ros.core.index import RetrievalConfig
 from loopgnn_ros.core.scoring import VERIFIED_SCORES
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
@@ -62,7 +68,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--plots", type=Path, default=None, help="write PR-curve PNGs (one per sequence) here"
     )
-    parser.add_argument("--cache", type=Path, default=None, help="keyframe and feature cache folder")
+    add_cache_arguments(parser, "keyframe and feature")
     parser.add_argument(
         "--no-fit",
         action="store_true",
@@ -217,7 +223,7 @@ def _settings(args: argparse.Namespace) -> EvalSettings:
         allow_fit=not args.no_fit and args.experiment != "extractor",
         device=args.device,
         progress=not args.no_progress,
-        cache_dir=args.cache,
+        cache_dir=cache_dir_of(args),
     )
 
 
@@ -252,7 +258,8 @@ def run(args: argparse.Namespace) -> int:
     extra: dict[str, dict[str, object]] = {}
     seen: set[str] = set()
     try:
-        for path, sequence in iter_sequences(args, cache_dir=args.cache, progress=not args.no_progress):
+        cache = base.cache_dir
+        for path, sequence in iter_sequences(args, cache_dir=cache, progress=not args.no_progress):
             loops = _ground_truth_loops(sequence, base.retrieval.exclude_recent)
             if loops == 0:
                 sys.stderr.write(_no_loops_text(path, base.retrieval.exclude_recent, args.allow_empty))

@@ -37,6 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="fit the ORB vocabulary tree of the bow baseline (k=10, L=3) instead of VLAD centres",
     )
     parser.add_argument("--out", type=Path, required=True, help="output vocabulary .npz")
+    parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     parser.add_argument("--clusters", type=int, default=64, help="number of VLAD centres (default: 64)")
     parser.add_argument("--seed", type=int, default=0, help="k-means seed (default: 0)")
     parser.add_argument(
@@ -105,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
     batch: list[np.ndarray] = []
     n_images = 0
     try:
-        with tqdm(desc=f"{extractor.name} features", unit="img") as bar:
+        with tqdm(desc=f"{extractor.name} features", unit="img", disable=args.no_progress) as bar:
             for image in iter_images(args):
                 batch.append(image)
                 if len(batch) == args.batch_size:

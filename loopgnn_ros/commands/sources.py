@@ -17,7 +17,16 @@ if TYPE_CHECKING:
     from loopgnn_ros.data.sequence import KeyframeSequence
     from loopgnn_ros.data.sources import SourceSpec
 
-__all__ = ["SourceError", "add_seeds_argument", "add_source_arguments", "iter_sequences", "source_spec"]
+__all__ = [
+    "SourceError",
+    "add_cache_arguments",
+    "add_seeds_argument",
+    "add_source_arguments",
+    "cache_dir_of",
+    "disable_progress_bars",
+    "iter_sequences",
+    "source_spec",
+]
 
 _INPUTS_HELP = "bags, keyframe folders or image folders (with --loop-gt)"
 
@@ -114,6 +123,35 @@ def source_spec(args: argparse.Namespace, *, keyframe_distance_m: float | None =
         loop_gt=getattr(args, "loop_gt", None),
         keyframe_distance_m=keyframe_distance_m,
     )
+
+
+def add_cache_arguments(parser: argparse.ArgumentParser, what: str) -> None:
+    """Declare ``--cache-dir`` (alias ``--cache``) and ``--no-cache``: the cache flags of evaluate, train."""
+    parser.add_argument(
+        "--cache-dir",
+        "--cache",
+        dest="cache_dir",
+        type=Path,
+        default=None,
+        help=f"{what} cache (default: $LOOPGNN_CACHE_DIR or ~/.cache/loopgnn_ros)",
+    )
+    parser.add_argument("--no-cache", action="store_true", help="do not read or write the cache")
+
+
+def cache_dir_of(args: argparse.Namespace) -> Path | None:
+    """Return the cache folder the cache flags name (None with ``--no-cache``)."""
+    from loopgnn_ros.data.cache import default_cache_dir
+
+    if getattr(args, "no_cache", False):
+        return None
+    return args.cache_dir or default_cache_dir()
+
+
+def disable_progress_bars() -> None:
+    """Hide every tqdm bar of this process, those of the library code included (``TQDM_DISABLE``)."""
+    import os
+
+    os.environ["TQDM_DISABLE"] = "1"
 
 
 def iter_sequences(

@@ -14,7 +14,14 @@ import logging
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from loopgnn_ros.commands.sources import add_seeds_argument, add_source_arguments, source_spec
+from loopgnn_ros.commands.sources import (
+    add_cache_arguments,
+    add_seeds_argument,
+    add_source_arguments,
+    cache_dir_of,
+    disable_progress_bars,
+    source_spec,
+)
 from loopgnn_ros.core.index import RetrievalConfig
 from loopgnn_ros.data.synth.replicas import ALIASING_LEVELS
 
@@ -61,13 +68,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="synthetic keyframe spacing (default: dataset's)",
     )
     parser.add_argument("--vocabulary", type=Path, default=None, help="VLAD vocabulary (default: shipped)")
-    parser.add_argument("--cache-dir", type=Path, default=Path(".cache/loopgnn"), help="descriptor cache")
+    add_cache_arguments(parser, "descriptor")
     _add_clique_arguments(parser, RetrievalConfig())
     _add_model_arguments(parser)
     _add_optimiser_arguments(parser)
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0 = torch default)")
     parser.add_argument("--half", action="store_true", help="store the weights as float16 (half the size)")
-    parser.add_argument("--out", type=Path, default=None, help="checkpoint path (default: ./<name>.pt)")
+    parser.add_argument("--out", type=Path, required=True, help="checkpoint path (.pt)")
+    parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
 
 
 def _add_clique_arguments(parser: argparse.ArgumentParser, retrieval: RetrievalConfig) -> None:
@@ -167,7 +175,7 @@ def _sequence_caches(
     """Return the descriptor caches of the training and validation sequences (inputs, then synthetic)."""
     from loopgnn_ros.learn.dataset import sequence_cache, synthetic_cache
 
-    cache_dir = args.cache_dir
+    cache_dir = cache_dir_of(args)
     spec = source_spec(args)
     train, val = [], []
     for path in args.inputs:
@@ -258,6 +266,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.inputs and not args.synthetic:
         _LOG.error("nothing to train on: give INPUT sequences or --synthetic DATASET")
         return 2
+    if args.no_progress:
+        disable_progress_bars()
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     extractor = create_extractor(args.extractor, max_keypoints=args.max_keypoints, device=args.device)
@@ -297,8 +307,8 @@ def run(args: argparse.Namespace) -> int:
         freeze_netvlad=args.freeze_netvlad,
         device=args.device,
     )
-    result = train_model(model, train_pools, val_pools, config)
-    out = args.out or Path(f"{model_config.name}.pt")
+    result = train_model(model, train_pools, val_pools, config, progress=not args.no_progress)
+    out = Path(args.out)
     meta = result.meta(config)
     meta.update(_training_record(args, retrieval, train, val))
     save_checkpoint(

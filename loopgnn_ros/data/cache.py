@@ -34,7 +34,14 @@ from loopgnn_ros.core.types import CameraIntrinsics, Keyframe
 from loopgnn_ros.data.folders import read_rgb, write_rgb
 from loopgnn_ros.data.sequence import KeyframeRecord, KeyframeSequence
 
-__all__ = ["CACHE_FORMAT", "CACHE_VERSION", "CachedImages", "KeyframeCache", "fingerprint"]
+__all__ = [
+    "CACHE_FORMAT",
+    "CACHE_VERSION",
+    "CachedImages",
+    "KeyframeCache",
+    "default_cache_dir",
+    "fingerprint",
+]
 
 _LOG = logging.getLogger(__name__)
 
@@ -43,6 +50,19 @@ CACHE_VERSION = 1
 _META = "meta.json"
 _ARRAYS = "keyframes.npz"
 _IMAGES = "images"
+
+
+def default_cache_dir() -> Path:
+    """Return the default cache of extracted keyframes and features of ``loopgnn evaluate`` and ``train``.
+
+    ``$LOOPGNN_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/loopgnn_ros``, else ``~/.cache/loopgnn_ros``.
+    """
+    import os
+
+    if os.environ.get("LOOPGNN_CACHE_DIR"):
+        return Path(os.environ["LOOPGNN_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path(os.environ.get("HOME", "~")).expanduser() / ".cache")
+    return Path(base) / "loopgnn_ros"
 
 
 def fingerprint(path: Path) -> dict[str, Any]:

@@ -91,8 +91,10 @@ def synth_bag(
 
 
 def default_cache() -> Path:
-    """Return ~/.cache/loopgnn_ros if writable, else demo_output/cache."""
-    home = Path(os.environ.get("HOME", "/root")) / ".cache" / "loopgnn_ros"
+    """Return the default cache (``data.cache.default_cache_dir``) if writable, else demo_output/cache."""
+    from loopgnn_ros.data.cache import default_cache_dir
+
+    home = default_cache_dir()
     try:
         home.mkdir(parents=True, exist_ok=True)
         return home

@@ -25,13 +25,15 @@ DETECTOR = "detector --ros-args --params-file config/td2.yaml"
 POSE_GRAPH = "pose_graph --ros-args --params-file config/td2.yaml"
 REPLAY = "replay BAG"
 SAVE = "loopgnn call save_trajectory"
+ATE = "loopgnn ate pose_graph_trajectory.tum --ground-truth BAG --plot ate.png"
 
 
 def test_readme_shows_the_commands_this_test_runs() -> None:
     readme = (REPO / "README.md").read_text(encoding="utf-8")
     for command in (DETECTOR, POSE_GRAPH, SAVE):
         assert command in readme, command
-    assert "replay td2_test.bag" in readme
+    for command in (REPLAY, ATE):
+        assert command.replace("BAG", "td2_test.bag") in readme, command
 
 
 def _run(command: str, bag: Path, env: dict[str, str], timeout: float) -> subprocess.CompletedProcess[str]:
@@ -59,6 +61,7 @@ def test_hand_run_recipe_gives_closures_and_a_corrected_trajectory(
         session.wait_idle(timeout=300.0)
         assert session.wait_for_path(60.0)
         saved = _run(SAVE, bag, session.env, timeout=60.0)
+        scored = _run(ATE, bag, session.env, timeout=120.0)
         live = session.snapshot()
         logs = "\n".join(p.tail(20) for p in session.processes)
 
@@ -69,3 +72,7 @@ def test_hand_run_recipe_gives_closures_and_a_corrected_trajectory(
     assert "wrote" in saved.stdout and "0 loop closures queued" in saved.stdout, saved.stdout
     trajectory = np.loadtxt(tmp_path / "pose_graph_trajectory.tum", ndmin=2)
     assert len(trajectory) == len(live.keyframes) >= 30
+    assert scored.returncode == 0, scored.stdout + scored.stderr
+    ate_m = float(scored.stdout.split("ATE ")[1].split(" m")[0])
+    assert ate_m < ev.ate_odometry_m, (ate_m, ev.ate_odometry_m)
+    assert (tmp_path / "ate.png").is_file()
