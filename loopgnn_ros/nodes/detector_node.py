@@ -200,6 +200,8 @@ class DetectorNode(Node):
             try:
                 self._process(work)
             except Exception as exc:  # keep the node alive whatever one keyframe does
+                if not self.context.ok():  # Ctrl-C shut the context under a busy worker: stop quietly
+                    return
                 self._skip("processing error", f"{type(exc).__name__}: {exc}")
 
     def _process(self, work: _Work) -> None:
