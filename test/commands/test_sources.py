@@ -35,7 +35,7 @@ def test_seeds_take_one_form_and_still_read_commas() -> None:
         parser.parse_args(["--seeds", "one"])
     args = _parser(fit_vocab).parse_args(["--out", "v.npz", "--synthetic", "td2", "--seeds", "0", "1"])
     assert args.seeds == [0, 1]
-    args = _parser(train).parse_args(["--train-seeds", "0", "1", "2", "--val-seeds", "5"])
+    args = _parser(train).parse_args(["--train-seeds", "0", "1", "2", "--val-seeds", "5", "--out", "m.pt"])
     assert args.train_seeds == [0, 1, 2] and args.val_seeds == [5]
 
 
@@ -49,7 +49,7 @@ def test_commands_default_to_the_dataclasses() -> None:
     )
     assert (ev.extractor, ev.max_keypoints, ev.device) == (settings.extractor, settings.max_keypoints, "cpu")
     assert (ev.ransac_fraction, ev.ransac_threshold) == (settings.ransac_fraction, settings.ransac_threshold)
-    tr = _parser(train).parse_args([])
+    tr = _parser(train).parse_args(["--out", "m.pt"])
     assert (tr.retrieval_ratio, tr.min_neighbours, tr.max_neighbours, tr.exclude_recent) == (
         retrieval.retrieval_ratio,
         retrieval.min_neighbours,
