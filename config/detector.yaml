@@ -34,7 +34,7 @@ detector:
     min_verified_score: 0.92  # verified score a RANSAC-accepted candidate needs to become a loop closure [0, 2]
     accept_unverified: false  # report scores without verification (evaluation only)
     max_rotation_deg: 0.0  # reject loops whose estimated rotation exceeds this (deg; 0 = no limit) [0, 180]
-    max_closures: 0  # accepted loops kept per keyframe, most inliers first (0 = all) [0, 10000]
+    max_closures: 3  # accepted loops kept per keyframe, most inliers first (0 = all) [0, 10000]
     sequence:
       depth: 1  # loops accepted for the last this many keyframes guide verification (0 = off) [0, 100000]
       width: 2  # verify candidates within this many ids of a guiding loop's match, whatever their score [0, 100000]

@@ -73,6 +73,10 @@ def build_parser() -> argparse.ArgumentParser:
         help=_help("wait_subscribers_s"),
     )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an error")
+    from loopgnn_ros.console import package_version
+
+    parser.add_argument("--version", action="version", version=f"replay (loopgnn_ros) {package_version()}")
     return parser
 
 
@@ -184,6 +188,7 @@ def replay(node: Any, options: ReplayOptions) -> int:
         clock_pub = node.create_publisher(Clock, "/clock", 10)
         image_topics = [t for t in (dataset.topics.image, *compressed) if t in streams]
         _wait_for_subscribers(node, [streams[t].publisher for t in image_topics], options.wait_subscribers_s)
+        _report_subscribers(node, streams, image_topics, dataset.name)
 
         start_ns = int(reader.start_time + options.start_s * 1e9)
         end_ns = None if options.duration_s is None else int(start_ns + options.duration_s * 1e9)
@@ -227,20 +232,64 @@ def _wait_for_subscribers(node: Any, publishers: list[Any], timeout_s: float) ->
         _LOG.warning("no subscriber on the image topic after %.1f s: replaying anyway", timeout_s)
 
 
+def _waiting_topics(node: Any, published: Sequence[str]) -> dict[str, list[str]]:
+    """Return ``{node name: topics}`` of the graph's other nodes' subscriptions this replay does not feed."""
+    ignored = {"/clock", "/parameter_events", "/rosout", *published}
+    out: dict[str, list[str]] = {}
+    for name, namespace in node.get_node_names_and_namespaces():
+        if name == node.get_name() and namespace == node.get_namespace():
+            continue
+        try:
+            subscribed = node.get_subscriber_names_and_types_by_node(name, namespace)
+        except Exception:  # the node left the graph meanwhile
+            continue
+        topics = sorted(topic for topic, _ in subscribed if topic not in ignored and "/_" not in topic)
+        if topics:
+            out[f"{namespace.rstrip('/')}/{name}"] = topics
+    return out
+
+
+def _report_subscribers(
+    node: Any, streams: dict[str, _Stream], image_topics: list[str], dataset: str
+) -> None:
+    """Log the replayed topics nobody subscribes to and the topics the graph's nodes wait on instead."""
+    unheard = [t for t, s in streams.items() if s.publisher.get_subscription_count() == 0]
+    if not unheard:
+        return
+    if not any(t in unheard for t in image_topics):
+        _LOG.info("nobody subscribes to %s (replayed anyway)", ", ".join(unheard))
+        return
+    waiting = _waiting_topics(node, list(streams))
+    hint = "; ".join(f"{name} subscribes to {', '.join(topics)}" for name, topics in waiting.items())
+    _LOG.warning(
+        "nobody subscribes to %s; %s: start the detector with `--ros-args --params-file config/%s.yaml`",
+        ", ".join(unheard),
+        hint or "no node subscribes to anything this bag holds",
+        dataset,
+    )
+
+
 def main(argv: Sequence[str] | None = None) -> None:
-    """Run the ``replay`` console script."""
-    import rclpy
-    from rclpy.executors import ExternalShutdownException
+    """Run the ``replay`` console script (an error is one line naming the bag; ``--debug`` adds the trace)."""
     from rclpy.utilities import remove_ros_args
+
+    from loopgnn_ros.console import setup_console
 
     args_all = list(sys.argv if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(remove_ros_args(args_all)[1:])
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    setup_console()
     try:
         options = options_from_args(args)
     except ValueError as exc:
         parser.error(str(exc))  # exits with status 2
+    sys.exit(_run(options, args_all, args.debug))
+
+
+def _run(options: ReplayOptions, args_all: list[str], debug: bool) -> int:
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
     rclpy.init(args=args_all)
     node = rclpy.create_node("replay")
     code = 0
@@ -251,9 +300,12 @@ def main(argv: Sequence[str] | None = None) -> None:
     except ExternalShutdownException:
         code = 1
     except (FileNotFoundError, ValueError) as exc:
-        node.get_logger().error(str(exc))
+        _LOG.error("%s", exc, exc_info=debug)
+        code = 2
+    except Exception as exc:  # e.g. rosbags' AnyReaderError of a damaged bag
+        _LOG.error("cannot replay %s: %s: %s", options.bag, type(exc).__name__, exc, exc_info=debug)
         code = 2
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-    sys.exit(code)
+    return code

@@ -60,13 +60,13 @@ def test_select_takes_the_best_above_threshold_and_followed_loops_within_the_bud
 
 
 def test_accepts_needs_ransac_a_pose_the_rotation_and_the_verified_score() -> None:
-    rule = LoopRule(max_rotation_deg=30.0)
+    rule = LoopRule(max_rotation_deg=30.0, min_verified_score=0.0)
     assert rule.accepts(0.1, True, 0.2, _turned(20.0))  # min_verified_score 0: every RANSAC-accepted pair
     assert rule.accepts(0.1, True, 0.2, _turned(30.0))  # the limit itself is allowed
     assert not rule.accepts(0.9, True, 0.9, _turned(31.0))  # turned too far
     assert not rule.accepts(0.9, True, 0.9, None)  # no pose recovered
     assert not rule.accepts(0.9, False, 0.9, _turned(0.0))  # RANSAC rejected it
-    assert LoopRule().accepts(0.9, True, 0.9, _turned(170.0))  # 0 = no rotation limit
+    assert LoopRule(min_verified_score=0.0).accepts(0.9, True, 0.9, _turned(170.0))  # 0 = no rotation limit
     assert rule.confirms(True, _turned(10.0)) and not rule.confirms(True, _turned(40.0))
     strict = LoopRule(verified_score="fused", min_verified_score=0.9)
     assert strict.accepts(0.95, True, 0.85, _turned(5.0))  # (0.95 + 0.85) / 2 = 0.9

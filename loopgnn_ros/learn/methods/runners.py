@@ -81,6 +81,9 @@ def _detector_config(
         verified_score=rule.verified_score,
         min_verified_score=rule.min_verified_score,
         max_rotation_deg=rule.max_rotation_deg,
+        # the node's per-keyframe cap decides which accepted pairs are published (the closure columns);
+        # every verified pair keeps its rank either way
+        max_closures=DetectorConfig.max_closures if mode != "scores" else 0,
         accept_unverified=mode == "scores",
         sequence=(sequence or data.settings.sequence) if mode == "rule" else SequenceGuideConfig(depth=0),
         verification_threads=data.settings.verification_threads,
