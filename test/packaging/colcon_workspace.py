@@ -10,6 +10,7 @@ not ignored, files: what a clone of the working tree holds) whose ``.venv`` is t
 from __future__ import annotations
 
 import os
+import shlex
 import shutil
 import subprocess
 import sys
@@ -92,3 +93,27 @@ def build_workspace(home: Path) -> Workspace:
         )
     pairs = (item.split("=", 1) for item in env_file.read_text().split("\0") if "=" in item)
     return Workspace(root=home / "ws", env=dict(pairs))
+
+
+def ros2_run_argv(ws: Workspace, line: str) -> list[str]:
+    """Return the command ``ros2 run PKG EXE ARGS...`` runs: ``<prefix of PKG>/lib/PKG/EXE ARGS...``.
+
+    The prefix comes from the ament index of the sourced workspace, as ``ros2 run`` finds it.
+    """
+    words = shlex.split(line)
+    assert words[:2] == ["ros2", "run"] and len(words) >= 4, f"not a 'ros2 run PKG EXE' line: {line}"
+    package, executable, args = words[2], words[3], words[4:]
+    from ament_index_python.packages import get_package_prefix
+
+    saved = os.environ.get("AMENT_PREFIX_PATH")
+    os.environ["AMENT_PREFIX_PATH"] = ws.env["AMENT_PREFIX_PATH"]
+    try:
+        prefix = Path(get_package_prefix(package))
+    finally:
+        if saved is None:
+            del os.environ["AMENT_PREFIX_PATH"]
+        else:
+            os.environ["AMENT_PREFIX_PATH"] = saved
+    path = prefix / "lib" / package / executable
+    assert path.is_file() and os.access(path, os.X_OK), f"ros2 run would not find {path}"
+    return [str(path), *args]
