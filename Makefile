@@ -20,7 +20,7 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	$(BIN)/python -m pip install --quiet --no-deps --no-build-isolation -e .
 	@touch $@
 
-$(IFACE_STAMP): $(STAMP) scripts/build_interfaces.sh $(wildcard interfaces/loopgnn_interfaces/msg/*.msg) interfaces/loopgnn_interfaces/CMakeLists.txt
+$(IFACE_STAMP): $(STAMP) scripts/build_interfaces.sh $(wildcard interfaces/*/msg/*.msg interfaces/*/srv/*.srv) $(wildcard interfaces/*/CMakeLists.txt)
 	bash scripts/build_interfaces.sh $(VENV)
 	@touch $@
 

@@ -34,7 +34,10 @@ pose_graph:
     # --- PoseGraphNodeConfig (loopgnn_ros.nodes.pose_graph_config)
     keyframes_topic: /detector/keyframes  # loopgnn_interfaces/Keyframe input topic
     loop_closures_topic: /detector/loop_closures  # loopgnn_interfaces/LoopClosure input topic
-    map_frame: map  # frame id of the published path and markers
+    map_frame: map  # frame id of the published path and markers, parent of map -> odom
+    odom_frame: odom  # odometry frame of the keyframe poses, child of the map -> odom transform
+    publish_tf: true  # publish the map -> odom correction on /tf (tf2_msgs/TFMessage)
+    tf_period_s: 0.05  # period of the map -> odom broadcast, stamped with the node clock (0 = on graph updates only) [0, 10]
     map_path: ''  # SQLite file of the graph (restart rebuilds it); empty = in memory
     trajectory_path: pose_graph_trajectory.tum  # TUM file written by the ~/save_trajectory service
     extrinsic_from_messages: true  # adopt the extrinsic carried by LoopClosure messages when it differs from body_t_camera

@@ -41,6 +41,7 @@ from msg_adapters.poses import (
     stamped_pose_to_pose_stamped,
 )
 from msg_adapters.stamps import header_stamp_ns, make_header, ns_to_stamp, stamp_to_ns
+from msg_adapters.transforms import matrix_to_transform_stamped, tf_message, transform_stamped_to_matrix
 from msg_adapters.typestore import (
     LOOPGNN_MESSAGE_NAMES,
     find_msg_dir,
@@ -79,6 +80,7 @@ __all__ = [
     "loopgnn_msg_definitions",
     "make_header",
     "matrix_to_pose_msg",
+    "matrix_to_transform_stamped",
     "ns_to_stamp",
     "odometry_to_stamped_pose",
     "pose_msg_to_matrix",
@@ -89,4 +91,6 @@ __all__ = [
     "stamped_pose_from_msg",
     "stamped_pose_to_odometry",
     "stamped_pose_to_pose_stamped",
+    "tf_message",
+    "transform_stamped_to_matrix",
 ]

@@ -19,7 +19,17 @@ class PoseGraphNodeConfig:
     loop_closures_topic: str = setting(
         "/detector/loop_closures", "loopgnn_interfaces/LoopClosure input topic"
     )
-    map_frame: str = setting("map", "frame id of the published path and markers")
+    map_frame: str = setting("map", "frame id of the published path and markers, parent of map -> odom")
+    odom_frame: str = setting(
+        "odom", "odometry frame of the keyframe poses, child of the map -> odom transform"
+    )
+    publish_tf: bool = setting(True, "publish the map -> odom correction on /tf (tf2_msgs/TFMessage)")
+    tf_period_s: float = setting(
+        0.05,
+        "period of the map -> odom broadcast, stamped with the node clock (0 = on graph updates only)",
+        low=0.0,
+        high=10.0,
+    )
     map_path: str = setting("", "SQLite file of the graph (restart rebuilds it); empty = in memory")
     trajectory_path: str = setting(
         "pose_graph_trajectory.tum", "TUM file written by the ~/save_trajectory service"

@@ -32,6 +32,7 @@ from loopgnn_ros.nodes.markers import line_list
 from loopgnn_ros.nodes.params import declare_parameters, read_parameters
 from loopgnn_ros.nodes.pose_graph_config import PoseGraphNodeConfig, pose_graph_settings
 from loopgnn_ros.nodes.runner import run_node
+from loopgnn_ros.nodes.tf_broadcast import MapOdomBroadcaster
 
 __all__ = ["PoseGraphNode", "create_node", "main"]
 
@@ -63,6 +64,9 @@ class PoseGraphNode(Node):
         self.create_subscription(KeyframeMsg, nc.keyframes_topic, self._on_keyframe, reliable)
         self.create_subscription(LoopClosureMsg, nc.loop_closures_topic, self._on_loop, reliable)
         self.create_service(Trigger, "~/save_trajectory", self._on_save)
+        self.tf: MapOdomBroadcaster | None = None
+        if nc.publish_tf:
+            self.tf = MapOdomBroadcaster(self, nc.map_frame, nc.odom_frame, nc.tf_period_s)
         self.get_logger().info(
             f"pose graph ready: {len(self.graph)} keyframes, {self.graph.stats.loops} loops "
             f"({nc.map_path or 'in memory'}), guard {self.config.outlier_guard}, "
@@ -135,6 +139,8 @@ class PoseGraphNode(Node):
         path.poses = [ma.stamped_pose_to_pose_stamped(p, frame_id=frame) for p in trajectory]
         self.pub_path.publish(path)
         self.pub_markers.publish(self._markers(path.header))
+        if self.tf is not None:
+            self.tf.update(self.graph.map_t_odom())
 
     def _markers(self, header: Any) -> Any:
         est = self.graph.estimate()

@@ -385,6 +385,19 @@ class PoseGraph:
         poses = [StampedPose(self._nodes[k].keyframe.stamp_ns, est[k]) for k in self._order]
         return sorted(poses, key=lambda p: p.stamp_ns)
 
+    def map_t_odom(self) -> FloatArray | None:
+        """Return the correction ``T_map_odom`` at the newest keyframe; None while the graph is empty.
+
+        ``T_map_odom = T_map_body · T_odom_body⁻¹``: the optimised pose of the newest keyframe composed
+        with the inverse of the odometry pose it arrived with (the ``map → odom`` transform of
+        rtabmap_ros and slam_toolbox).
+        """
+        if not self._order:
+            return None
+        kid = self._order[-1]
+        map_body = self._values().atPose3(_key(kid)).matrix() @ self._ext_inv
+        return np.asarray(map_body @ invert(np.asarray(self._nodes[kid].keyframe.pose)), dtype=np.float64)
+
     def odometry_edges(self) -> list[tuple[int, int]]:
         """Return the ``(previous, next)`` keyframe id pairs of the odometry chain."""
         return list(zip(self._order[:-1], self._order[1:], strict=True))
