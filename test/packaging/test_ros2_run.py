@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import rviz_config
 from colcon_workspace import Workspace, readme_block, ros2_run_argv
 
 from loopgnn_ros.nodes.param_files import load_parameter_file
@@ -84,6 +85,20 @@ def _assert_parameters_are_the_file(params: dict[str, Any], expected: dict[str, 
             assert got == value, name
 
 
+def _assert_rviz_topics_are_published(node: Any, spin_until: Callable[..., bool]) -> None:
+    """Check that every topic of config/loopgnn.rviz has a publisher of its type and a QoS RViz can read."""
+    from rclpy.qos import DurabilityPolicy
+
+    for display in rviz_config.topic_displays(rviz_config.load()):
+        assert spin_until(
+            node, lambda d=display: node.get_publishers_info_by_topic(d.topic), timeout_s=10.0
+        ), f"nothing publishes {display.topic} ({display.name})"
+        for info in node.get_publishers_info_by_topic(display.topic):
+            assert info.topic_type == display.msgtype, (display, info.topic_type)
+            if display.transient_local:
+                assert info.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL, display
+
+
 def test_ros2_run_lines_start_the_nodes_with_their_files_and_remappings(
     colcon_ws: Workspace,
     start: Callable[[list[str]], subprocess.Popen[str]],
@@ -133,6 +148,7 @@ def test_ros2_run_lines_start_the_nodes_with_their_files_and_remappings(
         assert not {"/image", "/odometry", "/camera_info"} & subscribed()
         changed_topics = {t for t, _ in node.get_subscriber_names_and_types_by_node("detector", "/changed")}
         assert changed_topics >= DETECTOR_REMAPS
+        _assert_rviz_topics_are_published(node, spin_until)
     finally:
         node.destroy_node()
     assert all(p.poll() is None for p in processes.values()), "a node exited early"
