@@ -5,8 +5,9 @@
 
 Parameter files are layered in this order: ``config/<dataset>.yaml`` (topics, camera and bag time of a
 dataset's bags), ``config/frontends/<frontend>.yaml`` (topics, frames and extrinsic beside a VIO
-front-end), then the ``use_sim_time``, ``map_path`` and ``graph_path`` arguments when given. ``image``,
-``camera_info`` and ``odometry`` remap the detector's inputs (the topics those files name) to other topics.
+front-end), ``params_file`` (yours), then the ``use_sim_time``, ``map_path`` and ``graph_path``
+arguments when given. ``image``, ``camera_info`` and ``odometry`` remap the detector's inputs (the
+topics those files name) to other topics.
 Written against the plain ``launch`` / ``launch_ros`` API; test/packaging/test_launch_file.py loads it with
 stand-ins of those modules (they are not wheels) and starts what it names.
 """
@@ -30,6 +31,7 @@ FRONTENDS = ("none", "openvins", "vins_fusion", "orb_slam3")
 ARGUMENTS = (
     ("dataset", "td2", "parameter file config/<dataset>.yaml of a dataset's bags (none: node defaults)"),
     ("frontend", "none", "parameter file config/frontends/<frontend>.yaml beside a VIO front-end"),
+    ("params_file", "", "one more parameter file, applied after those two (your calibration, tuning)"),
     ("use_sim_time", "", "true | false for both nodes (empty: as the files say; true when bag is given)"),
     ("map_path", "", "detector map file (SQLite; empty: as the files say, in memory by default)"),
     ("graph_path", "", "pose graph file (SQLite; empty: as the files say, in memory by default)"),
@@ -62,13 +64,15 @@ def _section(path: str, node: str) -> dict:
     return out
 
 
-def _parameter_files(config: str, dataset: str, frontend: str) -> list[str]:
-    """Return the parameter files of a dataset and a front-end, in the order they apply."""
+def _parameter_files(config: str, dataset: str, frontend: str, extra: str) -> list[str]:
+    """Return the parameter files of a dataset, a front-end and the user, in the order they apply."""
     files = []
     if dataset != "none":
         files.append(os.path.join(config, f"{dataset}.yaml"))
     if frontend != "none":
         files.append(os.path.join(config, "frontends", f"{frontend}.yaml"))
+    if extra:
+        files.append(extra)
     return files
 
 
@@ -94,7 +98,7 @@ def _nodes(context: object) -> list:
         return LaunchConfiguration(name).perform(context)
 
     config = os.path.join(get_package_share_directory(PACKAGE), "config")
-    files = _parameter_files(config, arg("dataset"), arg("frontend"))
+    files = _parameter_files(config, arg("dataset"), arg("frontend"), arg("params_file"))
     common: dict = {}
     sim_time = arg("use_sim_time") or ("true" if arg("bag") else "")
     if sim_time:
@@ -125,7 +129,16 @@ def _nodes(context: object) -> list:
                 package=PACKAGE,
                 executable="replay",
                 output="screen",
-                arguments=[arg("bag"), "--rate", arg("rate"), *dataset, "--no-progress"],
+                # the detector takes a few seconds to load its network: wait up to a minute for it
+                arguments=[
+                    arg("bag"),
+                    "--rate",
+                    arg("rate"),
+                    *dataset,
+                    "--wait-subscribers",
+                    "60",
+                    "--no-progress",
+                ],
             )
         )
     return nodes

@@ -29,6 +29,7 @@ SOURCE = ROOT / "launch" / "loopgnn.launch.py"
 ARGUMENTS = {
     "dataset",
     "frontend",
+    "params_file",
     "use_sim_time",
     "map_path",
     "graph_path",
@@ -82,7 +83,8 @@ def _check_node(ws: Workspace, node: ls.Node) -> None:
     for entry in node.parameters:
         if isinstance(entry, str):
             assert Path(entry).is_file(), f"{entry} does not exist"
-            assert Path(entry).resolve().is_relative_to(ws.install.resolve()), entry
+            shipped = Path(entry).resolve().is_relative_to(ws.install.resolve())
+            assert shipped or Path(entry).name == "user.yaml", entry
             values = _section(entry, node.name or node.executable)
         else:
             values = dict(entry)
@@ -136,7 +138,7 @@ def test_frontend_wiring_names_existing_executables_files_and_parameters(install
     assert detector.parameters[0] == graph.parameters[0] == frontend_file
     assert detector.parameters[-1] == {"use_sim_time": True, "map_path": "/tmp/m.db"}
     assert graph.parameters[-1] == {"use_sim_time": True}
-    assert replay.arguments == ["/tmp/b", "--rate", "1.0", "--no-progress"]
+    assert replay.arguments == ["/tmp/b", "--rate", "1.0", "--wait-subscribers", "60", "--no-progress"]
 
 
 @pytest.mark.parametrize("dataset", DATASETS)
