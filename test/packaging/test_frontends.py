@@ -32,7 +32,7 @@ TUNING = {
     "max_closures": 1,
     "max_verifications": 5,
     "max_keypoints": 1024,
-    "queue_size": 64,
+    "queue_size": 1000,  # keep every keyframe on a loaded machine (CI, 2 cores)
     "num_threads": 1,
     "valid_rows": 464,  # the synthetic td2 camera's hood
 }
