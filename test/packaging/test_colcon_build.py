@@ -83,3 +83,16 @@ def test_parameter_files_and_shipped_weights_are_installed(colcon_ws: Workspace)
     for line in out.splitlines():
         path, exists = line.split()
         assert path.startswith(str(colcon_ws.install)) and exists == "True", line
+
+
+def test_the_system_ros_block_builds_with_the_tested_colcon_line() -> None:
+    from colcon_workspace import readme_block
+
+    def colcon_lines(block: str) -> list[str]:
+        return [line.split("#")[0].strip() for line in block.splitlines() if "colcon build" in line]
+
+    tested = colcon_lines(readme_block("colcon build"))
+    assert tested == ["colcon build --base-paths src src/loopgnn_ros/interfaces"]
+    system = readme_block("colcon build on a system ROS")
+    assert [line.removeprefix("cd ~/ws && ") for line in colcon_lines(system)] == tested
+    assert "source install/setup.bash" in system
