@@ -35,4 +35,4 @@ pose_graph:
        -1.0, 0.0, 0.0, 0.1,
        0.0, -1.0, 0.0, 1.6,
        0.0, 0.0, 0.0, 1.0]
-    map_frame: map  # frame id of the published path and markers
+    map_frame: map  # frame id of the published path and markers, parent of map -> odom

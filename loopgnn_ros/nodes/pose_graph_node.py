@@ -41,6 +41,7 @@ from loopgnn_ros.nodes.params import declare_parameters, read_parameters, reject
 from loopgnn_ros.nodes.pose_graph_config import PoseGraphNodeConfig, pose_graph_settings
 from loopgnn_ros.nodes.pose_graph_inbox import Batch, Inbox
 from loopgnn_ros.nodes.runner import run_node
+from loopgnn_ros.nodes.tf_broadcast import MapOdomBroadcaster
 
 __all__ = ["INTERFACES", "PoseGraphNode", "create_node", "help_text", "main"]
 
@@ -79,6 +80,9 @@ class PoseGraphNode(Node):
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         steady = Clock(clock_type=ClockType.STEADY_TIME)  # keeps ticking when a replay's /clock stops
         self.create_timer(nc.diagnostics_period_s, self._publish_diagnostics, clock=steady)
+        self.tf: MapOdomBroadcaster | None = None
+        if nc.publish_tf:
+            self.tf = MapOdomBroadcaster(self, nc.map_frame, nc.odom_frame, nc.tf_period_s)
         self.get_logger().info(
             f"pose graph ready: {len(self.graph)} keyframes, {self.graph.stats.loops} loops "
             f"({nc.map_path or 'in memory'}), guard {self.config.outlier_guard}, "
@@ -192,6 +196,8 @@ class PoseGraphNode(Node):
         path.poses = [ma.stamped_pose_to_pose_stamped(p, frame_id=frame) for p in trajectory]
         self.pub_path.publish(path)
         self.pub_markers.publish(self._markers(path.header))
+        if self.tf is not None:
+            self.tf.update(self.graph.map_t_odom())
 
     def _markers(self, header: Any) -> Any:
         est = self.graph.estimate()
