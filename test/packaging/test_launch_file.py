@@ -144,11 +144,7 @@ def test_frontend_wiring_names_existing_executables_files_and_parameters(install
 @pytest.mark.parametrize("dataset", DATASETS)
 def test_dataset_argument_maps_to_its_parameter_file(installed, dataset) -> None:
     share = installed[0].install / "loopgnn_ros" / "share" / "loopgnn_ros" / "config"
-    if not (share / f"{dataset}.yaml").is_file():
-        pytest.xfail(
-            f"config/{dataset}.yaml (the per-dataset ROS parameter file) is made by issue 18's param_files, "
-            "not merged here yet"
-        )
+    assert (share / f"{dataset}.yaml").is_file(), f"config/{dataset}.yaml is not installed"
     nodes = _nodes(installed, dataset=dataset)
     assert [n.executable for n in nodes] == ["detector", "pose_graph"]
     for node in nodes:
