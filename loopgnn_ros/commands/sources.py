@@ -1,8 +1,9 @@
 """The input flags the data commands share, and the one loop that reads their input sequences.
 
-`add_source_arguments` declares the INPUT sequences, ``--dataset`` (and ``--loop-gt``) and, for the
-commands that extract features, ``--extractor``, ``--max-keypoints`` and ``--device`` with the defaults
-of `EvalSettings`. `iter_sequences` loads the inputs through `loopgnn_ros.data.sources.load_sequence`.
+`add_source_arguments` declares the INPUT sequences, ``--dataset`` (and ``--loop-gt``), how an image
+folder is prepared (``--image-size``, ``--rim-mask``) and, for the commands that extract features,
+``--extractor``, ``--max-keypoints`` and ``--device`` with the defaults of `EvalSettings`.
+`iter_sequences` loads the inputs through `loopgnn_ros.data.sources.load_sequence`.
 `add_seeds_argument` gives every command the same seed list: ``--seeds 0 1 2`` (``0,1,2`` is read too).
 """
 
@@ -12,6 +13,8 @@ import argparse
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
+
+from loopgnn_ros.data.preparation import DEFAULT_IMAGE_SIZE, RIM_MASKS, ImageSize
 
 if TYPE_CHECKING:
     from loopgnn_ros.data.sequence import KeyframeSequence
@@ -54,6 +57,7 @@ def add_source_arguments(
     )
     if loop_gt:
         parser.add_argument("--loop-gt", type=Path, default=None, help="loop matrix of an image folder")
+    _add_image_folder_arguments(parser)
     if features:
         from loopgnn_ros.learn.methods.settings import EvalSettings
 
@@ -72,6 +76,33 @@ def add_source_arguments(
             default=defaults.device,
             help="torch device of learned models and deep extractors (default: %(default)s)",
         )
+
+
+def _image_size(text: str) -> ImageSize:
+    try:
+        return ImageSize.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+
+
+def _add_image_folder_arguments(parser: argparse.ArgumentParser) -> None:
+    """Declare how an image folder is prepared: ``--image-size`` and ``--rim-mask``."""
+    parser.add_argument(
+        "--image-size",
+        type=_image_size,
+        default=None,
+        metavar="SIZE",
+        help="size image folders are prepared at: N = long side N px, aspect ratio kept (default "
+        f"{DEFAULT_IMAGE_SIZE}; with --dataset: the dataset's size), 'native', or WxH exactly (512x512 "
+        "stretches as image folders were before); bags and keyframe folders always take their dataset's size",
+    )
+    parser.add_argument(
+        "--rim-mask",
+        choices=RIM_MASKS,
+        default=None,
+        help="auto (default): if an image folder's frames share a dark circular lens border (fisheye-like "
+        "lens), fill it from each frame's content before extraction; off: keep it",
+    )
 
 
 class _Seeds(argparse.Action):
@@ -106,13 +137,15 @@ def add_seeds_argument(parser: argparse.ArgumentParser, flag: str, default: Sequ
 
 
 def source_spec(args: argparse.Namespace, *, keyframe_distance_m: float | None = None) -> SourceSpec:
-    """Return how to read the inputs named on the command line (``--dataset``, ``--loop-gt``)."""
+    """Return how to read the inputs named on the command line (dataset, loop matrix, image folders)."""
     from loopgnn_ros.data.sources import SourceSpec
 
     return SourceSpec(
         dataset=args.dataset,
         loop_gt=getattr(args, "loop_gt", None),
         keyframe_distance_m=keyframe_distance_m,
+        image_size=getattr(args, "image_size", None),
+        rim_mask=getattr(args, "rim_mask", None),
     )
 
 

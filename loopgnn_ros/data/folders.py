@@ -12,6 +12,13 @@ seconds when it has a decimal point or 10 digits). Image folder: images in natur
 (``img2.png`` before ``img10.png``), no poses, and optionally a loop matrix whose entry
 ``[i, j]`` is non-zero when frame i revisits frame j (``.npy``, ``.txt``/``.csv``, ``.mat`` or an image),
 as New College and City Centre are distributed.
+
+Sizes: a keyframe folder is prepared like a bag of its dataset (``prepare`` in its config: 512 x 512, the
+paper's). An image folder keeps its aspect ratio by default: its long side is scaled to 512 px
+(`loopgnn_ros.data.preparation`; ``native`` or an exact ``WxH`` on request; with a dataset config, the
+dataset's size unless one is given), and its intrinsics are those of the prepared image. An image folder
+whose frames share a dark circular lens border (a fisheye-like lens) has it filled from each frame's
+content before resizing (`loopgnn_ros.data.lens_rim`; ``rim_mask="off"`` keeps it).
 """
 
 from __future__ import annotations
@@ -31,6 +38,8 @@ from loopgnn_ros.core.geometry import BODY_T_OPTICAL
 from loopgnn_ros.core.image import prepare_image
 from loopgnn_ros.core.types import CameraIntrinsics, Keyframe
 from loopgnn_ros.data.datasets import DatasetConfig, load_dataset_config
+from loopgnn_ros.data.lens_rim import MAX_SAMPLES, LensCircle, detect_lens_circle, fill_outside
+from loopgnn_ros.data.preparation import DEFAULT_IMAGE_SIZE, RIM_MASKS, ImageSize
 from loopgnn_ros.data.sequence import KeyframeSequence
 
 __all__ = [
@@ -125,15 +134,18 @@ def _scaled_valid_rows(config: DatasetConfig, image_height: int) -> int | None:
 
 @dataclass(frozen=True)
 class _PreparedFiles:
-    """Lazy image source: read a file and prepare it for the extractor."""
+    """Lazy image source: read a file, fill its lens rim (if found) and prepare it for the extractor."""
 
     paths: tuple[Path, ...]
     width: int
     height: int
     config: DatasetConfig | None
+    rim: LensCircle | None = None
 
     def __call__(self, index: int) -> npt.NDArray[np.uint8]:
         raw = read_rgb(self.paths[index])
+        if self.rim is not None:
+            raw = fill_outside(raw, self.rim)
         valid = None if self.config is None else _scaled_valid_rows(self.config, raw.shape[0])
         return prepare_image(raw, self.width, self.height, valid)
 
@@ -280,19 +292,41 @@ def read_loop_matrix(path: Path, n_frames: int | None = None) -> npt.NDArray[np.
     return loops
 
 
-def _folder_intrinsics(
-    first: Path, config: DatasetConfig | None, width: int, height: int
-) -> tuple[CameraIntrinsics, DatasetConfig | None]:
+def _folder_camera(
+    first: Path, config: DatasetConfig | None, size: ImageSize | None
+) -> tuple[CameraIntrinsics, int, int]:
+    """Return the intrinsics of the prepared images and their size (see the module docstring)."""
     if config is not None:
-        return config.prepared_intrinsics, config
-    raw = read_rgb(first)
-    h, w = raw.shape[:2]
+        if size is None:
+            return config.prepared_intrinsics, config.prepare_width, config.prepare_height
+        width, height = size.resolve(config.width, config.height)
+        return config.intrinsics.scaled(width, height), width, height
+    h, w = read_rgb(first).shape[:2]
+    width, height = (size or DEFAULT_IMAGE_SIZE).resolve(w, h)
     focal = (w / 2.0) / np.tan(np.radians(_DEFAULT_HFOV_DEG) / 2.0)
     _LOG.warning(
         "image folder has no calibration: assuming a %.0f deg horizontal field of view (pass a dataset)",
         _DEFAULT_HFOV_DEG,
     )
-    return CameraIntrinsics(focal, focal, w / 2.0, h / 2.0, w, h).scaled(width, height), None
+    return CameraIntrinsics(focal, focal, w / 2.0, h / 2.0, w, h).scaled(width, height), width, height
+
+
+def _find_rim(path: Path, images: Sequence[Path]) -> LensCircle | None:
+    """Return the dark lens border a sample of the folder's frames share, or None."""
+    picks = np.unique(np.linspace(0, len(images) - 1, min(MAX_SAMPLES, len(images))).round().astype(int))
+    circle = detect_lens_circle([read_rgb(images[i]) for i in picks])
+    if circle is not None:
+        _LOG.info(
+            "image folder %s: dark lens border found (circle at (%.1f, %.1f), radius %.1f px): filling "
+            "outside radius %.1f px from each frame (%.0f %% of the pixels kept; rim_mask='off' keeps it)",
+            path,
+            circle.cx,
+            circle.cy,
+            circle.radius,
+            circle.keep_radius,
+            100 * circle.kept_fraction(),
+        )
+    return circle
 
 
 def load_image_folder(
@@ -300,25 +334,42 @@ def load_image_folder(
     *,
     loop_gt: Path | None = None,
     dataset: str | None = None,
-    width: int = 512,
-    height: int = 512,
+    image_size: ImageSize | None = None,
+    rim_mask: str = "auto",
 ) -> KeyframeSequence:
     """Load an image folder: every image is a keyframe (identity poses, 1 s apart), optional loop matrix.
 
+    Args:
+        path: the folder (images in natural sort order).
+        loop_gt: loop matrix of the images.
+        dataset: dataset config of the camera (its intrinsics; its size unless ``image_size`` is given).
+        image_size: size the images are prepared at; None = long side 512 px, aspect kept (with a dataset:
+            the dataset's size).
+        rim_mask: ``auto`` fills a dark circular lens border if the frames share one; ``off`` never does.
+
     Raises:
         FolderError: if there are no images or the loop matrix does not fit.
+        ValueError: if ``rim_mask`` is not one of `RIM_MASKS`.
     """
+    if rim_mask not in RIM_MASKS:
+        raise ValueError(f"rim_mask must be one of {RIM_MASKS}, not {rim_mask!r}")
     path = Path(path)
     images = list_images(path)
     if not images:
         raise FolderError(f"{path}: no images ({', '.join(IMAGE_SUFFIXES)})")
     config = load_dataset_config(dataset) if dataset else None
-    if config is not None:
-        width, height = config.prepare_width, config.prepare_height
-    intrinsics, config = _folder_intrinsics(images[0], config, width, height)
+    intrinsics, width, height = _folder_camera(images[0], config, image_size)
+    rim = _find_rim(path, images) if rim_mask == "auto" else None
     loops = None if loop_gt is None else read_loop_matrix(loop_gt, len(images))
     keyframes = [Keyframe(id=i, stamp_ns=i * _INDEX_PERIOD_NS) for i in range(len(images))]
-    _LOG.info("image folder %s: %d images, loop matrix: %s", path, len(images), loop_gt or "none")
+    _LOG.info(
+        "image folder %s: %d images prepared at %d x %d, loop matrix: %s",
+        path,
+        len(images),
+        width,
+        height,
+        loop_gt or "none",
+    )
     return KeyframeSequence(
         name=path.name,
         intrinsics=intrinsics,
@@ -326,7 +377,7 @@ def load_image_folder(
         keyframes=keyframes,
         gt_poses=None,
         loop_gt=loops,
-        image_source=_PreparedFiles(tuple(images), width, height, config),
+        image_source=_PreparedFiles(tuple(images), width, height, config, rim),
         dataset=None if config is None else config.name,
         source=str(path),
     )

@@ -4,7 +4,7 @@
 folder in the released LoopGNN layout, or an image folder with a loop matrix, and picks the reader
 (`loopgnn_ros.data.bags`, `loopgnn_ros.data.folders`). With ``cache_dir`` the prepared keyframes are
 stored once (`loopgnn_ros.data.cache`) and read back on later calls. How a source is read (dataset,
-loop matrix, keyframe spacing) travels as one `SourceSpec`.
+loop matrix, keyframe spacing; an image folder's size and lens-rim mask) travels as one `SourceSpec`.
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ from typing import Any
 from loopgnn_ros.data import folders
 from loopgnn_ros.data.bags import BagKeyframeReader, load_bag_sequence
 from loopgnn_ros.data.cache import KeyframeCache, fingerprint
+from loopgnn_ros.data.preparation import ImageSize
 from loopgnn_ros.data.sequence import KeyframeRecord, KeyframeSequence
 
 __all__ = [
@@ -42,21 +43,38 @@ class SourceSpec:
         dataset: dataset config name or YAML path; detected from the topics or file names if None.
         loop_gt: loop ground-truth matrix of an image folder.
         keyframe_distance_m: keyframe spacing for bags (default: the dataset config's).
+        image_size: size an image folder is prepared at; None = long side 512 px, aspect kept (with a
+            dataset: its size). Bags and keyframe folders always take their dataset's size.
+        rim_mask: ``auto`` or ``off``: fill an image folder's dark lens border (None = ``auto``).
     """
 
     dataset: str | None = None
     loop_gt: Path | None = None
     keyframe_distance_m: float | None = None
+    image_size: ImageSize | None = None
+    rim_mask: str | None = None
 
     def cache_parameters(self, source: Path) -> dict[str, Any]:
-        """Return the parameters that select a keyframe-cache entry for ``source``."""
+        """Return the parameters that select a keyframe-cache entry for ``source``.
+
+        An image folder's entry also records its preparation (size, rim mask), so entries made before
+        image folders kept their aspect ratio are not reused; bag and keyframe-folder keys are unchanged.
+        """
         distance = self.keyframe_distance_m
-        return {
+        params: dict[str, Any] = {
             "source": str(Path(source).resolve()),
             "dataset": self.dataset,
             "keyframe_distance_m": None if distance is None else float(distance),
             "loop_gt": None if self.loop_gt is None else fingerprint(self.loop_gt),
         }
+        if _is_image_folder(Path(source)):
+            size = "default" if self.image_size is None else str(self.image_size)
+            params["image_folder"] = {"image_size": size, "rim_mask": self.rim_mask or "auto"}
+        return params
+
+
+def _is_image_folder(path: Path) -> bool:
+    return path.is_dir() and not is_bag(path) and not folders.is_keyframe_folder(path)
 
 
 def is_bag(path: Path) -> bool:
@@ -100,6 +118,11 @@ def read_source(path: Path, spec: SourceSpec | None = None, *, progress: bool = 
     """Read a source without any cache (see `load_sequence`); bag images are held in memory."""
     spec = spec or SourceSpec()
     path = Path(path)
+    if not _is_image_folder(path) and (spec.image_size is not None or spec.rim_mask is not None):
+        raise ValueError(
+            f"{path}: the image size and the rim mask apply to image folders only (bags and keyframe "
+            "folders are prepared at their dataset's size)"
+        )
     if is_bag(path):
         return load_bag_sequence(
             path, dataset=spec.dataset, keyframe_distance_m=spec.keyframe_distance_m, progress=progress
@@ -110,7 +133,13 @@ def read_source(path: Path, spec: SourceSpec | None = None, *, progress: bool = 
         )
     if folders.is_keyframe_folder(path):
         return folders.load_keyframe_folder(path, dataset=spec.dataset)
-    return folders.load_image_folder(path, loop_gt=spec.loop_gt, dataset=spec.dataset)
+    return folders.load_image_folder(
+        path,
+        loop_gt=spec.loop_gt,
+        dataset=spec.dataset,
+        image_size=spec.image_size,
+        rim_mask=spec.rim_mask or "auto",
+    )
 
 
 def load_cached(

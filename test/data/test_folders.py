@@ -133,10 +133,11 @@ def test_image_folder_with_loop_matrix(tmp_path: Path, suffix: str) -> None:
         (0, 11),
     }
     assert np.array_equal(seq.loop_gt, seq.loop_gt.T) and np.array_equal(seq.labels(), seq.loop_gt)
-    # natural order: 1.jpg, 2.png, ..., 10.png, 11.png, 12.png
-    assert np.array_equal(seq.image(9), prepare_image(images[9], 512, 512))
-    assert seq.image(0).shape == (512, 512, 3)  # jpeg: lossy, only the shape is known
-    assert seq.intrinsics.width == 512 and seq.intrinsics.cx == pytest.approx(256.0)
+    # natural order: 1.jpg, 2.png, ..., 10.png, 11.png, 12.png; 64 x 48 keeps its aspect: 512 x 384
+    assert np.array_equal(seq.image(9), prepare_image(images[9], 512, 384))
+    assert seq.image(0).shape == (384, 512, 3)  # jpeg: lossy, only the shape is known
+    assert (seq.intrinsics.width, seq.intrinsics.height) == (512, 384)
+    assert (seq.intrinsics.cx, seq.intrinsics.cy) == pytest.approx((256.0, 192.0))
 
 
 def test_image_folder_errors(tmp_path: Path) -> None:
