@@ -20,6 +20,7 @@ __all__ = [
     "odometry_to_stamped_pose",
     "pose_msg_to_matrix",
     "pose_stamped_to_stamped_pose",
+    "rigid_parts",
     "stamped_pose_from_msg",
     "stamped_pose_to_odometry",
     "stamped_pose_to_pose_stamped",
@@ -47,8 +48,10 @@ def pose_msg_to_matrix(pose: Any) -> FloatArray:
     return matrix
 
 
-def matrix_to_pose_msg(matrix: npt.ArrayLike, factory: MessageFactory | None = None) -> Any:
-    """Return a 4x4 rigid transform as a ``geometry_msgs/Pose``.
+def rigid_parts(
+    matrix: npt.ArrayLike,
+) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
+    """Return ``((tx, ty, tz), (qx, qy, qz, qw))`` of a 4x4 rigid transform.
 
     Raises:
         MessageConversionError: if ``matrix`` is not a finite 4x4 rigid transform.
@@ -56,9 +59,19 @@ def matrix_to_pose_msg(matrix: npt.ArrayLike, factory: MessageFactory | None = N
     matrix = np.asarray(matrix, dtype=np.float64)
     if matrix.shape != (4, 4) or not is_valid_pose(matrix):
         raise MessageConversionError(f"not a finite 4x4 rigid transform: {matrix.tolist()}")
-    factory = resolve_factory(factory)
     x, y, z, w = (float(v) for v in matrix_to_quaternion(matrix[:3, :3]))
     tx, ty, tz = (float(v) for v in matrix[:3, 3])
+    return (tx, ty, tz), (x, y, z, w)
+
+
+def matrix_to_pose_msg(matrix: npt.ArrayLike, factory: MessageFactory | None = None) -> Any:
+    """Return a 4x4 rigid transform as a ``geometry_msgs/Pose``.
+
+    Raises:
+        MessageConversionError: if ``matrix`` is not a finite 4x4 rigid transform.
+    """
+    (tx, ty, tz), (x, y, z, w) = rigid_parts(matrix)
+    factory = resolve_factory(factory)
     return factory.make(
         "geometry_msgs/msg/Pose",
         position=factory.make("geometry_msgs/msg/Point", x=tx, y=ty, z=tz),

@@ -8,9 +8,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from loopgnn_ros.core.geometry import is_valid_pose, matrix_to_quaternion, quaternion_to_matrix
+from loopgnn_ros.core.geometry import quaternion_to_matrix
 from msg_adapters.errors import MessageConversionError
 from msg_adapters.factory import MessageFactory, resolve_factory
+from msg_adapters.poses import rigid_parts
 from msg_adapters.stamps import make_header
 
 __all__ = ["matrix_to_transform_stamped", "tf_message", "transform_stamped_to_matrix"]
@@ -30,12 +31,8 @@ def matrix_to_transform_stamped(
     Raises:
         MessageConversionError: if ``matrix`` is not a finite 4x4 rigid transform.
     """
-    matrix = np.asarray(matrix, dtype=np.float64)
-    if matrix.shape != (4, 4) or not is_valid_pose(matrix):
-        raise MessageConversionError(f"not a finite 4x4 rigid transform: {matrix.tolist()}")
+    (tx, ty, tz), (x, y, z, w) = rigid_parts(matrix)
     factory = resolve_factory(factory)
-    x, y, z, w = (float(v) for v in matrix_to_quaternion(matrix[:3, :3]))
-    tx, ty, tz = (float(v) for v in matrix[:3, 3])
     return factory.make(
         "geometry_msgs/msg/TransformStamped",
         header=make_header(stamp_ns, parent_frame, factory),
