@@ -32,6 +32,7 @@ detector:
     max_verifications: 10  # most candidates verified per keyframe, followed loops included (0 = no limit) [0, 10000]
     verified_score: fused  # how a verified candidate scores (inlier-ratio | clique | fused)
     min_verified_score: 0.92  # verified score a RANSAC-accepted candidate needs to become a loop closure [0, 2]
+    score_quantile: 0.0  # also verify candidates in this best fraction of all scores seen so far (0 = off) [0, 0.5]
     accept_unverified: false  # report scores without verification (evaluation only)
     max_rotation_deg: 0.0  # reject loops whose estimated rotation exceeds this (deg; 0 = no limit) [0, 180]
     max_closures: 3  # accepted loops kept per keyframe, most inliers first (0 = all) [0, 10000]

@@ -170,6 +170,13 @@ def _add_verification_arguments(parser: argparse.ArgumentParser, defaults: EvalS
         help="... and every pair whose GNN score is above this (default %(default)s)",
     )
     parser.add_argument(
+        "--score-quantile",
+        type=float,
+        default=rule.score_quantile,
+        help="online protocol (the node's rule): also verify pairs among this best fraction of every "
+        "GNN score seen so far, the paper's top 0.5 %% made causal (0 = off; default %(default)s)",
+    )
+    parser.add_argument(
         "--verified-score",
         choices=VERIFIED_SCORES,
         default=rule.verified_score,
@@ -251,6 +258,7 @@ def _settings(args: argparse.Namespace) -> EvalSettings:
             verified_score=args.verified_score,
             min_verified_score=args.min_verified_score,
             max_rotation_deg=args.max_rotation_deg,
+            score_quantile=args.score_quantile,
         ),
         sequence=SequenceGuideConfig(
             args.sequence_depth, args.sequence_width, args.sequence_min_inlier_ratio

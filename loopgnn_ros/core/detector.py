@@ -24,6 +24,7 @@ from loopgnn_ros.core.clique import cosine_similarity
 from loopgnn_ros.core.features import EXTRACTOR_NAMES, Extractor, extractor_metric
 from loopgnn_ros.core.index import RetrievalConfig, VladIndex
 from loopgnn_ros.core.loop_rule import VERIFIED_SCORES, LoopRule
+from loopgnn_ros.core.score_quantile import ScoreQuantile
 from loopgnn_ros.core.scoring import SCORER_NAMES, CliqueScorer
 from loopgnn_ros.core.sequence_guide import SequenceGuide, SequenceGuideConfig
 from loopgnn_ros.core.settings import setting, validate
@@ -65,6 +66,8 @@ class DetectorConfig:
             paper's ``inlier-ratio``, the ``clique`` score or ``fused`` (their mean).
         min_verified_score: a RANSAC-accepted candidate becomes a loop closure only if its verified
             score reaches this (the node's accept rule; 0 = every RANSAC-accepted one).
+        score_quantile: also verify candidates among this best fraction of every score seen so far
+            (:class:`~loopgnn_ros.core.score_quantile.ScoreQuantile`; 0 = off).
         accept_unverified: report scores without verifying (vlad / pair-netvlad rows in evaluation).
         max_rotation_deg: reject verified loops whose estimated relative rotation exceeds this (the
             ground-truth loop definition allows 30°); 0 = no limit.
@@ -102,6 +105,12 @@ class DetectorConfig:
         low=0.0,
         high=2.0,
     )
+    score_quantile: float = setting(
+        LoopRule.score_quantile,
+        "also verify candidates in this best fraction of all scores seen so far (0 = off)",
+        low=0.0,
+        high=0.5,
+    )
     accept_unverified: bool = setting(False, "report scores without verification (evaluation only)")
     max_rotation_deg: float = setting(
         0.0, "reject loops whose estimated rotation exceeds this (deg; 0 = no limit)", low=0.0, high=180.0
@@ -126,6 +135,7 @@ class DetectorConfig:
             verified_score=self.verified_score,
             min_verified_score=self.min_verified_score,
             max_rotation_deg=self.max_rotation_deg,
+            score_quantile=self.score_quantile,
         )
 
 
@@ -234,6 +244,7 @@ class LoopDetector:
         self._embeddings: dict[int, npt.NDArray[np.float32]] = {}
         self._last_stamp: int | None = None
         self.guide = SequenceGuide(config.sequence)
+        self._quantile = ScoreQuantile()
         self._pool: ThreadPoolExecutor | None = None
         self._pair_verifier = pair_verifier
         self._reload()
@@ -397,8 +408,12 @@ class LoopDetector:
             order = rule.order(scores, sims)
         else:
             order, to_verify = rule.select(
-                scores, sims, lambda k: self.guide.suggests(keyframe.id, int(ids[k]))
+                scores,
+                sims,
+                lambda k: self.guide.suggests(keyframe.id, int(ids[k])),
+                self._quantile.threshold(rule.score_quantile),
             )
+        self._quantile.add(scores)
         # ... then verify them, in parallel when configured, and collect the outcomes in order
         verified = self._verify_all(keyframe.id, features, [int(ids[k]) for k in to_verify])
         outcomes = dict(zip(to_verify, verified, strict=True))

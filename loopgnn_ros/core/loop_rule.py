@@ -1,7 +1,8 @@
 """The loop rule: which candidates RANSAC verifies, how a verified pair scores, which pairs become loops.
 
 One copy, shared by the detector node and ``loopgnn evaluate``. Per keyframe the candidates are visited
-best clique score first; those scoring at least ``score_threshold``, and those continuing a loop just
+best clique score first; those scoring at least ``score_threshold`` (or within the best
+``score_quantile`` of every score seen so far), and those continuing a loop just
 confirmed (:mod:`loopgnn_ros.core.sequence_guide`), are verified, at most ``max_verifications`` of them.
 A verified pair ranks by :func:`verified_rank` (``verified_score``: the paper's inlier ratio, the clique
 score, or their mean), above every unverified pair; it becomes a loop closure when RANSAC accepted it,
@@ -63,6 +64,9 @@ class LoopRule:
         min_verified_score: a RANSAC-accepted pair becomes a loop only if its verified score (the rank
             minus 1: inlier ratio, clique score or their mean) is at least this.
         max_rotation_deg: reject loops whose estimated rotation exceeds this (0 = no limit).
+        score_quantile: also verify candidates among the best ``score_quantile`` fraction of every clique
+            score the detector has seen so far (the paper's top 0.5 %, made causal by
+            :class:`~loopgnn_ros.core.score_quantile.ScoreQuantile`; 0 = off).
     """
 
     score_threshold: float = 0.95
@@ -70,6 +74,7 @@ class LoopRule:
     verified_score: str = "fused"
     min_verified_score: float = 0.92
     max_rotation_deg: float = 0.0
+    score_quantile: float = 0.0
 
     def __post_init__(self) -> None:
         if self.verified_score not in VERIFIED_SCORES:
@@ -78,6 +83,8 @@ class LoopRule:
             )
         if self.max_verifications < 0 or self.min_verified_score < 0 or self.max_rotation_deg < 0:
             raise ValueError("max_verifications, min_verified_score and max_rotation_deg must be >= 0")
+        if not 0.0 <= self.score_quantile < 1.0:
+            raise ValueError(f"score_quantile must lie in [0, 1), not {self.score_quantile}")
 
     def order(self, scores: npt.NDArray[np.float32], similarities: npt.NDArray[np.float32]) -> list[int]:
         """Return the candidate indices best first: clique score, then VLAD similarity."""
@@ -88,6 +95,7 @@ class LoopRule:
         scores: npt.NDArray[np.float32],
         similarities: npt.NDArray[np.float32],
         continues_loop: Callable[[int], bool],
+        quantile_floor: float = float("inf"),
     ) -> tuple[list[int], list[int]]:
         """Return ``(order, to_verify)``: every candidate best first, and those to verify, in that order.
 
@@ -96,14 +104,17 @@ class LoopRule:
             similarities: ``[K]`` VLAD similarities (tie-break).
             continues_loop: candidate index -> whether it continues a loop confirmed for a recent
                 keyframe (the sequence guide); asked only of candidates the score alone does not pick.
+            quantile_floor: the running score quantile (``ScoreQuantile.threshold(score_quantile)``);
+                candidates at or above it are verified even below ``score_threshold``.
         """
         order = self.order(scores, similarities)
+        threshold = min(self.score_threshold, quantile_floor)
         budget = self.max_verifications if self.max_verifications > 0 else len(order)
         chosen: list[int] = []
         for k in order:
             if len(chosen) >= budget:
                 break
-            if float(scores[k]) >= self.score_threshold or continues_loop(k):
+            if float(scores[k]) >= threshold or continues_loop(k):
                 chosen.append(k)
         return order, chosen
 

@@ -224,8 +224,12 @@ def test_sequence_guide_follows_a_revisit_the_scorer_misses(
     guide = SequenceGuideConfig(depth=2, width=3, min_inlier_ratio=0.5)
 
     def run(sequence: SequenceGuideConfig) -> list:
+        # every RANSAC-accepted pair is published (the followed ones score 0, below the accept rule)
         config = DetectorConfig(
-            max_verifications=3, retrieval=RetrievalConfig(exclude_recent=10), sequence=sequence
+            max_verifications=3,
+            min_verified_score=0.0,
+            retrieval=RetrievalConfig(exclude_recent=10),
+            sequence=sequence,
         )
         detector = LoopDetector(config, INTRINSICS, None, vocabulary, _OneShotScorer(seed - 11))
         return _run(detector, poses, feats)

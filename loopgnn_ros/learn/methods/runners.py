@@ -81,6 +81,7 @@ def _detector_config(
         verified_score=rule.verified_score,
         min_verified_score=rule.min_verified_score,
         max_rotation_deg=rule.max_rotation_deg,
+        score_quantile=rule.score_quantile if mode == "rule" else 0.0,
         # the node's per-keyframe cap decides which accepted pairs are published (the closure columns);
         # every verified pair keeps its rank either way
         max_closures=DetectorConfig.max_closures if mode != "scores" else 0,
