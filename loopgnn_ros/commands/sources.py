@@ -181,10 +181,20 @@ def cache_dir_of(args: argparse.Namespace) -> Path | None:
 
 
 def disable_progress_bars() -> None:
-    """Hide every tqdm bar of this process, those of the library code included (``TQDM_DISABLE``)."""
+    """Hide every tqdm bar of this process, those of the library code included.
+
+    ``TQDM_DISABLE`` covers child processes and a tqdm imported later; tqdm reads it once, at import, so
+    the class already imported is switched off as well.
+    """
     import os
+    from functools import partialmethod
+
+    import tqdm.std
 
     os.environ["TQDM_DISABLE"] = "1"
+    if not getattr(tqdm.std.tqdm, "_loopgnn_disabled", False):
+        tqdm.std.tqdm.__init__ = partialmethod(tqdm.std.tqdm.__init__, disable=True)  # type: ignore[method-assign]
+        tqdm.std.tqdm._loopgnn_disabled = True  # type: ignore[attr-defined]
 
 
 def iter_sequences(

@@ -47,3 +47,25 @@ def test_one_cache_flag_with_a_default(name: str, tmp_path: Path, monkeypatch: p
     monkeypatch.setenv("HOME", str(tmp_path))
     monkeypatch.delenv("XDG_CACHE_HOME", raising=False)
     assert default_cache_dir() == tmp_path / ".cache" / "loopgnn_ros"
+
+
+def test_no_progress_hides_bars_of_a_tqdm_imported_before_it() -> None:
+    import os
+    import subprocess
+    import sys
+
+    script = (
+        "import tqdm\n"  # imported first, as the library code does before the flag is read
+        "from loopgnn_ros.commands.sources import disable_progress_bars\n"
+        "if DISABLE: disable_progress_bars()\n"
+        "for _ in tqdm.tqdm(range(3), desc='busy-bar', leave=False): pass\n"
+    )
+    for disable in (False, True):
+        run = subprocess.run(
+            [sys.executable, "-c", script.replace("DISABLE", str(disable))],
+            capture_output=True,
+            text=True,
+            check=True,
+            env={k: v for k, v in os.environ.items() if k != "TQDM_DISABLE"},
+        )
+        assert ("busy-bar" in run.stderr) is not disable
