@@ -137,6 +137,8 @@ class _Copier:
             return None
         x0, y0 = np.floor(px.min(axis=0)).astype(int)
         x1, y1 = np.ceil(px.max(axis=0)).astype(int) + 1
+        if x1 + 1 > w or y1 + 1 > h:  # the window would be clipped at the layout's edge
+            return None
         local = np.zeros((y1 - y0 + 1, x1 - x0 + 1), np.uint8)
         cv2.fillPoly(local, [np.round(px - [x0, y0]).astype(np.int32)], 1)
         return (slice(y0, y1 + 1), slice(x0, x1 + 1)), local.astype(bool)

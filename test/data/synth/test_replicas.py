@@ -140,3 +140,9 @@ def test_ground_patch_moves_the_ground_rigidly() -> None:
         np.testing.assert_allclose(moved, source, atol=1)  # OpenCV's fixed-point bilinear warp
     far = center_dst + np.array([3.0, 0.0])  # outside the disc: untouched
     np.testing.assert_array_equal(out[texel(far)], texture[texel(far)])
+
+
+def test_a_footprint_at_the_layout_edge_is_skipped_not_an_index_error() -> None:
+    # train seed 3 places an object whose grown footprint ends one cell short of the raster's edge
+    seq = make_sequence("td2", seed=3, n_frames=4, split="train", aliasing="heavy")
+    assert len(seq.replicas) >= 4
