@@ -40,7 +40,7 @@ from msg_adapters.poses import (
     stamped_pose_to_odometry,
     stamped_pose_to_pose_stamped,
 )
-from msg_adapters.stamps import header_stamp_ns, make_header, ns_to_stamp, stamp_to_ns
+from msg_adapters.stamps import header_stamp_ns, make_header, ns_to_stamp, restamp_cdr_header, stamp_to_ns
 from msg_adapters.transforms import matrix_to_transform_stamped, tf_message, transform_stamped_to_matrix
 from msg_adapters.typestore import (
     LOOPGNN_MESSAGE_NAMES,
@@ -87,6 +87,7 @@ __all__ = [
     "pose_stamped_to_stamped_pose",
     "register_loopgnn_types",
     "resolve_factory",
+    "restamp_cdr_header",
     "stamp_to_ns",
     "stamped_pose_from_msg",
     "stamped_pose_to_odometry",

@@ -23,6 +23,7 @@ if TYPE_CHECKING:
 __all__ = [
     "SourceError",
     "add_cache_arguments",
+    "add_nclt_arguments",
     "add_seeds_argument",
     "add_source_arguments",
     "cache_dir_of",
@@ -31,7 +32,7 @@ __all__ = [
     "source_spec",
 ]
 
-_INPUTS_HELP = "bags, keyframe folders or image folders (with --loop-gt)"
+_INPUTS_HELP = "bags, raw NCLT sessions, keyframe folders or image folders (with --loop-gt)"
 
 
 class SourceError(Exception):
@@ -67,6 +68,7 @@ def add_source_arguments(
     if loop_gt:
         parser.add_argument("--loop-gt", type=Path, default=None, help="loop matrix of an image folder")
     _add_image_folder_arguments(parser)
+    add_nclt_arguments(parser)
     if features:
         from loopgnn_ros.learn.methods.settings import EvalSettings
 
@@ -114,6 +116,21 @@ def _add_image_folder_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_nclt_arguments(parser: argparse.ArgumentParser) -> None:
+    """Declare how a raw NCLT session is read: ``--camera`` and ``--date``."""
+    parser.add_argument(
+        "--camera",
+        type=int,
+        choices=range(6),
+        default=None,
+        metavar="N",
+        help="Ladybug3 camera 0-5 of raw NCLT sessions (default 5; others need cam_params K_camN, x_lb3_cN)",
+    )
+    parser.add_argument(
+        "--date", default=None, help="date of a raw NCLT session folder that holds several (YYYY-MM-DD)"
+    )
+
+
 class _Seeds(argparse.Action):
     """Collect seeds given as ``0 1 2`` (or the older ``0,1,2``) into one list of ints."""
 
@@ -155,6 +172,8 @@ def source_spec(args: argparse.Namespace, *, keyframe_distance_m: float | None =
         keyframe_distance_m=keyframe_distance_m,
         image_size=getattr(args, "image_size", None),
         rim_mask=getattr(args, "rim_mask", None),
+        camera=getattr(args, "camera", None),
+        date=getattr(args, "date", None),
     )
 
 

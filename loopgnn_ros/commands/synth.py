@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from loopgnn_ros.data.bags import BAG_FORMATS
-from loopgnn_ros.data.datasets import DATASET_NAMES
+from loopgnn_ros.data.datasets import SYNTH_PRESETS
 from loopgnn_ros.data.synth.replicas import ALIASING_LEVELS
 
 if TYPE_CHECKING:
@@ -25,7 +25,7 @@ _FALLBACK_FRAMES = 600
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the synth options to ``parser``."""
-    parser.add_argument("--preset", choices=DATASET_NAMES, default="td2", help="dataset layout to imitate")
+    parser.add_argument("--preset", choices=SYNTH_PRESETS, default="td2", help="dataset layout to imitate")
     parser.add_argument("--seed", type=int, default=0, help="world and trajectory seed")
     parser.add_argument("--frames", type=int, default=None, help="camera frames (default: the generator's)")
     parser.add_argument("--out", type=Path, required=True, help="bag path (.bag, .mcap, .db3 or a folder)")

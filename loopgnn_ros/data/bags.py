@@ -4,7 +4,9 @@ Reading: `BagKeyframeReader` opens a ``.bag``, a ROS 2 bag folder or its ``.mcap
 with `rosbags.highlevel.AnyReader`, finds the dataset's topics (from a config or detected), pairs
 every camera image with the nearest odometry and ground-truth messages within the dataset's
 tolerance (`loopgnn_ros.core.sync.ApproximateTimePairer`), selects keyframes every
-``keyframe_distance_m`` of odometry path, and prepares only the keyframe images.
+``keyframe_distance_m`` of odometry path (or ground-truth path, as the dataset config's ``keyframe_poses``
+says), and prepares only the keyframe images. An image whose header stamp is zero (nclt2ros writes
+them so) is stamped with its bag time.
 Message conversion is `msg_adapters`' job. Writing is `loopgnn_ros.data.writer.BagWriter`.
 """
 
@@ -200,6 +202,7 @@ class ReadStats:
     ground_truth: int = 0
     keyframes: int = 0
     invalid_poses: int = 0
+    zero_stamps: int = 0
     pairing: PairerStats = field(default_factory=PairerStats)
 
 
@@ -306,14 +309,14 @@ class BagKeyframeReader:
                 total=total, desc=f"reading {self.name}", unit="msg", disable=not progress, leave=False
             )
             try:
-                for conn, _, raw in reader.messages(connections=conns):
+                for conn, bag_ns, raw in reader.messages(connections=conns):
                     bar.update(1)
                     stream = by_topic[conn.topic]
                     msg = reader.deserialize(raw, conn.msgtype)
                     if stream == "image":
                         self.stats.images += 1
                         item: Any = msg
-                        stamp = header_stamp_ns(msg)
+                        stamp = header_stamp_ns(msg) or self._bag_stamp(int(bag_ns))
                     else:
                         if stream == "odometry":
                             self.stats.odometry += 1
@@ -330,6 +333,12 @@ class BagKeyframeReader:
                 yield from (self._paired(m) for m in pairer.flush())
             finally:
                 bar.close()
+
+    def _bag_stamp(self, bag_ns: int) -> int:
+        if not self.stats.zero_stamps:
+            _LOG.info("bag %s: images with a zero header stamp take their bag time", self.path)
+        self.stats.zero_stamps += 1
+        return bag_ns
 
     def _paired(self, match: Any) -> PairedFrame:
         return PairedFrame(
@@ -352,11 +361,14 @@ class BagKeyframeReader:
     def records(self, *, progress: bool = False) -> Iterator[KeyframeRecord]:
         """Yield the keyframes (with prepared images) in time order."""
         selector = KeyframeSelector(self.keyframe_distance_m)
+        on_gt = self.config.keyframe_poses == "ground_truth" and self.topics.ground_truth is not None
         for frame in self.frames(progress=progress):
             pose_source = frame.odometry if frame.odometry is not None else frame.ground_truth
-            assert pose_source is not None
+            spacing = frame.ground_truth if on_gt else pose_source
+            if pose_source is None or spacing is None:
+                continue
             try:
-                is_keyframe = selector.offer(frame.stamp_ns, pose_source.pose)
+                is_keyframe = selector.offer(frame.stamp_ns, spacing.pose)
             except ValueError as exc:
                 self.stats.invalid_poses += 1
                 _LOG.debug("skipping frame at %d: %s", frame.stamp_ns, exc)

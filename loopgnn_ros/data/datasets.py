@@ -17,9 +17,25 @@ from scipy.spatial.transform import Rotation
 
 from loopgnn_ros.core.types import CameraIntrinsics
 
-__all__ = ["DATASET_NAMES", "DatasetConfig", "DatasetTopics", "config_dir", "load_dataset_config"]
+__all__ = [
+    "DATASET_NAMES",
+    "INTRINSICS_SOURCES",
+    "KEYFRAME_POSES",
+    "SYNTH_PRESETS",
+    "DatasetConfig",
+    "DatasetTopics",
+    "config_dir",
+    "load_dataset_config",
+]
 
-DATASET_NAMES = ("td2", "nclt")
+#: the shipped dataset configs (``config/datasets/<name>.yaml``), in the order topic detection tries them
+DATASET_NAMES = ("td2", "nclt", "nclt-ros1")
+#: the datasets the synthetic generator imitates
+SYNTH_PRESETS = ("td2", "nclt")
+#: where the nodes take the intrinsics from: the bag's camera_info topic, or the config (bags without one)
+INTRINSICS_SOURCES = ("camera_info", "config")
+#: which pose stream the keyframe spacing is measured on
+KEYFRAME_POSES = ("odometry", "ground_truth")
 
 
 def config_dir() -> Path:
@@ -67,6 +83,10 @@ class DatasetConfig:
         keyframe_distance_m: path length between keyframes.
         pairing_tolerance_ns: image / odometry stamps closer than this are paired.
         retrieval_ratio: default VLAD neighbourhood as a fraction of the map.
+        intrinsics_source: ``camera_info`` (the bags carry it) or ``config`` (they do not: the nodes' parameter
+            file holds the intrinsics above).
+        keyframe_poses: ``odometry`` or ``ground_truth``: the path keyframes are spaced on (the keyframe pose
+            itself stays the odometry where there is one).
     """
 
     name: str
@@ -84,6 +104,8 @@ class DatasetConfig:
     keyframe_distance_m: float
     pairing_tolerance_ns: int
     retrieval_ratio: float
+    intrinsics_source: str = "camera_info"
+    keyframe_poses: str = "odometry"
 
     @property
     def prepared_intrinsics(self) -> CameraIntrinsics:
@@ -131,11 +153,17 @@ class DatasetConfig:
                 keyframe_distance_m=float(data["keyframe_distance_m"]),
                 pairing_tolerance_ns=int(float(data["pairing_tolerance_s"]) * 1e9),
                 retrieval_ratio=float(data["retrieval_ratio"]),
+                intrinsics_source=str(data.get("intrinsics_source", "camera_info")),
+                keyframe_poses=str(data.get("keyframe_poses", "odometry")),
             )
         except (KeyError, TypeError) as exc:
             raise ValueError(f"dataset config is missing or has a malformed entry: {exc}") from exc
         if config.bag_format not in ("ros1", "ros2"):
             raise ValueError(f"bag_format must be ros1 or ros2, not {config.bag_format!r}")
+        if config.intrinsics_source not in INTRINSICS_SOURCES:
+            raise ValueError(f"intrinsics_source must be one of {INTRINSICS_SOURCES}, not {config.intrinsics_source!r}")
+        if config.keyframe_poses not in KEYFRAME_POSES:
+            raise ValueError(f"keyframe_poses must be one of {KEYFRAME_POSES}, not {config.keyframe_poses!r}")
         if not 0 < config.valid_rows <= config.height:
             raise ValueError(f"valid_rows must be in (0, {config.height}], got {config.valid_rows}")
         if config.keyframe_distance_m <= 0 or not 0 < config.retrieval_ratio <= 1:
@@ -144,7 +172,7 @@ class DatasetConfig:
 
 
 def load_dataset_config(name_or_path: str | Path) -> DatasetConfig:
-    """Load a dataset config by name (``td2``, ``nclt``) or from a YAML file path.
+    """Load a dataset config by name (``td2``, ``nclt``, ``nclt-ros1``) or from a YAML file path.
 
     Raises:
         FileNotFoundError: if no such dataset config exists.

@@ -7,6 +7,17 @@ Keyframe folder: one keyframe per prefix, in sorted order, e.g. for TD2::
     000000_gt_abs_pose.npy        4x4 ground truth in the world frame (optional; preferred for labels)
     000000_ov_msckf_pose.npy      4x4 odometry pose (optional; else the ground truth is the pose)
 
+What is known of the released data (the reference implementation, robot-learning-freiburg/loopgnn,
+``learning/loopgnn/data/{td2,nclt}_keyframes.py``, ``data/nclt/keyframe_saver.py``, ``README.md``): one zip per
+sequence (``aisdatasets.cs.uni-freiburg.de/loopgnn/<td2|nclt>/<train|test>/<sequence>.zip``), a folder per
+sequence; NCLT files are ``{index:06d}_cam5.png`` (undistorted, turned upright: 1232 x 1616),
+``_gt_abs_pose.npy`` (float64 4x4 of NCLT's ground truth as it is, NED world and FRD body) and ``_gt_pose.npy``
+(``inv(T_0) @ T_i``), a keyframe every 0.5 m of ground-truth path. NCLT poses are turned to the FLU frames
+of `loopgnn_ros.data.nclt_raw` on reading (dataset ``nclt-ros1``). TD2 files are ``*_image_left_color.png``
+(1024 x 544), ``_gt_pose.npy``, ``_gt_abs_pose.npy`` and ``_ov_msckf_pose.npy`` (OpenVINS' estimate); their
+prefix and pose frames are not documented there. There are no split files: the splits are the sequence lists
+of ``learning/config/config_<dataset>.yaml`` and the download paths.
+
 The prefix is a keyframe index or a stamp (integer nanoseconds when it has 16 digits or more,
 seconds when it has a decimal point or 10 digits). Image folder: images in natural sort order
 (``img2.png`` before ``img10.png``), no poses, and optionally a loop matrix whose entry
@@ -61,7 +72,15 @@ __all__ = [
 _LOG = logging.getLogger(__name__)
 
 #: image file name suffix of each dataset in the released keyframe folders
-KEYFRAME_IMAGE_SUFFIXES: dict[str, str] = {"td2": "_image_left_color.png", "nclt": "_cam5.png"}
+KEYFRAME_IMAGE_SUFFIXES: dict[str, str] = {
+    "td2": "_image_left_color.png",
+    "nclt": "_cam5.png",
+    "nclt-ros1": "_cam5.png",
+}
+#: the dataset a folder's image names tell (the released NCLT keyframes are real NCLT frames)
+_DETECTED = {"_image_left_color.png": "td2", "_cam5.png": "nclt-ros1"}
+#: datasets whose released poses are NCLT's NED / FRD frames, turned to FLU on reading
+_NED_POSES = ("nclt-ros1",)
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif", ".tiff")
 _GT = "_gt_pose.npy"
 _GT_ABS = "_gt_abs_pose.npy"
@@ -156,11 +175,11 @@ def is_keyframe_folder(path: Path) -> bool:
 
 
 def _detect_keyframe_dataset(path: Path) -> str:
-    found = [name for name, suffix in KEYFRAME_IMAGE_SUFFIXES.items() if any(path.glob(f"*{suffix}"))]
+    found = [name for suffix, name in _DETECTED.items() if any(path.glob(f"*{suffix}"))]
     if len(found) != 1:
         raise FolderError(
             f"{path}: cannot tell the dataset from the image names (found {found or 'none'} of "
-            f"{list(KEYFRAME_IMAGE_SUFFIXES.values())}); pass dataset='td2' or 'nclt'"
+            f"{list(_DETECTED)}); pass dataset='td2' or 'nclt-ros1'"
         )
     return found[0]
 
@@ -187,6 +206,9 @@ def load_keyframe_folder(path: Path, *, dataset: str | None = None) -> KeyframeS
     gt_rel = np.stack([_load_pose(path / f"{pre}{_GT}") for pre in prefixes])
     gt = np.stack([_load_pose(path / f"{pre}{_GT_ABS}") for pre in prefixes]) if has_abs else gt_rel
     odom = np.stack([_load_pose(path / f"{pre}{_ODOM}") for pre in prefixes]) if has_odom else gt_rel
+    if config.name in _NED_POSES:
+        flip = np.diag([1.0, -1.0, -1.0, 1.0])
+        gt_rel, gt, odom = (flip @ p @ flip for p in (gt_rel, gt, odom))
     stamps = [parse_stamp(pre, i) for i, pre in enumerate(prefixes)]
     if any(b <= a for a, b in itertools.pairwise(stamps)):
         raise FolderError(f"{path}: keyframe stamps do not increase in sorted file order")

@@ -1,8 +1,8 @@
 """Read any supported source into a `KeyframeSequence`: the dispatch above the readers and the cache.
 
-`load_sequence` accepts a ROS 1 ``.bag``, a ROS 2 bag folder or its ``.mcap``/``.db3`` file, a keyframe
-folder in the released LoopGNN layout, or an image folder with a loop matrix, and picks the reader
-(`loopgnn_ros.data.bags`, `loopgnn_ros.data.folders`). With ``cache_dir`` the prepared keyframes are
+`load_sequence` accepts a ROS 1 ``.bag``, a ROS 2 bag folder or its ``.mcap``/``.db3`` file, a raw NCLT
+session folder, a keyframe folder in the released LoopGNN layout, or an image folder with a loop matrix, and
+picks the reader (`loopgnn_ros.data.bags`, `loopgnn_ros.data.nclt_raw`, `loopgnn_ros.data.folders`). With ``cache_dir`` the prepared keyframes are
 stored once (`loopgnn_ros.data.cache`) and read back on later calls. How a source is read (dataset,
 loop matrix, keyframe spacing; an image folder's size and lens-rim mask) travels as one `SourceSpec`.
 """
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from loopgnn_ros.data import folders
+from loopgnn_ros.data import folders, nclt_raw
 from loopgnn_ros.data.bags import BagKeyframeReader, load_bag_sequence
 from loopgnn_ros.data.cache import KeyframeCache, fingerprint
 from loopgnn_ros.data.preparation import ImageSize
@@ -46,6 +46,8 @@ class SourceSpec:
         image_size: size an image folder is prepared at; None = long side 512 px, aspect kept (with a
             dataset: its size). Bags and keyframe folders always take their dataset's size.
         rim_mask: ``auto`` or ``off``: fill an image folder's dark lens border (None = ``auto``).
+        camera: Ladybug3 camera of a raw NCLT session (None = 5).
+        date: date of a raw NCLT session folder holding several (None = its only one).
     """
 
     dataset: str | None = None
@@ -53,6 +55,8 @@ class SourceSpec:
     keyframe_distance_m: float | None = None
     image_size: ImageSize | None = None
     rim_mask: str | None = None
+    camera: int | None = None
+    date: str | None = None
 
     def cache_parameters(self, source: Path) -> dict[str, Any]:
         """Return the parameters that select a keyframe-cache entry for ``source``.
@@ -67,14 +71,21 @@ class SourceSpec:
             "keyframe_distance_m": None if distance is None else float(distance),
             "loop_gt": None if self.loop_gt is None else fingerprint(self.loop_gt),
         }
-        if _is_image_folder(Path(source)):
+        if nclt_raw.is_nclt_session(Path(source)):
+            params["nclt"] = {"camera": self.camera, "date": self.date}
+        elif _is_image_folder(Path(source)):
             size = "default" if self.image_size is None else str(self.image_size)
             params["image_folder"] = {"image_size": size, "rim_mask": self.rim_mask or "auto"}
         return params
 
 
 def _is_image_folder(path: Path) -> bool:
-    return path.is_dir() and not is_bag(path) and not folders.is_keyframe_folder(path)
+    return (
+        path.is_dir()
+        and not is_bag(path)
+        and not folders.is_keyframe_folder(path)
+        and not nclt_raw.is_nclt_session(path)
+    )
 
 
 def is_bag(path: Path) -> bool:
@@ -131,6 +142,8 @@ def read_source(path: Path, spec: SourceSpec | None = None, *, progress: bool = 
         raise ValueError(
             f"{path}: not a bag ({', '.join(BAG_SUFFIXES)} or a folder with metadata.yaml) or a folder"
         )
+    if nclt_raw.is_nclt_session(path):
+        return _nclt_session(path, spec).sequence()
     if folders.is_keyframe_folder(path):
         return folders.load_keyframe_folder(path, dataset=spec.dataset)
     return folders.load_image_folder(
@@ -168,6 +181,9 @@ def stream_source(
     if is_bag(source):
         reader = BagKeyframeReader(source, dataset=spec.dataset, keyframe_distance_m=spec.keyframe_distance_m)
         return reader.template(), reader.records(progress=progress)
+    if nclt_raw.is_nclt_session(source):
+        session = _nclt_session(source, spec)
+        return session.template(), session.records()
     sequence = read_source(source, spec)
     gt = sequence.gt_poses
     records = (
@@ -175,3 +191,13 @@ def stream_source(
         for i, k in enumerate(sequence.keyframes)
     )
     return sequence, records
+
+
+def _nclt_session(path: Path, spec: SourceSpec) -> nclt_raw.NcltSession:
+    return nclt_raw.NcltSession(
+        path,
+        camera=spec.camera,
+        date=spec.date,
+        dataset=spec.dataset,
+        keyframe_distance_m=spec.keyframe_distance_m,
+    )

@@ -10,6 +10,7 @@ files.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import TYPE_CHECKING
 
 from loopgnn_ros.nodes.params import ParamValue
@@ -71,8 +72,16 @@ def dataset_detector_values(dataset: DatasetConfig) -> dict[str, ParamValue]:
         keyframe_distance_m=dataset.keyframe_distance_m,
         pairing_tolerance_s=dataset.pairing_tolerance_ns / 1e9,
     )
+    if dataset.intrinsics_source == "config":  # bags without camera_info: the intrinsics travel as parameters
+        intr = dataset.intrinsics
+        node = replace(
+            node, fx=intr.fx, fy=intr.fy, cx=intr.cx, cy=intr.cy, width=intr.width, height=intr.height
+        )
     values = flatten(node)
-    keep = ("image_topic", "image_transport", "camera_info_topic", "odometry_topic", "fx", "valid_rows")
+    keep: tuple[str, ...] = ("image_topic", "image_transport", "camera_info_topic", "odometry_topic", "fx")
+    if dataset.intrinsics_source == "config":
+        keep += ("fy", "cx", "cy", "width", "height")
+    keep += ("valid_rows",)
     out: dict[str, ParamValue] = {name: values[name] for name in keep}
     out.update({name: v for name, v in values.items() if name.startswith("body_t_camera.")})
     out["keyframe_distance_m"] = values["keyframe_distance_m"]

@@ -1,7 +1,8 @@
 """``replay``: publish a dataset bag's camera, odometry and ground-truth topics live, with /clock.
 
 ROS 2 bags are passed through as raw CDR bytes (rclpy's serialized publish); ROS 1 bags are converted
-to CDR on the byte level with a ROS 2 typestore's ``ros1_to_cdr``. Messages go out paced by their bag
+to CDR on the byte level with a ROS 2 typestore's ``ros1_to_cdr``. A camera message whose header stamp is
+zero (nclt2ros bags are written so) goes out stamped with its bag time. Messages go out paced by their bag
 time divided by ``--rate``, each preceded by a ``/clock`` tick so that nodes can run with
 ``use_sim_time``. Every publisher is RELIABLE (best effort drops large images).
 """
@@ -157,6 +158,7 @@ def replay(node: Any, options: ReplayOptions) -> int:
     from tqdm import tqdm
 
     from loopgnn_ros.data.datasets import load_dataset_config
+    from msg_adapters import restamp_cdr_header
 
     qos = QoSProfile(
         history=HistoryPolicy.KEEP_LAST,
@@ -208,6 +210,8 @@ def replay(node: Any, options: ReplayOptions) -> int:
             if delay > 0:
                 time.sleep(delay)
             data = bytes(ros2_store.ros1_to_cdr(raw, conn.msgtype)) if convert else bytes(raw)
+            if conn.topic in image_topics:
+                data = restamp_cdr_header(data, stamp)
             clock = Clock()
             clock.clock.sec, clock.clock.nanosec = divmod(stamp, 1_000_000_000)
             clock_pub.publish(clock)
