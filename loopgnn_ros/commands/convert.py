@@ -91,8 +91,13 @@ def _events(session: NcltSession) -> Iterator[tuple[int, int, str, int]]:
     ]
     for order, (name, table) in enumerate((("odom", session.odometry), ("gt", session.ground_truth)), 1):
         if table is not None:
-            streams.append(((int(u) * 1000, order, name, i) for i, u in enumerate(table[0])))
+            streams.append(_rows(table[0], order, name))
     return heapq.merge(*streams)
+
+
+def _rows(utimes: npt.NDArray[np.int64], order: int, name: str) -> Iterator[tuple[int, int, str, int]]:
+    for i, utime in enumerate(utimes):
+        yield int(utime) * 1000, order, name, i
 
 
 def _scaled(image: npt.NDArray[np.uint8], scale: float) -> npt.NDArray[np.uint8]:

@@ -11,6 +11,9 @@ from loopgnn_ros.data.datasets import DatasetConfig
 
 __all__ = ["BagWriter", "bag_format_for"]
 
+#: standard definitions a rosbags typestore may lack (its ROS 1 Noetic store has no tf2_msgs)
+_MISSING_DEFINITIONS = {"tf2_msgs/msg/TFMessage": "geometry_msgs/TransformStamped[] transforms"}
+
 
 def bag_format_for(out: Path, requested: str | None, dataset: DatasetConfig) -> tuple[str, Path]:
     """Return the writer format and the bag path to create for an output path.
@@ -87,6 +90,11 @@ class BagWriter:
         if self._writer is None:
             raise BagError("BagWriter is not open: use it in a with-block")
         store = self._ros1_typestore if self._ros1_typestore is not None else self.typestore
+        for typestore in {id(s): s for s in (store, self.typestore)}.values():
+            if msgtype not in typestore.fielddefs and msgtype in _MISSING_DEFINITIONS:
+                from rosbags.typesys import get_types_from_msg
+
+                typestore.register(get_types_from_msg(_MISSING_DEFINITIONS[msgtype], msgtype))
         self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=store)
         self.counts[topic] = 0
 
