@@ -78,7 +78,9 @@ def texture(seed: int = 5) -> npt.NDArray[np.uint8]:
     """Return a corner-rich RGB strip whose columns stand for headings."""
     rng = np.random.default_rng(seed)
     strip = cv2.resize(
-        (rng.random((12, 120, 3)) * 255).astype(np.uint8), (RAW_H * 10, RAW_W), interpolation=cv2.INTER_NEAREST
+        (rng.random((12, 120, 3)) * 255).astype(np.uint8),
+        (RAW_H * 10, RAW_W),
+        interpolation=cv2.INTER_NEAREST,
     )
     return np.asarray(strip, dtype=np.uint8)
 
@@ -104,7 +106,11 @@ def flip_map_lines(width: int, height: int) -> list[str]:
 
 
 def write_nclt_session(
-    root: Path, *, frames: int = int(LAPS * FRAMES_PER_LAP), dates: tuple[str, ...] = (DATE,), cam_params: bool = True
+    root: Path,
+    *,
+    frames: int = int(LAPS * FRAMES_PER_LAP),
+    dates: tuple[str, ...] = (DATE,),
+    cam_params: bool = True,
 ) -> Drive:
     """Write a raw NCLT session (every date the same drive); return the drive."""
     from loopgnn_ros.data.folders import write_rgb
@@ -144,15 +150,17 @@ def _quat_xyzw(roll: float, pitch: float, yaw: float) -> npt.NDArray[np.float64]
     return np.asarray(Rotation.from_euler("xyz", [roll, pitch, yaw]).as_quat(), dtype=np.float64)
 
 
-def _odometry(factory: object, stamp_ns: int, frame: str, child: str, xyz: npt.ArrayLike, q: npt.ArrayLike) -> object:
+def _odometry(
+    factory: object, stamp_ns: int, frames: tuple[str, str], xyz: npt.ArrayLike, q: npt.ArrayLike
+) -> object:
     import msg_adapters as ma
     from loopgnn_ros.core.geometry import make_pose
     from loopgnn_ros.core.types import StampedPose
 
     return ma.stamped_pose_to_odometry(
         StampedPose(stamp_ns, make_pose(np.asarray(xyz), np.asarray(q))),
-        frame_id=frame,
-        child_frame_id=child,
+        frame_id=frames[0],
+        child_frame_id=frames[1],
         factory=factory,  # type: ignore[arg-type]
     )
 
@@ -167,14 +175,23 @@ def write_nclt2ros_bag(path: Path, *, frames: int = int(LAPS * FRAMES_PER_LAP)) 
         factory = ma.TypestoreFactory(writer.typestore)
         for topic, msgtype in NCLT2ROS_TOPICS.items():
             writer.add_topic(topic, msgtype)
-        lb3 = ma.matrix_to_transform_stamped(ssc_to_matrix([0.035, -0.002, 1.23, 0, 0, 0], degrees=True), 0, "base_link", "camera", factory)
+        lb3 = ma.matrix_to_transform_stamped(
+            ssc_to_matrix([0.035, -0.002, 1.23, 0, 0, 0], degrees=True), 0, "base_link", "camera", factory
+        )
         for k, utime in enumerate(d.utimes):
             stamp = int(utime) * 1000
             x, y, z, r, p, h = d.odom[k]
-            odom = _odometry(factory, stamp, "odom_link", "base_link", [x, -y, -z], _quat_xyzw(r, -p, -h))
+            odom = _odometry(factory, stamp, ("odom_link", "base_link"), [x, -y, -z], _quat_xyzw(r, -p, -h))
             writer.write("/odom", stamp, odom)
             x, y, z, r, p, h = d.gt[k]
-            gt = _odometry(factory, stamp, "ground_truth_link", "", [y - 107.724666286, x - 75.8293395278, -z], _quat_xyzw(r, p, h))
+            gt = _odometry(
+                factory,
+                stamp,
+                "ground_truth_link",
+                "",
+                [y - 107.724666286, x - 75.8293395278, -z],
+                _quat_xyzw(r, p, h),
+            )
             writer.write("/ground_truth", stamp, gt)
             tf = ma.matrix_to_transform_stamped(flu_pose(d.odom[k]), stamp, "odom_link", "base_link", factory)
             writer.write("/tf", stamp, ma.tf_message([tf], factory))
@@ -189,7 +206,7 @@ def write_nclt2ros_bag(path: Path, *, frames: int = int(LAPS * FRAMES_PER_LAP)) 
 
 
 def write_td2_bag(path: Path, *, frames: int = int(LAPS * FRAMES_PER_LAP)) -> Drive:
-    """Write a ROS 1 bag with TD2's topics (image bgr8 1024 x 544 scaled to 64 x 34, camera_info, two odometries)."""
+    """Write a ROS 1 bag with TD2's topics (bgr8 1024 x 544 as 64 x 34, camera_info, two odometries)."""
     import msg_adapters as ma
     from loopgnn_ros.core.types import CameraIntrinsics
     from loopgnn_ros.data.writer import BagWriter
@@ -207,18 +224,26 @@ def write_td2_bag(path: Path, *, frames: int = int(LAPS * FRAMES_PER_LAP)) -> Dr
                 ("/gps_odom", d.gt, "world"),
             ):
                 x, y, z, r, p, h = rows[k]
-                writer.write(topic, stamp, _odometry(factory, stamp, frame, "base_link", [x, y, z], _quat_xyzw(r, p, h)))
+                writer.write(
+                    topic,
+                    stamp,
+                    _odometry(factory, stamp, (frame, "base_link"), [x, y, z], _quat_xyzw(r, p, h)),
+                )
             if k % 4 == 0:
                 view = cv2.resize(upright_view(k // 4), (64, 34))
-                image = ma.array_to_image_msg(view, stamp_ns=stamp, frame_id=TD2_CAMERA_FRAME, encoding="bgr8", factory=factory)
+                image = ma.array_to_image_msg(
+                    view, stamp_ns=stamp, frame_id=TD2_CAMERA_FRAME, encoding="bgr8", factory=factory
+                )
                 writer.write("/multisense/left/image_rect_color", stamp, image)
                 info = ma.intrinsics_to_camera_info(intr, stamp, TD2_CAMERA_FRAME, factory)
                 writer.write("/multisense/left/camera_info", stamp, info)
     return d
 
 
-def write_released_nclt_keyframes(folder: Path, *, keyframes: int = int(LAPS * FRAMES_PER_LAP)) -> npt.NDArray[np.float64]:
-    """Write a released-style NCLT keyframe folder (6-digit index, _cam5.png upright, NED poses); return them."""
+def write_released_nclt_keyframes(
+    folder: Path, *, keyframes: int = int(LAPS * FRAMES_PER_LAP)
+) -> npt.NDArray[np.float64]:
+    """Write a released-style NCLT keyframe folder (6-digit index, upright _cam5.png, NED poses)."""
     from loopgnn_ros.data.folders import write_rgb
 
     d = drive(keyframes)

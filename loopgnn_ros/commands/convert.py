@@ -7,8 +7,8 @@ Example::
 The bag has the topics of nclt2ros (``config/datasets/nclt-ros1.yaml``): ``/images/raw<N>``
 (sensor_msgs/Image bgr8, upright, frame ``camera``, undistorted when cam_params has the U2D map, header
 stamps set), ``/images/raw<N>/camera_info``, ``/odom`` (wheel odometry, ``odom_link`` -> ``base_link``),
-``/ground_truth`` (frame ``ground_truth_link``) and ``/tf_static`` (``base_link`` -> ``camera``). Poses are in the
-FLU convention of `loopgnn_ros.data.nclt_raw`, ground truth and odometry alike.
+``/ground_truth`` (frame ``ground_truth_link``) and ``/tf_static`` (``base_link`` -> ``camera``). Poses are
+in the FLU convention of `loopgnn_ros.data.nclt_raw`, ground truth and odometry alike.
 """
 
 from __future__ import annotations
@@ -46,7 +46,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("kind", choices=("nclt",), help="what to convert: nclt = a raw NCLT session")
     parser.add_argument("session", type=Path, help="raw NCLT session folder (images/, ground_truth/, ...)")
     add_nclt_arguments(parser)
-    parser.add_argument("--out", type=Path, required=True, help="bag to write (.bag, .mcap, .db3 or a folder)")
+    parser.add_argument(
+        "--out", type=Path, required=True, help="bag to write (.bag, .mcap, .db3 or a folder)"
+    )
     parser.add_argument(
         "--format", choices=_FORMATS, default=None, help="bag format (default: from --out, else ros2-sqlite3)"
     )

@@ -83,8 +83,8 @@ class DatasetConfig:
         keyframe_distance_m: path length between keyframes.
         pairing_tolerance_ns: image / odometry stamps closer than this are paired.
         retrieval_ratio: default VLAD neighbourhood as a fraction of the map.
-        intrinsics_source: ``camera_info`` (the bags carry it) or ``config`` (they do not: the nodes' parameter
-            file holds the intrinsics above).
+        intrinsics_source: ``camera_info`` (the bags carry it) or ``config`` (they do not: the nodes'
+            parameter file holds the intrinsics above).
         keyframe_poses: ``odometry`` or ``ground_truth``: the path keyframes are spaced on (the keyframe pose
             itself stays the odometry where there is one).
     """
@@ -161,7 +161,9 @@ class DatasetConfig:
         if config.bag_format not in ("ros1", "ros2"):
             raise ValueError(f"bag_format must be ros1 or ros2, not {config.bag_format!r}")
         if config.intrinsics_source not in INTRINSICS_SOURCES:
-            raise ValueError(f"intrinsics_source must be one of {INTRINSICS_SOURCES}, not {config.intrinsics_source!r}")
+            raise ValueError(
+                f"intrinsics_source must be one of {INTRINSICS_SOURCES}, not {config.intrinsics_source!r}"
+            )
         if config.keyframe_poses not in KEYFRAME_POSES:
             raise ValueError(f"keyframe_poses must be one of {KEYFRAME_POSES}, not {config.keyframe_poses!r}")
         if not 0 < config.valid_rows <= config.height:

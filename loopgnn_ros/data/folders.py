@@ -8,15 +8,16 @@ Keyframe folder: one keyframe per prefix, in sorted order, e.g. for TD2::
     000000_ov_msckf_pose.npy      4x4 odometry pose (optional; else the ground truth is the pose)
 
 What is known of the released data (the reference implementation, robot-learning-freiburg/loopgnn,
-``learning/loopgnn/data/{td2,nclt}_keyframes.py``, ``data/nclt/keyframe_saver.py``, ``README.md``): one zip per
-sequence (``aisdatasets.cs.uni-freiburg.de/loopgnn/<td2|nclt>/<train|test>/<sequence>.zip``), a folder per
-sequence; NCLT files are ``{index:06d}_cam5.png`` (undistorted, turned upright: 1232 x 1616),
-``_gt_abs_pose.npy`` (float64 4x4 of NCLT's ground truth as it is, NED world and FRD body) and ``_gt_pose.npy``
-(``inv(T_0) @ T_i``), a keyframe every 0.5 m of ground-truth path. NCLT poses are turned to the FLU frames
-of `loopgnn_ros.data.nclt_raw` on reading (dataset ``nclt-ros1``). TD2 files are ``*_image_left_color.png``
-(1024 x 544), ``_gt_pose.npy``, ``_gt_abs_pose.npy`` and ``_ov_msckf_pose.npy`` (OpenVINS' estimate); their
-prefix and pose frames are not documented there. There are no split files: the splits are the sequence lists
-of ``learning/config/config_<dataset>.yaml`` and the download paths.
+``learning/loopgnn/data/{td2,nclt}_keyframes.py``, ``data/nclt/keyframe_saver.py``, ``README.md``):
+one zip per sequence (``aisdatasets.cs.uni-freiburg.de/loopgnn/<td2|nclt>/<train|test>/<sequence>.zip``),
+a folder per sequence. NCLT files are ``{index:06d}_cam5.png`` (undistorted, turned upright: 1232 x 1616),
+``_gt_abs_pose.npy`` (float64 4x4 of NCLT's ground truth as it is, NED world and FRD body) and
+``_gt_pose.npy`` (``inv(T_0) @ T_i``), a keyframe every 0.5 m of ground-truth path; their poses are turned
+to the FLU frames of `loopgnn_ros.data.nclt_raw` on reading (dataset ``nclt-ros1``). TD2 files are
+``*_image_left_color.png`` (1024 x 544), ``_gt_pose.npy``, ``_gt_abs_pose.npy`` and
+``_ov_msckf_pose.npy`` (OpenVINS' estimate); their prefix and pose frames are not documented there.
+There are no split files: the splits are the sequence lists of ``learning/config/config_<dataset>.yaml``
+and the download paths.
 
 The prefix is a keyframe index or a stamp (integer nanoseconds when it has 16 digits or more,
 seconds when it has a decimal point or 10 digits). Image folder: images in natural sort order

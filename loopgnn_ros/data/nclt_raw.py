@@ -275,7 +275,8 @@ class NcltSession:
             return date
         if len(dates) != 1:
             raise NcltError(
-                f"{self.root} holds images of {len(dates)} dates ({', '.join(dates) or 'none'}): pick one with --date"
+                f"{self.root} holds images of {len(dates)} dates ({', '.join(dates) or 'none'}): "
+                "pick one with --date"
             )
         return dates[0]
 
@@ -308,7 +309,7 @@ class NcltSession:
         return int(image.shape[1]), int(image.shape[0])
 
     def _intrinsics(self) -> CameraIntrinsics:
-        """Return the intrinsics of the turned, full-size image (K_cam<N>.csv, else the config's for cam 5)."""
+        """Return the turned full-size image's intrinsics (K_cam<N>.csv, else the config's for cam 5)."""
         k_path = self._params_file(f"K_cam{self.camera}.csv")
         if k_path is not None:
             return turned_intrinsics(np.loadtxt(k_path, delimiter=","), self.full_width, self.full_height)
@@ -321,7 +322,9 @@ class NcltSession:
         x_path = self._params_file(f"x_lb3_c{self.camera}.csv")
         if x_path is None:
             if self.camera != DEFAULT_CAMERA:
-                raise NcltError(f"{self.root}: camera {self.camera} needs cam_params/x_lb3_c{self.camera}.csv")
+                raise NcltError(
+                    f"{self.root}: camera {self.camera} needs cam_params/x_lb3_c{self.camera}.csv"
+                )
             return self.config.body_t_camera.copy()
         lb3_t_camera = ssc_to_matrix(np.loadtxt(x_path, delimiter=","), degrees=True)
         pose = FLU_T_FRD @ ssc_to_matrix(X_BODY_LB3, degrees=True) @ lb3_t_camera @ TURNED_T_OPTICAL

@@ -2,9 +2,10 @@
 
 `load_sequence` accepts a ROS 1 ``.bag``, a ROS 2 bag folder or its ``.mcap``/``.db3`` file, a raw NCLT
 session folder, a keyframe folder in the released LoopGNN layout, or an image folder with a loop matrix, and
-picks the reader (`loopgnn_ros.data.bags`, `loopgnn_ros.data.nclt_raw`, `loopgnn_ros.data.folders`). With ``cache_dir`` the prepared keyframes are
-stored once (`loopgnn_ros.data.cache`) and read back on later calls. How a source is read (dataset,
-loop matrix, keyframe spacing; an image folder's size and lens-rim mask) travels as one `SourceSpec`.
+picks the reader (`loopgnn_ros.data.bags`, `loopgnn_ros.data.nclt_raw`, `loopgnn_ros.data.folders`).
+With ``cache_dir`` the prepared keyframes are stored once (`loopgnn_ros.data.cache`) and read back on later
+calls. How a source is read (dataset, loop matrix, keyframe spacing; an image folder's size and lens-rim
+mask; a raw NCLT session's camera and date) travels as one `SourceSpec`.
 """
 
 from __future__ import annotations

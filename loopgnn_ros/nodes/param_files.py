@@ -213,7 +213,9 @@ def dataset_parameter_yaml(name: str) -> str:
     intr = dataset.intrinsics
     own = f"fx {intr.fx:g}, fy {intr.fy:g},\ncx {intr.cx:g}, cy {intr.cy:g} at {intr.width}x{intr.height}"
     if dataset.intrinsics_source == "config":
-        intrinsics = f"The bags carry no camera_info: the intrinsics are parameters (scaled to the image), {own}."
+        intrinsics = (
+            f"The bags carry no camera_info: the intrinsics are parameters (scaled to the image), {own}."
+        )
     else:
         intrinsics = f"The intrinsics come from the camera_info topic (fx: 0); the dataset's own are {own}."
     header = _DATASET_HEADER.format(

@@ -1,4 +1,4 @@
-"""``loopgnn convert nclt`` and ``loopgnn evaluate`` on a raw NCLT session (tiny fabricated TIFFs and CSVs)."""
+"""``loopgnn convert nclt`` and ``loopgnn evaluate`` on a raw NCLT session (tiny fabricated TIFFs, CSVs)."""
 
 from __future__ import annotations
 
@@ -21,7 +21,9 @@ def session(tmp_path: Path) -> Path:
     return tmp_path / "nclt"
 
 
-def test_convert_writes_the_nclt_layout(session: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_convert_writes_the_nclt_layout(
+    session: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     out = tmp_path / "converted"
     assert main(["convert", "nclt", str(session), "--camera", "5", "--scale", "0.5", "--out", str(out)]) == 0
     assert "convert 2012-01-22" in capsys.readouterr().err  # the progress bar
@@ -46,7 +48,9 @@ def test_convert_writes_the_nclt_layout(session: Path, tmp_path: Path, capsys: p
     first = images[0]
     assert (first.encoding, first.header.frame_id, first.width, first.height) == ("bgr8", "camera", 24, 32)
     k = turned_intrinsics(rl.K_RAW, rl.RAW_W, rl.RAW_H).scaled(24, 32)
-    assert np.allclose(np.asarray(infos[0].k).reshape(3, 3)[[0, 1, 0, 1], [0, 1, 2, 2]], [k.fx, k.fy, k.cx, k.cy])
+    assert np.allclose(
+        np.asarray(infos[0].k).reshape(3, 3)[[0, 1, 0, 1], [0, 1, 2, 2]], [k.fx, k.fy, k.cx, k.cy]
+    )
     # the bag reads as the session does: the same keyframes, ground truth and loops
     bag, raw_seq = load_sequence(out), load_sequence(session)
     assert bag.dataset == raw_seq.dataset == "nclt-ros1"

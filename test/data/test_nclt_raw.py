@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import real_layouts as rl
 
 from loopgnn_ros.core.image import prepare_image
 from loopgnn_ros.data.datasets import load_dataset_config
@@ -17,7 +18,6 @@ from loopgnn_ros.data.nclt_raw import (
     turned_intrinsics,
 )
 from loopgnn_ros.data.sources import SourceSpec, load_sequence
-import real_layouts as rl
 
 
 def test_undistort_map_known_answer(tmp_path: Path) -> None:

@@ -33,7 +33,7 @@ def test_nclt_ros1_config_is_the_nclt2ros_layout(tmp_path: Path) -> None:
     with AnyReader([bag]) as reader:
         assert not reader.is2
         assert {c.topic: c.msgtype for c in reader.connections} == rl.NCLT2ROS_TOPICS
-        stamp, image = _first(reader, config.topics.image)
+        _, image = _first(reader, config.topics.image)
         assert (image.encoding, image.header.frame_id, image.header.stamp.sec) == ("bgr8", "camera", 0)
         assert (image.width, image.height) == (rl.RAW_H, rl.RAW_W)  # upright: portrait like 1232 x 1616
         assert config.encoding == image.encoding and config.height > config.width
