@@ -187,8 +187,7 @@ def write_nclt2ros_bag(path: Path, *, frames: int = int(LAPS * FRAMES_PER_LAP)) 
             gt = _odometry(
                 factory,
                 stamp,
-                "ground_truth_link",
-                "",
+                ("ground_truth_link", ""),
                 [y - 107.724666286, x - 75.8293395278, -z],
                 _quat_xyzw(r, p, h),
             )

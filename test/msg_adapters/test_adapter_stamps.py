@@ -1,3 +1,4 @@
+import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_typestore
 
@@ -36,3 +37,26 @@ def test_invalid_nanosec_rejected():
     stamp = TYPESTORE.types["builtin_interfaces/msg/Time"](sec=1, nanosec=1_000_000_000)
     with pytest.raises(ValueError, match="nanosec"):
         ma.stamp_to_ns(stamp)
+
+
+def test_restamp_cdr_header_sets_only_zero_stamps() -> None:
+    store = get_typestore(Stores.ROS2_JAZZY)
+    factory = ma.TypestoreFactory(store)
+    image = np.arange(18, dtype=np.uint8).reshape(2, 3, 3)
+    zero = store.serialize_cdr(
+        ma.array_to_image_msg(image, stamp_ns=0, frame_id="camera", factory=factory), _IMG
+    )
+    stamped = ma.restamp_cdr_header(zero, 1_326_000_000_123_456_789)
+    msg = store.deserialize_cdr(stamped, _IMG)
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec, msg.header.frame_id) == (
+        1_326_000_000,
+        123_456_789,
+        "camera",
+    )
+    assert msg.width == 3 and bytes(msg.data) == bytes(image.tobytes())
+    assert ma.restamp_cdr_header(stamped, 5) == stamped  # a stamp already there stays
+    with pytest.raises(ma.MessageConversionError, match="CDR"):
+        ma.restamp_cdr_header(b"\x07\x07\x00\x00" + bytes(8), 5)
+
+
+_IMG = "sensor_msgs/msg/Image"

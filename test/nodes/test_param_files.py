@@ -32,7 +32,12 @@ def test_dataset_files_match_the_dataset_configs(name: str) -> None:
         dataset.topics.camera_info,
         dataset.topics.odometry,
     )
-    assert detector["fx"] == 0.0  # intrinsics from the bag's camera_info
+    if dataset.intrinsics_source == "camera_info":
+        assert detector["fx"] == 0.0  # intrinsics from the bag's camera_info
+    else:  # bags without camera_info (nclt2ros): the node takes the config's, at the config's image size
+        intr = dataset.intrinsics
+        got = [detector[k] for k in ("fx", "fy", "cx", "cy", "width", "height")]
+        assert got == [intr.fx, intr.fy, intr.cx, intr.cy, intr.width, intr.height]
     assert detector["valid_rows"] == (dataset.valid_rows if dataset.valid_rows < dataset.height else 0)
     assert detector["keyframe_distance_m"] == dataset.keyframe_distance_m
     assert detector["pairing_tolerance_s"] == pytest.approx(dataset.pairing_tolerance_ns / 1e9)
