@@ -4,7 +4,7 @@ Example::
 
     loopgnn convert nclt ~/nclt --date 2012-01-22 --camera 5 --scale 0.5 --out nclt_2012-01-22
 
-The bag has the topics of nclt2ros (``config/datasets/nclt-ros1.yaml``): ``/images/raw<N>``
+The bag has the topics of nclt2ros (``config/datasets/nclt.yaml``): ``/images/raw<N>``
 (sensor_msgs/Image bgr8, upright, frame ``camera``, undistorted when cam_params has the U2D map, header
 stamps set), ``/images/raw<N>/camera_info``, ``/odom`` (wheel odometry, ``odom_link`` -> ``base_link``),
 ``/ground_truth`` (frame ``ground_truth_link``) and ``/tf_static`` (``base_link`` -> ``camera``). Poses are
@@ -56,7 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--scale", type=float, default=1.0, help="downscale factor of the images, e.g. 0.5 (default 1)"
     )
     parser.add_argument("--no-undistort", action="store_true", help="keep the images distorted")
-    parser.add_argument("--dataset", default=None, help="dataset config (default nclt-ros1)")
+    parser.add_argument("--dataset", default=None, help="dataset config (default nclt)")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 

@@ -6,7 +6,7 @@ synthetic ``td2`` bag looks like a TartanDrive 2.0 bag to every part of the pipe
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -18,18 +18,22 @@ from scipy.spatial.transform import Rotation
 from loopgnn_ros.core.types import CameraIntrinsics
 
 __all__ = [
+    "DATASET_ALIASES",
     "DATASET_NAMES",
     "INTRINSICS_SOURCES",
     "KEYFRAME_POSES",
     "SYNTH_PRESETS",
     "DatasetConfig",
     "DatasetTopics",
+    "FrameIds",
     "config_dir",
     "load_dataset_config",
 ]
 
 #: the shipped dataset configs (``config/datasets/<name>.yaml``), in the order topic detection tries them
-DATASET_NAMES = ("td2", "nclt", "nclt-ros1")
+DATASET_NAMES = ("td2", "nclt")
+#: other names of the shipped configs (``--dataset nclt-ros1``: the nclt2ros bags the nclt config reads)
+DATASET_ALIASES = {"nclt": "nclt"}
 #: the datasets the synthetic generator imitates
 SYNTH_PRESETS = ("td2", "nclt")
 #: where the nodes take the intrinsics from: the bag's camera_info topic, or the config (bags without one)
@@ -66,6 +70,16 @@ class DatasetTopics:
 
 
 @dataclass(frozen=True)
+class FrameIds:
+    """Frame ids of one dataset's bags (the synthetic preset writes them)."""
+
+    camera: str = ""
+    odometry: str = "odom"
+    ground_truth: str = "world"
+    body: str = "base_link"
+
+
+@dataclass(frozen=True)
 class DatasetConfig:
     """One dataset's layout.
 
@@ -87,6 +101,8 @@ class DatasetConfig:
             parameter file holds the intrinsics above).
         keyframe_poses: ``odometry`` or ``ground_truth``: the path keyframes are spaced on (the keyframe pose
             itself stays the odometry where there is one).
+        frame_ids: frame ids of the camera (empty: ``<name>_camera_optical``), odometry, ground truth, body.
+        synthetic_scale: the synthetic preset renders at this fraction of ``width x height``.
     """
 
     name: str
@@ -106,6 +122,24 @@ class DatasetConfig:
     retrieval_ratio: float
     intrinsics_source: str = "camera_info"
     keyframe_poses: str = "odometry"
+    frame_ids: FrameIds = FrameIds()
+    synthetic_scale: float = 1.0
+
+    @property
+    def camera_frame(self) -> str:
+        """Return the frame id of the camera images."""
+        return self.frame_ids.camera or f"{self.name}_camera_optical"
+
+    def synthetic(self) -> DatasetConfig:
+        """Return the config the synthetic preset renders with (size, intrinsics at ``synthetic_scale``)."""
+        if self.synthetic_scale == 1.0:
+            return self
+        width, height = round(self.width * self.synthetic_scale), round(self.height * self.synthetic_scale)
+        rows = height if self.valid_rows >= self.height else round(self.valid_rows * self.synthetic_scale)
+        intr = self.intrinsics.scaled(width, height)
+        return replace(
+            self, width=width, height=height, valid_rows=rows, intrinsics=intr, synthetic_scale=1.0
+        )
 
     @property
     def prepared_intrinsics(self) -> CameraIntrinsics:
@@ -155,6 +189,8 @@ class DatasetConfig:
                 retrieval_ratio=float(data["retrieval_ratio"]),
                 intrinsics_source=str(data.get("intrinsics_source", "camera_info")),
                 keyframe_poses=str(data.get("keyframe_poses", "odometry")),
+                frame_ids=FrameIds(**{k: str(v) for k, v in (data.get("frame_ids") or {}).items()}),
+                synthetic_scale=float(data.get("synthetic_scale", 1.0)),
             )
         except (KeyError, TypeError) as exc:
             raise ValueError(f"dataset config is missing or has a malformed entry: {exc}") from exc
@@ -166,6 +202,8 @@ class DatasetConfig:
             )
         if config.keyframe_poses not in KEYFRAME_POSES:
             raise ValueError(f"keyframe_poses must be one of {KEYFRAME_POSES}, not {config.keyframe_poses!r}")
+        if not 0 < config.synthetic_scale <= 1:
+            raise ValueError(f"synthetic_scale must be in (0, 1], got {config.synthetic_scale}")
         if not 0 < config.valid_rows <= config.height:
             raise ValueError(f"valid_rows must be in (0, {config.height}], got {config.valid_rows}")
         if config.keyframe_distance_m <= 0 or not 0 < config.retrieval_ratio <= 1:
@@ -174,15 +212,15 @@ class DatasetConfig:
 
 
 def load_dataset_config(name_or_path: str | Path) -> DatasetConfig:
-    """Load a dataset config by name (``td2``, ``nclt``, ``nclt-ros1``) or from a YAML file path.
+    """Load a dataset config by name (``td2``, ``nclt``; alias ``nclt``) or from a YAML file path.
 
     Raises:
         FileNotFoundError: if no such dataset config exists.
         ValueError: if the file is not a valid dataset config.
     """
-    path = Path(name_or_path)
+    path = Path(DATASET_ALIASES.get(str(name_or_path), str(name_or_path)))
     if not path.suffix:
-        path = config_dir() / "datasets" / f"{name_or_path}.yaml"
+        path = config_dir() / "datasets" / f"{path}.yaml"
     if not path.is_file():
         raise FileNotFoundError(
             f"no dataset config {name_or_path!r}: expected one of {DATASET_NAMES} or a YAML path"

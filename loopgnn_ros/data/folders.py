@@ -13,7 +13,7 @@ one zip per sequence (``aisdatasets.cs.uni-freiburg.de/loopgnn/<td2|nclt>/<train
 a folder per sequence. NCLT files are ``{index:06d}_cam5.png`` (undistorted, turned upright: 1232 x 1616),
 ``_gt_abs_pose.npy`` (float64 4x4 of NCLT's ground truth as it is, NED world and FRD body) and
 ``_gt_pose.npy`` (``inv(T_0) @ T_i``), a keyframe every 0.5 m of ground-truth path; their poses are turned
-to the FLU frames of `loopgnn_ros.data.nclt_raw` on reading (dataset ``nclt-ros1``). TD2 files are
+to the FLU frames of `loopgnn_ros.data.nclt_raw` on reading (dataset ``nclt``). TD2 files are
 ``*_image_left_color.png`` (1024 x 544), ``_gt_pose.npy``, ``_gt_abs_pose.npy`` and
 ``_ov_msckf_pose.npy`` (OpenVINS' estimate); their prefix and pose frames are not documented there.
 There are no split files: the splits are the sequence lists of ``learning/config/config_<dataset>.yaml``
@@ -76,12 +76,11 @@ _LOG = logging.getLogger(__name__)
 KEYFRAME_IMAGE_SUFFIXES: dict[str, str] = {
     "td2": "_image_left_color.png",
     "nclt": "_cam5.png",
-    "nclt-ros1": "_cam5.png",
 }
 #: the dataset a folder's image names tell (the released NCLT keyframes are real NCLT frames)
-_DETECTED = {"_image_left_color.png": "td2", "_cam5.png": "nclt-ros1"}
+_DETECTED = {"_image_left_color.png": "td2", "_cam5.png": "nclt"}
 #: datasets whose released poses are NCLT's NED / FRD frames, turned to FLU on reading
-_NED_POSES = ("nclt-ros1",)
+_NED_POSES = ("nclt",)
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif", ".tiff")
 _GT = "_gt_pose.npy"
 _GT_ABS = "_gt_abs_pose.npy"
@@ -180,7 +179,7 @@ def _detect_keyframe_dataset(path: Path) -> str:
     if len(found) != 1:
         raise FolderError(
             f"{path}: cannot tell the dataset from the image names (found {found or 'none'} of "
-            f"{list(_DETECTED)}); pass dataset='td2' or 'nclt-ros1'"
+            f"{list(_DETECTED)}); pass dataset='td2' or 'nclt'"
         )
     return found[0]
 
@@ -243,10 +242,12 @@ def write_keyframe_folder(
     gt_poses: npt.ArrayLike,
     odom_poses: npt.ArrayLike | None = None,
 ) -> Path:
-    """Write keyframes in the released layout (prefix = stamp in ns, 19 digits); return the folder.
+    """Write keyframes in the released layout, prefixed by their stamp (ns, 19 digits); return the folder.
 
     ``gt_pose.npy`` is relative to the first keyframe as released, ``gt_abs_pose.npy`` absolute,
-    ``ov_msckf_pose.npy`` the odometry when given. Images are RGB at any size (raw size as released).
+    ``ov_msckf_pose.npy`` the odometry when given; NCLT poses (FLU) are written in NCLT's NED / FRD frames
+    as released. The release itself prefixes NCLT keyframes by a 6-digit index, not a stamp. Images are RGB
+    at any size (raw size as released).
     """
     suffix = KEYFRAME_IMAGE_SUFFIXES.get(dataset)
     if suffix is None:
@@ -255,6 +256,10 @@ def write_keyframe_folder(
     if gt.shape != (len(stamps_ns), 4, 4):
         raise FolderError(f"need one 4x4 ground-truth pose per stamp, got shape {gt.shape}")
     odom = None if odom_poses is None else np.asarray(odom_poses, dtype=np.float64)
+    if dataset in _NED_POSES:  # released NCLT poses are NED / FRD: the flip is its own inverse
+        flip = np.diag([1.0, -1.0, -1.0, 1.0])
+        gt = flip @ gt @ flip
+        odom = None if odom is None else flip @ odom @ flip
     path = Path(path)
     path.mkdir(parents=True, exist_ok=True)
     first_inv = np.linalg.inv(gt[0]) if len(gt) else np.eye(4)

@@ -14,7 +14,7 @@ NCLT's ``undistort.py``), then turned 90 degrees clockwise to stand upright (as 
 reference do), then prepared like a bag frame. NCLT poses are ``x_world_body`` in a north-east-down world
 and a forward-right-down body, rotation ``Rz(yaw) Ry(pitch) Rx(roll)``; they are turned to
 forward-left-up (``diag(1, -1, -1)`` on both sides), the body of nclt2ros' ``/odom``, so raw sessions,
-nclt2ros bags and `loopgnn convert` bags share one extrinsic (``config/datasets/nclt-ros1.yaml``).
+nclt2ros bags and `loopgnn convert` bags share one extrinsic (``config/datasets/nclt.yaml``).
 
 Intrinsics: ``K_cam<N>.csv`` (the undistorted, unturned image) turned with the image when present; camera 5
 otherwise takes the dataset config's (the reference implementation's, already turned). Without a U2D map the
@@ -63,7 +63,7 @@ __all__ = [
 _LOG = logging.getLogger(__name__)
 
 DEFAULT_CAMERA = 5
-DEFAULT_DATASET = "nclt-ros1"
+DEFAULT_DATASET = "nclt"
 #: NCLT's body -> Ladybug3 pose (x, y, z m; roll, pitch, yaw deg), as in NCLT's project_vel_to_cam.py
 X_BODY_LB3 = (0.035, 0.002, -1.23, -179.93, -0.23, 0.50)
 #: forward-left-up body from forward-right-down (and north-west-up world from north-east-down)

@@ -179,8 +179,7 @@ def pose_graph_parameter_yaml() -> str:
 
 _DATASET_TITLES = {
     "td2": "TartanDrive 2.0 bags (ROS 1) and the synthetic td2 preset",
-    "nclt": "NCLT-derived ROS 2 bags and the synthetic nclt preset",
-    "nclt-ros1": "real NCLT data: nclt2ros ROS 1 bags and `loopgnn convert nclt` bags",
+    "nclt": "NCLT: nclt2ros ROS 1 bags, `loopgnn convert nclt` bags and the synthetic nclt preset",
 }
 
 _DATASET_HEADER = """\
@@ -256,7 +255,6 @@ PARAMETER_FILES: dict[str, Callable[[], str]] = {
     "pose_graph.yaml": pose_graph_parameter_yaml,
     "td2.yaml": lambda: dataset_parameter_yaml("td2"),
     "nclt.yaml": lambda: dataset_parameter_yaml("nclt"),
-    "nclt-ros1.yaml": lambda: dataset_parameter_yaml("nclt-ros1"),
     "demo.yaml": demo_parameter_yaml,
 }
 

@@ -53,7 +53,7 @@ def test_convert_writes_the_nclt_layout(
     )
     # the bag reads as the session does: the same keyframes, ground truth and loops
     bag, raw_seq = load_sequence(out), load_sequence(session)
-    assert bag.dataset == raw_seq.dataset == "nclt-ros1"
+    assert bag.dataset == raw_seq.dataset == "nclt"
     assert np.array_equal(bag.stamps_ns, raw_seq.stamps_ns)
     assert bag.gt_poses is not None and raw_seq.gt_poses is not None
     np.testing.assert_allclose(bag.gt_poses, raw_seq.gt_poses, atol=1e-6)

@@ -61,7 +61,7 @@ def test_released_nclt_layout_with_index_prefixes(tmp_path: Path) -> None:
         write_rgb(tmp_path / f"{i:06d}_cam5.png", image)
         np.save(tmp_path / f"{i:06d}_gt_pose.npy", make_pose([0.5 * i, 0.0, 0.0]))
     seq = load_sequence(tmp_path)
-    assert seq.dataset == "nclt-ros1" and len(seq) == 12
+    assert seq.dataset == "nclt" and len(seq) == 12
     assert seq.stamps_ns.tolist() == [i * 1_000_000_000 for i in range(12)]  # index order, 1 s apart
     assert np.allclose(seq.poses[:, 0, 3], 0.5 * np.arange(12))
     assert np.array_equal(seq.image(11), prepare_image(images[11], 512, 512))

@@ -47,8 +47,8 @@ def test_turn_and_its_intrinsics() -> None:
 def test_session_reads_like_the_converters(tmp_path: Path) -> None:
     d = rl.write_nclt_session(tmp_path / "nclt")
     seq = load_sequence(tmp_path / "nclt")
-    config = load_dataset_config("nclt-ros1")
-    assert seq.name == rl.DATE and seq.dataset == "nclt-ros1" and len(seq) == 60  # 0.63 m per frame
+    config = load_dataset_config("nclt")
+    assert seq.name == rl.DATE and seq.dataset == "nclt" and len(seq) == 60  # 0.63 m per frame
     assert seq.stamps_ns[0] == rl.T0_US * 1000 and np.all(np.diff(seq.stamps_ns) == 200_000_000)
     # poses: NCLT's NED / FRD rows turned to FLU; the keyframe pose is the odometry, gt the ground truth
     assert seq.gt_poses is not None
@@ -70,7 +70,7 @@ def test_session_without_cam_params_uses_the_config(tmp_path: Path, caplog: pyte
     with caplog.at_level("WARNING"):
         session = NcltSession(tmp_path / "nclt")
     assert "distorted" in caplog.text
-    config = load_dataset_config("nclt-ros1")
+    config = load_dataset_config("nclt")
     assert session.raw_intrinsics == config.intrinsics.scaled(rl.RAW_H, rl.RAW_W)
     np.testing.assert_array_equal(session.body_t_camera, config.body_t_camera)
     raw = rl.sideways(rl.upright_view(2))[:, ::-1]  # stays mirrored: no map
@@ -83,7 +83,7 @@ def test_session_spacing_follows_the_dataset_config(tmp_path: Path) -> None:
     on_gt = load_sequence(tmp_path / "nclt", SourceSpec(keyframe_distance_m=1.27))
     assert len(on_gt) == 7  # the config spaces on ground truth: two frames are 1.254 m, every third frame
     odom_yaml = tmp_path / "odom.yaml"
-    text = (Path(__file__).parents[2] / "config" / "datasets" / "nclt-ros1.yaml").read_text()
+    text = (Path(__file__).parents[2] / "config" / "datasets" / "nclt.yaml").read_text()
     odom_yaml.write_text(text.replace("keyframe_poses: ground_truth", "keyframe_poses: odometry"))
     on_odom = load_sequence(tmp_path / "nclt", SourceSpec(dataset=str(odom_yaml), keyframe_distance_m=1.27))
     assert len(on_odom) == 10  # two frames of odometry are 1.292 m: every second frame

@@ -29,7 +29,7 @@ def _first(reader: Any, topic: str) -> Any:
 def test_nclt_ros1_config_is_the_nclt2ros_layout(tmp_path: Path) -> None:
     bag = tmp_path / "2012-01-22.bag"
     d = rl.write_nclt2ros_bag(bag)
-    config = load_dataset_config("nclt-ros1")
+    config = load_dataset_config("nclt")
     with AnyReader([bag]) as reader:
         assert not reader.is2
         assert {c.topic: c.msgtype for c in reader.connections} == rl.NCLT2ROS_TOPICS
@@ -44,7 +44,7 @@ def test_nclt_ros1_config_is_the_nclt2ros_layout(tmp_path: Path) -> None:
     assert config.topics.camera_info not in rl.NCLT2ROS_TOPICS and config.intrinsics_source == "config"
 
     reader = BagKeyframeReader(bag)  # detected from the topics
-    assert reader.config.name == "nclt-ros1"
+    assert reader.config.name == "nclt"
     assert len(list(reader.records())) == 60 and reader.stats.zero_stamps == 60
     seq = load_sequence(bag)
     assert seq.stamps_ns.tolist() == [int(u) * 1000 for u in d.utimes[::4]]  # zero stamps -> bag time
@@ -83,12 +83,12 @@ def test_released_nclt_keyframe_folder(tmp_path: Path) -> None:
     names = sorted(p.name for p in folder.iterdir())
     assert names[:3] == ["000000_cam5.png", "000000_gt_abs_pose.npy", "000000_gt_pose.npy"]
     seq = load_sequence(folder)
-    assert seq.dataset == "nclt-ros1" and seq.name == "2012-02-12" and len(seq) == 60
+    assert seq.dataset == "nclt" and seq.name == "2012-02-12" and len(seq) == 60
     flip = np.diag([1.0, -1.0, -1.0, 1.0])
     assert seq.gt_poses is not None
     np.testing.assert_allclose(seq.gt_poses[9], flip @ poses[9] @ flip, atol=1e-12)  # NED -> FLU
     np.testing.assert_allclose(seq.poses[9], flip @ np.linalg.inv(poses[0]) @ poses[9] @ flip, atol=1e-12)
-    assert seq.intrinsics == load_dataset_config("nclt-ros1").prepared_intrinsics
+    assert seq.intrinsics == load_dataset_config("nclt").prepared_intrinsics
     assert seq.labels()[3, 33] and not seq.labels()[3, 18]
 
 
@@ -104,7 +104,7 @@ def test_readers_agree_on_one_drive(tmp_path: Path) -> None:
     assert raw.intrinsics.width == bag.intrinsics.width == 512
 
 
-@pytest.mark.parametrize("name", ["td2", "nclt-ros1"])
+@pytest.mark.parametrize("name", ["td2", "nclt"])
 def test_detection_never_confuses_the_layouts(tmp_path: Path, name: str) -> None:
     from loopgnn_ros.data.bags import detect_dataset
 

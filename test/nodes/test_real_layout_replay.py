@@ -1,7 +1,7 @@
 """Real-layout bags through `replay` into the `detector` node, each with its shipped parameter file.
 
 The nclt2ros-style bag has zero image header stamps and no camera_info (the node takes the intrinsics of
-config/nclt-ros1.yaml, and `replay` stamps the images with their bag time); the `loopgnn convert` bag comes
+config/nclt.yaml, and `replay` stamps the images with their bag time); the `loopgnn convert` bag comes
 from a raw session; the TD2-style bag carries camera_info (config/td2.yaml).
 """
 
@@ -25,14 +25,14 @@ FRAMES = 16
 def _bag(kind: str, tmp_path: Path) -> tuple[Path, str]:
     if kind == "nclt2ros":
         rl.write_nclt2ros_bag(tmp_path / "nclt2ros.bag", frames=FRAMES)
-        return tmp_path / "nclt2ros.bag", "nclt-ros1"
+        return tmp_path / "nclt2ros.bag", "nclt"
     if kind == "td2":
         rl.write_td2_bag(tmp_path / "td2.bag", frames=FRAMES)
         return tmp_path / "td2.bag", "td2"
     rl.write_nclt_session(tmp_path / "session", frames=FRAMES)
     out = tmp_path / "converted"
     assert main(["convert", "nclt", str(tmp_path / "session"), "--out", str(out), "--no-progress"]) == 0
-    return out, "nclt-ros1"
+    return out, "nclt"
 
 
 @pytest.mark.ros

@@ -1,10 +1,11 @@
 """Write a synthetic sequence to a bag that looks like the dataset's own recordings.
 
-Topics and camera come from the sequence's dataset config: the camera image (the config's encoding,
-raw size), its camera_info on every frame, the drifting odometry (``odom`` -> ``base_link``) and the
-exact ground truth (``world`` -> ``base_link``), both nav_msgs/Odometry at twice the camera rate and
-stamped a few milliseconds after the images, so readers must pair by time as with real bags.
-The ``td2`` preset writes ROS 1, ``nclt`` ROS 2 (sqlite3, or mcap on request).
+Topics, frame ids and camera come from the sequence's dataset config: the camera image (the config's
+encoding, raw size at its ``synthetic_scale``), its camera_info on every frame, the drifting odometry (td2:
+``odom`` -> ``base_link``; nclt: ``odom_link`` -> ``base_link``, as nclt2ros) and the exact ground truth
+(td2: ``world``; nclt: ``ground_truth_link``), both nav_msgs/Odometry at twice the camera rate and stamped
+a few milliseconds after the images, so readers must pair by time as with real bags.
+Both presets write ROS 1 by default (``--format`` ros2-sqlite3 or ros2-mcap on request).
 """
 
 from __future__ import annotations
@@ -151,7 +152,11 @@ class _Messages:
 
         stamped = StampedPose(stamp_ns=stamp_ns, pose=pose, covariance=covariance)
         return stamped_pose_to_odometry(
-            stamped, frame_id=frame_id, child_frame_id="base_link", twist=twist, factory=self.factory
+            stamped,
+            frame_id=frame_id,
+            child_frame_id=self.config.frame_ids.body,
+            twist=twist,
+            factory=self.factory,
         )
 
 
@@ -162,7 +167,7 @@ class _SynthBag:
         self.writer = writer
         self.config = config
         self.msgs = _Messages(writer, config)
-        self.camera_frame = f"{config.name}_camera_optical"
+        self.camera_frame = config.camera_frame
         self.topics = config.topics
         for topic, msgtype in (
             (self.topics.image, _IMAGE_TYPE),
@@ -204,6 +209,7 @@ class _SynthBag:
         offsets = [0]
         if nxt is not None:
             offsets.append((int(nxt.stamp_ns) - stamp) // 2)
+        frames = self.config.frame_ids
         for n, base in enumerate(offsets):
             samples = []
             for topic, offset in (
@@ -217,11 +223,11 @@ class _SynthBag:
                 samples.append((topic, at, odom, gt, twist))
             for topic, at, odom, gt, twist in sorted(samples, key=lambda s: s[1]):
                 if topic == self.topics.odometry:
-                    msg = self.msgs.odometry(at, "odom", odom, twist, _ODOM_COV)
+                    msg = self.msgs.odometry(at, frames.odometry, odom, twist, _ODOM_COV)
                     if n == 0:
                         self.paired_odom.append(odom)
                 else:
-                    msg = self.msgs.odometry(at, "world", gt, twist, _GT_COV)
+                    msg = self.msgs.odometry(at, frames.ground_truth, gt, twist, _GT_COV)
                     if n == 0:
                         self.paired_gt.append(gt)
                 self.writer.write(topic, at, msg)

@@ -394,7 +394,7 @@ def make_sequence(
     Raises:
         ValueError: on an unknown split, trajectory or aliasing level or a non-positive frame count.
     """
-    config = load_dataset_config(dataset) if isinstance(dataset, str) else dataset
+    config = (load_dataset_config(dataset) if isinstance(dataset, str) else dataset).synthetic()
     if split not in SPLITS:
         raise ValueError(f"split must be one of {SPLITS}, not {split!r}")
     if n_frames <= 0:
