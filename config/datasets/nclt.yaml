@@ -8,7 +8,7 @@
 #  - ROS 2 (or ROS 1) bags written by `loopgnn convert nclt` (same topics; stamps set, undistorted when
 #    cam_params holds the U2D map, optionally downscaled, plus a camera_info topic nclt2ros does not write).
 name: nclt
-bag_format: ros1
+bag_format: ros2                    # what the synthetic preset writes: the layout of `loopgnn convert nclt` bags
 topics:
   image: /images/raw5               # sensor_msgs/Image bgr8, upright (portrait), frame "camera"
   camera_info: /images/raw5/camera_info   # only in `loopgnn convert` and synthetic bags; nclt2ros writes none

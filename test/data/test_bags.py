@@ -132,11 +132,11 @@ def test_nclt_ros2_sqlite3_round_trip(nclt_bag) -> None:
     assert nclt_bag.format == "ros2-sqlite3"
     assert (nclt_bag.path / "metadata.yaml").is_file() and list(nclt_bag.path.glob("*.db3"))
     topics = bag_topics(nclt_bag.path)
-    assert topics == {
-        "/cam5": "sensor_msgs/msg/Image",
-        "/cam5/camera_info": "sensor_msgs/msg/CameraInfo",
+    assert topics == {  # the layout of real NCLT bags (nclt2ros' topics; camera_info as `loopgnn convert`)
+        "/images/raw5": "sensor_msgs/msg/Image",
+        "/images/raw5/camera_info": "sensor_msgs/msg/CameraInfo",
         "/odom": "nav_msgs/msg/Odometry",
-        "/gt": "nav_msgs/msg/Odometry",
+        "/ground_truth": "nav_msgs/msg/Odometry",
         SYNTH_INFO_TOPIC: "std_msgs/msg/String",
     }
     seq = load_sequence(nclt_bag.path)

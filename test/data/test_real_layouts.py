@@ -110,3 +110,45 @@ def test_detection_never_confuses_the_layouts(tmp_path: Path, name: str) -> None
 
     topics = rl.TD2_TOPICS if name == "td2" else rl.NCLT2ROS_TOPICS
     assert detect_dataset(topics).name == name
+
+
+def test_synthetic_nclt_writes_the_real_layout(tmp_path: Path) -> None:
+    """The synthetic nclt preset: the topics, types, encoding, orientation and frame ids of real NCLT bags."""
+    from loopgnn_ros.data.synth.bagwriter import SYNTH_INFO_TOPIC, write_synth_bag
+    from loopgnn_ros.data.synth.generator import make_sequence
+
+    report = write_synth_bag(make_sequence("nclt", seed=0, n_frames=3), tmp_path / "synth", progress=False)
+    rl.write_nclt_session(tmp_path / "raw", frames=3)
+    from loopgnn_ros.cli import main
+
+    assert (
+        main(["convert", "nclt", str(tmp_path / "raw"), "--out", str(tmp_path / "conv"), "--no-progress"])
+        == 0
+    )
+    layouts = []
+    for bag in (report.path, tmp_path / "conv"):
+        with AnyReader([bag]) as reader:
+            topics = {
+                c.topic: c.msgtype
+                for c in reader.connections
+                if c.topic not in (SYNTH_INFO_TOPIC, "/tf_static")
+            }
+            _, image = _first(reader, "/images/raw5")
+            _, odom = _first(reader, "/odom")
+            _, gt = _first(reader, "/ground_truth")
+            layouts.append(
+                (
+                    topics,
+                    image.encoding,
+                    image.header.frame_id,
+                    image.height > image.width,
+                    odom.header.frame_id,
+                    odom.child_frame_id,
+                    gt.header.frame_id,
+                )
+            )
+    assert layouts[0] == layouts[1]
+    assert {t: m for t, m in layouts[0][0].items() if t != "/images/raw5/camera_info"} == {
+        t: m for t, m in rl.NCLT2ROS_TOPICS.items() if not t.startswith("/tf")
+    }
+    assert layouts[0][1:] == ("bgr8", "camera", True, "odom_link", "base_link", "ground_truth_link")

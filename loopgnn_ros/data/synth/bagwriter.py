@@ -5,7 +5,8 @@ encoding, raw size at its ``synthetic_scale``), its camera_info on every frame, 
 ``odom`` -> ``base_link``; nclt: ``odom_link`` -> ``base_link``, as nclt2ros) and the exact ground truth
 (td2: ``world``; nclt: ``ground_truth_link``), both nav_msgs/Odometry at twice the camera rate and stamped
 a few milliseconds after the images, so readers must pair by time as with real bags.
-Both presets write ROS 1 by default (``--format`` ros2-sqlite3 or ros2-mcap on request).
+The ``td2`` preset writes ROS 1, ``nclt`` ROS 2 (sqlite3, or mcap on request): the layout of the bags
+``loopgnn convert nclt`` writes (nclt2ros' topics and frame ids, plus camera_info and header stamps).
 """
 
 from __future__ import annotations

@@ -12,7 +12,8 @@ from loopgnn_ros.data.synth.bagwriter import read_synth_info, write_synth_bag
 from loopgnn_ros.data.synth.generator import SynthSequence, make_sequence
 from loopgnn_ros.data.synth.replicas import ALIASING_LEVELS, MIN_SEPARATION_M, add_replicas
 
-# digests of the world and of frame 40 with the generator as it was before aliasing levels existed
+# digests of the world and of frame 40 with the generator as it was before aliasing levels existed; the nclt
+# frame since the preset renders NCLT's real camera (upright 616 x 808, camera 5's extrinsic): same world
 TODAY = {
     ("td2", "test"): (
         "109d7ac80a229498200d35d6f35799bc43107a6a",
@@ -20,7 +21,7 @@ TODAY = {
     ),
     ("nclt", "val"): (
         "f71ea0e83bad429cf2cd97da664a71e0cbe0b3de",
-        "d24d59b994d2716ef4a11a82e36c83ba8a641d49",
+        "4343ef741020ec633ae2500375d960c2fd0e2ab1",
     ),
 }
 
