@@ -22,7 +22,7 @@ def test_synth_then_extract(tmp_path: Path, caplog: pytest.LogCaptureFixture) ->
     )
     bag = tmp_path / "nclt"
     assert (bag / "metadata.yaml").is_file() and list(bag.glob("*.mcap"))
-    assert bag_topics(bag)["/cam5"] == "sensor_msgs/msg/Image"
+    assert bag_topics(bag)["/images/raw5"] == "sensor_msgs/msg/Image"
     text = caplog.text
     assert f"wrote {bag} (ros2-mcap)" in text
     assert "12 frames over 2.2 s" in text

@@ -80,13 +80,13 @@ def test_session_without_cam_params_uses_the_config(tmp_path: Path, caplog: pyte
 def test_session_spacing_follows_the_dataset_config(tmp_path: Path) -> None:
     rl.write_nclt_session(tmp_path / "nclt", frames=20)
     # chords per frame: 0.627 m of ground truth, 0.646 m of (3 % long) odometry; spacing 1.27 m
-    on_gt = load_sequence(tmp_path / "nclt", SourceSpec(keyframe_distance_m=1.27))
-    assert len(on_gt) == 7  # the config spaces on ground truth: two frames are 1.254 m, every third frame
-    odom_yaml = tmp_path / "odom.yaml"
+    on_odom = load_sequence(tmp_path / "nclt", SourceSpec(keyframe_distance_m=1.27))
+    assert len(on_odom) == 10  # the config spaces on odometry (as the node): two frames are 1.292 m
+    gt_yaml = tmp_path / "gt.yaml"
     text = (Path(__file__).parents[2] / "config" / "datasets" / "nclt.yaml").read_text()
-    odom_yaml.write_text(text.replace("keyframe_poses: ground_truth", "keyframe_poses: odometry"))
-    on_odom = load_sequence(tmp_path / "nclt", SourceSpec(dataset=str(odom_yaml), keyframe_distance_m=1.27))
-    assert len(on_odom) == 10  # two frames of odometry are 1.292 m: every second frame
+    gt_yaml.write_text(text.replace("keyframe_poses: odometry", "keyframe_poses: ground_truth"))
+    on_gt = load_sequence(tmp_path / "nclt", SourceSpec(dataset=str(gt_yaml), keyframe_distance_m=1.27))
+    assert len(on_gt) == 7  # as the released keyframes: two frames of ground truth are 1.254 m, every third
 
 
 def test_session_errors_name_what_is_missing(tmp_path: Path) -> None:
