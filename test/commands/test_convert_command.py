@@ -77,3 +77,14 @@ def test_evaluate_reads_a_raw_session(session: Path, tmp_path: Path) -> None:
     data = json.loads(result.read_text())
     text = json.dumps(data)
     assert "2012-01-22" in text and "vlad" in text
+
+
+@pytest.mark.slow
+def test_train_reads_a_raw_session(session: Path, tmp_path: Path) -> None:
+    from loopgnn_ros.core.model import load_scorer
+
+    out = tmp_path / "m.pt"
+    args = ["train", str(session), "--val", str(session), "--camera", "5", "--epochs", "1", "--depth", "1"]
+    args += ["--exclude-recent", "2", "--min-neighbours", "5", "--freeze-netvlad", "--no-progress"]
+    assert main([*args, "--cache-dir", str(tmp_path / "cache"), "--out", str(out)]) == 0
+    assert load_scorer(out).info.meta["train_sequences"] == ["2012-01-22"]
