@@ -351,20 +351,30 @@ class NcltSession:
             return frame.ground_truth
         return frame.odometry if self.odometry is not None else frame.ground_truth
 
+    def _complete(self, frame: NcltFrame) -> bool:
+        """Return True if the frame has a pose of every stream the session has (as bag pairing demands)."""
+        return (self.odometry is None or frame.odometry is not None) and (
+            self.ground_truth is None or frame.ground_truth is not None
+        )
+
     def keyframe_frames(self) -> list[NcltFrame]:
-        """Return the frames chosen as keyframes (every ``keyframe_distance_m`` of the configured path)."""
+        """Return the frames chosen as keyframes (every ``keyframe_distance_m`` of the configured path).
+
+        A frame without a pose of each stream within the pairing tolerance (e.g. before the ground truth
+        starts) is skipped and counted.
+        """
         selector = KeyframeSelector(self.keyframe_distance_m)
         chosen: list[NcltFrame] = []
         unpaired = 0
         for frame in self.frames():
             pose = self._spacing_pose(frame)
-            if pose is None:
+            if pose is None or not self._complete(frame):
                 unpaired += 1
                 continue
             if selector.offer(frame.stamp_ns, pose):
                 chosen.append(frame)
         _LOG.info(
-            "NCLT %s camera %d: %d images, %d keyframes every %.2f m of %s, %d without a pose",
+            "NCLT %s camera %d: %d images, %d keyframes every %.2f m of %s, %d skipped without a pose",
             self.date,
             self.camera,
             len(self.image_paths),

@@ -101,3 +101,13 @@ def test_session_errors_name_what_is_missing(tmp_path: Path) -> None:
         NcltSession(tmp_path / "two", date=rl.DATE, camera=2)
     with pytest.raises(NcltError, match="camera must be 0-5"):
         NcltSession(tmp_path / "two", date=rl.DATE, camera=7)
+
+
+def test_frames_outside_the_ground_truth_are_skipped(tmp_path: Path) -> None:
+    rl.write_nclt_session(tmp_path / "nclt", frames=12)
+    csv = tmp_path / "nclt" / "ground_truth" / f"groundtruth_{rl.DATE}.csv"
+    lines = csv.read_text().splitlines()
+    csv.write_text("\n".join(lines[:1] + lines[1 + 4 * 3 :]) + "\n")  # ground truth starts at frame 3
+    seq = load_sequence(tmp_path / "nclt")
+    assert len(seq) == 9 and seq.gt_poses is not None
+    assert seq.stamps_ns[0] == (rl.T0_US + 3 * rl.PERIOD_US) * 1000
