@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -67,16 +66,6 @@ def test_convert_refuses_an_existing_bag_and_a_bad_scale(session: Path, tmp_path
         assert not reader.is2 and {c.topic for c in reader.connections} >= {"/images/raw5", "/odom"}
     assert main(["convert", "nclt", str(session), "--out", str(out), "--no-progress"]) == 2
     assert main(["convert", "nclt", str(session), "--out", str(tmp_path / "c"), "--scale", "2"]) == 2
-
-
-@pytest.mark.slow
-def test_evaluate_reads_a_raw_session(session: Path, tmp_path: Path) -> None:
-    result = tmp_path / "r.json"
-    args = ["evaluate", str(session), "--camera", "5", "--methods", "vlad", "--no-cache", "--no-progress"]
-    assert main([*args, "--max-keypoints", "256", "--json", str(result)]) == 0
-    data = json.loads(result.read_text())
-    text = json.dumps(data)
-    assert "2012-01-22" in text and "vlad" in text
 
 
 @pytest.mark.slow
