@@ -400,27 +400,32 @@ class NcltSession:
 
     def template(self) -> KeyframeSequence:
         """Return an empty sequence carrying the session's name, camera and dataset."""
-        return KeyframeSequence(
-            name=self.name,
-            intrinsics=self.raw_intrinsics.scaled(self.config.prepare_width, self.config.prepare_height),
-            body_t_camera=self.body_t_camera.copy(),
-            keyframes=[],
-            gt_poses=None,
-            loop_gt=None,
-            dataset=self.config.name,
-            source=str(self.root),
-        )
+        return self._sequence([], None, None)
 
     def sequence(self) -> KeyframeSequence:
         """Return the keyframe sequence; images are read and prepared when asked for."""
         frames = self.keyframe_frames()
         has_gt = bool(frames) and all(f.ground_truth is not None for f in frames)
-        template = self.template()
-        template.keyframes = [self._keyframe(i, f) for i, f in enumerate(frames)]
-        template.gt_poses = np.stack([np.asarray(f.ground_truth) for f in frames]) if has_gt else None
-        template.image_source = _SessionImages(self, tuple(f.path for f in frames))
-        template.__post_init__()
-        return template
+        return self._sequence(
+            [self._keyframe(i, f) for i, f in enumerate(frames)],
+            np.stack([np.asarray(f.ground_truth) for f in frames]) if has_gt else None,
+            _SessionImages(self, tuple(f.path for f in frames)),
+        )
+
+    def _sequence(
+        self, keyframes: list[Keyframe], gt: npt.NDArray[np.float64] | None, images: _SessionImages | None
+    ) -> KeyframeSequence:
+        return KeyframeSequence(
+            name=self.name,
+            intrinsics=self.raw_intrinsics.scaled(self.config.prepare_width, self.config.prepare_height),
+            body_t_camera=self.body_t_camera.copy(),
+            keyframes=keyframes,
+            gt_poses=gt,
+            loop_gt=None,
+            image_source=images,
+            dataset=self.config.name,
+            source=str(self.root),
+        )
 
 
 @dataclass(frozen=True)
