@@ -204,6 +204,11 @@ def _add_verification_arguments(parser: argparse.ArgumentParser, defaults: EvalS
         help="threads the xfeat-ransac and loopgnn-ransac rows verify on (same outcome; the time column "
         "is then wall time on that many threads)",
     )
+    _add_sequence_arguments(parser, defaults)
+
+
+def _add_sequence_arguments(parser: argparse.ArgumentParser, defaults: EvalSettings) -> None:
+    """Declare which pairs loopgnn-ransac verifies because they continue a loop (the sequence guide)."""
     guide = defaults.sequence
     parser.add_argument(
         "--sequence-depth",
