@@ -28,16 +28,17 @@ detector:
       hamming_threshold: 64  # largest Hamming distance of an ORB match [0, 256]
       min_inlier_ratio: 0.5  # inlier ratio a verified loop needs [0, 1]
     scorer: loopgnn  # clique scorer (loopgnn | pair-netvlad | xfeat-ransac | vlad)
-    score_threshold: 0.95  # candidates scoring at least this are verified [0, inf)
+    score_threshold: 0.9  # candidates scoring at least this are verified [0, inf)
     max_verifications: 10  # most candidates verified per keyframe, followed loops included (0 = no limit) [0, 10000]
     verified_score: fused  # how a verified candidate scores (inlier-ratio | clique | fused)
-    min_verified_score: 0.92  # verified score a RANSAC-accepted candidate needs to become a loop closure [0, 2]
+    gnn_weight: 0.1  # weight of the GNN score in the fused verified score [0, 1]
+    min_verified_score: 0.88  # verified score a RANSAC-accepted candidate needs to become a loop closure [0, 2]
     score_quantile: 0.0  # also verify candidates in this best fraction of all scores seen so far (0 = off) [0, 0.5]
     accept_unverified: false  # report scores without verification (evaluation only)
     max_rotation_deg: 0.0  # reject loops whose estimated rotation exceeds this (deg; 0 = no limit) [0, 180]
     max_closures: 3  # accepted loops kept per keyframe, most inliers first (0 = all) [0, 10000]
     sequence:
-      depth: 1  # loops accepted for the last this many keyframes guide verification (0 = off) [0, 100000]
+      depth: 2  # loops accepted for the last this many keyframes guide verification (0 = off) [0, 100000]
       width: 2  # verify candidates within this many ids of a guiding loop's match, whatever their score [0, 100000]
       min_inlier_ratio: 0.85  # inlier ratio a loop needs to guide [0, 1]
     verification_threads: 1  # threads verifying a keyframe's candidates (same result, less latency) [1, 64]

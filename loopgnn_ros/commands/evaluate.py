@@ -181,7 +181,14 @@ def _add_verification_arguments(parser: argparse.ArgumentParser, defaults: EvalS
         choices=VERIFIED_SCORES,
         default=rule.verified_score,
         help="how a verified pair ranks (both protocols, and the node): 1 + inlier ratio (the paper's), "
-        "1 + its GNN score (RANSAC only gates) or 1 + their mean (fused); rejected pairs score 0 "
+        "1 + its GNN score (RANSAC only gates) or 1 + their weighted mean (fused, --gnn-weight); "
+        "rejected pairs score 0 (default %(default)s)",
+    )
+    parser.add_argument(
+        "--gnn-weight",
+        type=float,
+        default=rule.gnn_weight,
+        help="weight of the GNN score in the fused verified score, 1 + (1 - w) inlier ratio + w score "
         "(default %(default)s)",
     )
     parser.add_argument(
@@ -261,6 +268,7 @@ def _settings(args: argparse.Namespace) -> EvalSettings:
             score_threshold=args.score_threshold,
             max_verifications=args.max_verifications,
             verified_score=args.verified_score,
+            gnn_weight=args.gnn_weight,
             min_verified_score=args.min_verified_score,
             max_rotation_deg=args.max_rotation_deg,
             score_quantile=args.score_quantile,

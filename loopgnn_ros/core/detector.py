@@ -63,7 +63,8 @@ class DetectorConfig:
         score_threshold: candidates scoring at least this are verified, best first ...
         max_verifications: ... at most this many per keyframe, followed loops included (0 = no limit).
         verified_score: how a verified pair ranks and what ``min_verified_score`` applies to: the
-            paper's ``inlier-ratio``, the ``clique`` score or ``fused`` (their mean).
+            paper's ``inlier-ratio``, the ``clique`` score or ``fused`` (weighted by ``gnn_weight``).
+        gnn_weight: weight of the clique score in the ``fused`` verified score.
         min_verified_score: a RANSAC-accepted candidate becomes a loop closure only if its verified
             score reaches this (the node's accept rule; 0 = every RANSAC-accepted one).
         score_quantile: also verify candidates among this best fraction of every score seen so far
@@ -99,6 +100,9 @@ class DetectorConfig:
     verified_score: str = setting(
         LoopRule.verified_score, "how a verified candidate scores", choices=VERIFIED_SCORES
     )
+    gnn_weight: float = setting(
+        LoopRule.gnn_weight, "weight of the GNN score in the fused verified score", low=0.0, high=1.0
+    )
     min_verified_score: float = setting(
         LoopRule.min_verified_score,
         "verified score a RANSAC-accepted candidate needs to become a loop closure",
@@ -133,6 +137,7 @@ class DetectorConfig:
             score_threshold=self.score_threshold,
             max_verifications=self.max_verifications,
             verified_score=self.verified_score,
+            gnn_weight=self.gnn_weight,
             min_verified_score=self.min_verified_score,
             max_rotation_deg=self.max_rotation_deg,
             score_quantile=self.score_quantile,

@@ -5,8 +5,9 @@ best clique score first; those scoring at least ``score_threshold`` (or within t
 ``score_quantile`` of every score seen so far), and those continuing a loop just
 confirmed (:mod:`loopgnn_ros.core.sequence_guide`), are verified, at most ``max_verifications`` of them.
 A verified pair ranks by :func:`verified_rank` (``verified_score``: the paper's inlier ratio, the clique
-score, or their mean), above every unverified pair; it becomes a loop closure when RANSAC accepted it,
-its rotation is within ``max_rotation_deg`` and its verified score reaches ``min_verified_score``.
+score, or their weighted mean), above every unverified pair; it becomes a loop closure when RANSAC
+accepted it, its rotation is within ``max_rotation_deg`` and its verified score reaches
+``min_verified_score``.
 
 The online protocol of ``loopgnn evaluate`` runs the detector itself, so it applies this rule verbatim;
 the paper protocol picks the pairs to verify from the whole sequence (the paper's top 0.5 %) and then
@@ -23,15 +24,26 @@ import numpy.typing as npt
 
 from loopgnn_ros.core.geometry import rotation_angle_deg
 
-__all__ = ["VERIFIED_SCORES", "LoopRule", "verified_rank"]
+__all__ = ["FUSED_GNN_WEIGHT", "VERIFIED_SCORES", "LoopRule", "verified_rank"]
 
 #: how a verified pair ranks: ``inlier-ratio`` (the paper's: 1 + inlier ratio), ``clique`` (RANSAC only
-#: gates, the clique score orders the accepted pairs: 1 + score) or ``fused`` (1 + their mean)
+#: gates, the clique score orders the accepted pairs: 1 + score) or ``fused`` (1 + their weighted mean,
+#: ``(1 - gnn_weight) * inlier ratio + gnn_weight * score``)
 VERIFIED_SCORES = ("inlier-ratio", "clique", "fused")
 
+#: weight of the clique score in the ``fused`` verified score (chosen on the validation worlds, README
+#: "The loop rule"); 0.5 is their plain mean, 0 the paper's inlier ratio
+FUSED_GNN_WEIGHT = 0.1
 
-def verified_rank(score: float, accepted: bool, inlier_ratio: float, rule: str = "inlier-ratio") -> float:
-    """Return the rank score of a verified pair: 0 if rejected, else 1 + inlier ratio, score or their mean.
+
+def verified_rank(
+    score: float,
+    accepted: bool,
+    inlier_ratio: float,
+    rule: str = "inlier-ratio",
+    gnn_weight: float = FUSED_GNN_WEIGHT,
+) -> float:
+    """Return the rank score of a verified pair: 0 if rejected, else 1 + inlier ratio, score or their fusion.
 
     Accepted pairs rank above every unverified one (clique scores lie in ``[0, 1]``), rejected ones below.
 
@@ -45,34 +57,39 @@ def verified_rank(score: float, accepted: bool, inlier_ratio: float, rule: str =
     clique = min(max(float(score), 0.0), 1.0)
     if rule == "inlier-ratio":
         return 1.0 + float(inlier_ratio)
-    return 1.0 + (clique if rule == "clique" else 0.5 * (clique + float(inlier_ratio)))
+    if rule == "clique":
+        return 1.0 + clique
+    return 1.0 + (1.0 - gnn_weight) * float(inlier_ratio) + gnn_weight * clique
 
 
 @dataclass(frozen=True)
 class LoopRule:
     """Select, score and accept the verified candidates of one keyframe (see the module docstring).
 
-    The defaults were chosen on the two synthetic validation worlds (``--split val --seed 0``, aliasing
-    ``none`` and ``heavy``; README "The loop rule"), never on a test world: the most AP with at least
-    5x fewer pairs verified than xfeat-ransac, and the accept threshold at which the closures published
-    on them are (all but a few near-misses 4-6 m apart) true.
+    The defaults were chosen on three synthetic validation worlds (``--split val``: seed 0 at aliasing
+    ``none`` and ``heavy``, seed 1 at ``none``; README "The loop rule"), never on a test world: the most
+    AP on the worst of them with at least 5x fewer pairs verified than xfeat-ransac and an MR above
+    xfeat-ransac's on the heavy one, and the lowest accept threshold at which the closures published on
+    the alias-free worlds are all true (on the heavy one all but 3 near-misses 4-6 m apart).
 
     Attributes:
         score_threshold: candidates scoring at least this are verified, best first ...
         max_verifications: ... at most this many per keyframe, followed loops included (0 = no limit).
         verified_score: how a verified pair ranks (:data:`VERIFIED_SCORES`).
+        gnn_weight: weight of the clique score in the ``fused`` verified score.
         min_verified_score: a RANSAC-accepted pair becomes a loop only if its verified score (the rank
-            minus 1: inlier ratio, clique score or their mean) is at least this.
+            minus 1: inlier ratio, clique score or their fusion) is at least this.
         max_rotation_deg: reject loops whose estimated rotation exceeds this (0 = no limit).
         score_quantile: also verify candidates among the best ``score_quantile`` fraction of every clique
             score the detector has seen so far (the paper's top 0.5 %, made causal by
             :class:`~loopgnn_ros.core.score_quantile.ScoreQuantile`; 0 = off).
     """
 
-    score_threshold: float = 0.95
+    score_threshold: float = 0.9
     max_verifications: int = 10
     verified_score: str = "fused"
-    min_verified_score: float = 0.92
+    gnn_weight: float = FUSED_GNN_WEIGHT
+    min_verified_score: float = 0.88
     max_rotation_deg: float = 0.0
     score_quantile: float = 0.0
 
@@ -83,6 +100,8 @@ class LoopRule:
             )
         if self.max_verifications < 0 or self.min_verified_score < 0 or self.max_rotation_deg < 0:
             raise ValueError("max_verifications, min_verified_score and max_rotation_deg must be >= 0")
+        if not 0.0 <= self.gnn_weight <= 1.0:
+            raise ValueError(f"gnn_weight must lie in [0, 1], not {self.gnn_weight}")
         if not 0.0 <= self.score_quantile < 1.0:
             raise ValueError(f"score_quantile must lie in [0, 1), not {self.score_quantile}")
 
@@ -120,7 +139,7 @@ class LoopRule:
 
     def rank(self, score: float, accepted: bool, inlier_ratio: float) -> float:
         """Return the rank score of a verified pair (:func:`verified_rank` with this rule)."""
-        return verified_rank(score, accepted, inlier_ratio, self.verified_score)
+        return verified_rank(score, accepted, inlier_ratio, self.verified_score, self.gnn_weight)
 
     def confirms(self, accepted: bool, T_query_match: npt.NDArray[np.float64] | None) -> bool:
         """Return whether RANSAC confirmed the pair's geometry: accepted, pose recovered, rotation in range.

@@ -26,8 +26,8 @@ class SequenceGuideConfig:
     """Which confirmed loops guide verification of the following keyframes.
 
     The defaults were chosen, with the loop rule's (:class:`~loopgnn_ros.core.loop_rule.LoopRule`), on
-    the two synthetic validation worlds (not the test ones): the most AP for loopgnn-ransac with at
-    least 5x fewer pairs verified than xfeat-ransac.
+    three synthetic validation worlds (not the test ones): the most AP for loopgnn-ransac on the worst
+    of them with at least 5x fewer pairs verified than xfeat-ransac.
 
     Attributes:
         depth: accepted loops of the last ``depth`` keyframe ids guide a new keyframe (0 = off).
@@ -36,7 +36,7 @@ class SequenceGuideConfig:
     """
 
     depth: int = setting(
-        1, "loops accepted for the last this many keyframes guide verification (0 = off)", low=0, high=100000
+        2, "loops accepted for the last this many keyframes guide verification (0 = off)", low=0, high=100000
     )
     width: int = setting(
         2,

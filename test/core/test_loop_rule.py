@@ -24,14 +24,15 @@ def _turned(deg: float) -> np.ndarray:
 
 def test_verified_rank_gates_and_orders() -> None:
     assert VERIFIED_SCORES == ("inlier-ratio", "clique", "fused")
-    assert verified_rank(0.3, True, 0.8, "fused") == pytest.approx(1.55)
+    assert verified_rank(0.3, True, 0.8, "fused") == pytest.approx(1.75)  # 1 + 0.9 * 0.8 + 0.1 * 0.3
+    assert verified_rank(0.3, True, 0.8, "fused", gnn_weight=0.5) == pytest.approx(1.55)  # their mean
     assert verified_rank(0.3, True, 0.8) == pytest.approx(1.8)  # the paper's: 1 + inlier ratio
     assert verified_rank(0.3, True, 0.8, "clique") == pytest.approx(1.3)  # RANSAC gates, the score orders
     assert verified_rank(0.99, False, 0.9, "clique") == 0.0 == verified_rank(0.99, False, 0.9)
     assert verified_rank(1.7, True, 0.6, "clique") == 2.0  # scores clip to [0, 1]: accepted stay in [1, 2]
     with pytest.raises(ValueError, match="verified score"):
         verified_rank(0.5, True, 0.5, "product")
-    assert LoopRule(verified_score="fused").rank(0.3, True, 0.8) == pytest.approx(1.55)
+    assert LoopRule(verified_score="fused", gnn_weight=0.5).rank(0.3, True, 0.8) == pytest.approx(1.55)
 
 
 def test_select_takes_the_best_above_threshold_and_followed_loops_within_the_budget() -> None:
@@ -68,7 +69,7 @@ def test_accepts_needs_ransac_a_pose_the_rotation_and_the_verified_score() -> No
     assert not rule.accepts(0.9, False, 0.9, _turned(0.0))  # RANSAC rejected it
     assert LoopRule(min_verified_score=0.0).accepts(0.9, True, 0.9, _turned(170.0))  # 0 = no rotation limit
     assert rule.confirms(True, _turned(10.0)) and not rule.confirms(True, _turned(40.0))
-    strict = LoopRule(verified_score="fused", min_verified_score=0.9)
+    strict = LoopRule(verified_score="fused", gnn_weight=0.5, min_verified_score=0.9)
     assert strict.accepts(0.95, True, 0.85, _turned(5.0))  # (0.95 + 0.85) / 2 = 0.9
     assert not strict.accepts(0.7, True, 0.99, _turned(5.0))  # a replica RANSAC likes, the clique does not
     assert strict.confirms(True, _turned(5.0))  # ... but it still guides verification of what follows
@@ -81,6 +82,8 @@ def test_bad_rules_are_refused() -> None:
         LoopRule(verified_score="product")
     with pytest.raises(ValueError, match=">= 0"):
         LoopRule(max_verifications=-1)
+    with pytest.raises(ValueError, match="gnn_weight"):
+        LoopRule(gnn_weight=1.5)
     with pytest.raises(ValueError, match="verified_score"):
         DetectorConfig(verified_score="nope")
 

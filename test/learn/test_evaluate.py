@@ -181,14 +181,16 @@ def test_baselines_end_to_end(sequence, protocol, tmp_path, monkeypatch):
     accepted = run.pairs.accepted
     assert accepted is not None
     assert set(np.flatnonzero(accepted).tolist()) <= set(run.pairs.poses)  # published: RANSAC accepted ...
-    # ... and, the scorer scoring every pair 1, a fused verified score (1 + ratio) / 2 >= 0.92
+    # ... and, the scorer scoring every pair 1, a fused verified score (1 - w) ratio + w >= the threshold
     rule = EvalSettings().rule
-    assert np.all(run.pairs.score[accepted] >= 2 * rule.min_verified_score - 1 - 1e-9)
+    w = rule.gnn_weight
+    least_ratio = (rule.min_verified_score - w) / (1 - w)
+    assert np.all(run.pairs.score[accepted] >= least_ratio - 1e-9)
     if protocol == "online":  # exactly the closures the detector published
         assert sorted(published) == sorted(k for k, a in zip(run.pairs.keys(), accepted, strict=True) if a)
         assert ransac["closures"] == len(published) < int(np.count_nonzero(run.pairs.score > 0))
     else:  # every accepted pair at least that strong, no per-keyframe cap
-        strong = run.pairs.score >= 2 * rule.min_verified_score - 1 - 1e-9
+        strong = run.pairs.score >= least_ratio - 1e-9
         np.testing.assert_array_equal(accepted, strong & (run.pairs.score > 0))
 
 

@@ -79,6 +79,7 @@ def _detector_config(
         score_threshold=threshold,
         max_verifications=rule.max_verifications if mode == "rule" else 0,
         verified_score=rule.verified_score,
+        gnn_weight=rule.gnn_weight,
         min_verified_score=rule.min_verified_score,
         max_rotation_deg=rule.max_rotation_deg,
         score_quantile=rule.score_quantile if mode == "rule" else 0.0,
