@@ -1,6 +1,8 @@
 """The SQLite layer shared by the map store and the pose-graph store.
 
-Both stores open a file (or memory), refuse a file of another kind before writing anything to it, run in
+Both stores open a file (or memory), refuse a file of another kind before writing anything to it, hold an
+exclusive lock on ``<file>.lock`` while open (a second process on the same file is refused; the kernel
+releases the lock of a killed process), refuse a read-only or nearly full file system at start-up, run in
 WAL mode so a reader never blocks the writer, keep an integer schema version as text in a key/value table,
 and store numpy arrays as raw bytes. No pickle is involved: a blob is read back with ``np.frombuffer``
 against a whitelisted dtype and a known shape, so it can only ever be numbers.
@@ -8,8 +10,13 @@ against a whitelisted dtype and a known shape, so it can only ever be numbers.
 
 from __future__ import annotations
 
+import errno
+import fcntl
+import os
+import shutil
 import sqlite3
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 import numpy.typing as npt
@@ -17,6 +24,7 @@ import numpy.typing as npt
 __all__ = [
     "ARRAY_DTYPES",
     "BlobError",
+    "StorageError",
     "connect",
     "decode_array",
     "enable_wal",
@@ -24,6 +32,9 @@ __all__ = [
     "float64_array",
     "float64_blob",
     "integrity_problem",
+    "is_disk_full",
+    "is_storage_fault",
+    "lock_file",
     "read_version",
     "table_names",
     "version_text",
@@ -37,6 +48,82 @@ _F8 = np.dtype("<f8")
 
 class BlobError(ValueError):
     """Raised for a stored array whose dtype is not allowed or whose size disagrees with its shape."""
+
+
+class StorageError(RuntimeError):
+    """Raised when the file system refuses a database: read-only, full, or the file is in use elsewhere."""
+
+
+#: errno values of a file system that refuses writes (read-only, full, over quota, no permission, I/O)
+_STORAGE_ERRNOS = frozenset({errno.EROFS, errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EIO})
+#: SQLite's messages for the same faults (it maps ENOSPC to SQLITE_FULL, EROFS to SQLITE_READONLY)
+_FULL_MESSAGES = ("database or disk is full",)
+_STORAGE_MESSAGES = (*_FULL_MESSAGES, "readonly database", "unable to open database file", "disk i/o error")
+
+
+def is_disk_full(exc: BaseException) -> bool:
+    """Return True for the error of a full file system (``OSError(ENOSPC)`` or SQLite's SQLITE_FULL)."""
+    if isinstance(exc, OSError):
+        return exc.errno in (errno.ENOSPC, errno.EDQUOT)
+    return isinstance(exc, sqlite3.OperationalError) and any(m in str(exc).lower() for m in _FULL_MESSAGES)
+
+
+def is_storage_fault(exc: BaseException) -> bool:
+    """Return True if ``exc`` says the file system refused a write (read-only, full, permission, I/O)."""
+    if isinstance(exc, OSError):
+        return exc.errno in _STORAGE_ERRNOS
+    return isinstance(exc, sqlite3.OperationalError) and any(m in str(exc).lower() for m in _STORAGE_MESSAGES)
+
+
+def _open_lock(lock_path: Path) -> BinaryIO:
+    return open(lock_path, "a+b")
+
+
+def lock_file(path: Path, *, min_free_bytes: int = 0) -> BinaryIO:
+    """Check the file system of ``path`` and take an exclusive lock on ``<path>.lock``.
+
+    The returned handle holds the lock until it is closed (or the process dies). The lock file records
+    the holder's pid, for the message a second process gets.
+
+    Raises:
+        StorageError: if the folder cannot be created, fewer than ``min_free_bytes`` are free, the file
+            system refuses the lock file (read-only, full) or another process holds the lock.
+    """
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StorageError(f"cannot create the folder of {path}: {exc.strerror or exc}") from exc
+    free = shutil.disk_usage(path.parent).free
+    if free < min_free_bytes:
+        raise StorageError(
+            f"only {free / 1e6:.1f} MB free on the file system of {path} ({min_free_bytes / 1e6:.1f} MB "
+            "required): free some space or put the file on another disk"
+        )
+    lock_path = path.with_name(path.name + ".lock")
+    try:
+        handle = _open_lock(lock_path)
+    except OSError as exc:
+        raise StorageError(
+            f"cannot write {lock_path} ({exc.strerror or exc}): the file system of {path} is read-only or "
+            "full; put the file on a writable file system"
+        ) from exc
+    try:
+        fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.seek(0)
+        holder = handle.read(64).decode("ascii", "replace").strip()
+        handle.close()
+        raise StorageError(
+            f"{path} is in use by another process ({holder or 'unknown pid'} holds {lock_path}): "
+            "stop it or use another file"
+        ) from None
+    try:
+        handle.truncate(0)
+        handle.write(f"pid {os.getpid()}".encode("ascii"))
+        handle.flush()
+    except OSError:
+        pass  # the lock is what counts; the pid is only for the message
+    return handle
 
 
 # ---------------------------------------------------------------------- connections

@@ -3,7 +3,11 @@
 Arrays are stored as raw bytes next to their dtype and shape (no pickle, see :mod:`loopgnn_ros.core.sqlite`);
 every statement uses bound parameters. Local features stay on disk and are read back only for verification,
 through a small LRU cache. A file map runs in WAL mode; an empty path keeps the map in memory. A file that is
-not a loopgnn map of this schema is refused before anything is written to it.
+not a loopgnn map of this schema is refused before anything is written to it, and so is a file another
+process holds open (``<map>.lock``) or one on a read-only or nearly full file system. If the disk fills up
+while the map is in use, the failed write is rolled back, logged once and counted, and that keyframe and
+every later one are kept in memory (:mod:`loopgnn_ros.core.store_overflow`): detection goes on, the file
+keeps everything written before, and the keyframes held in memory are lost on restart.
 """
 
 from __future__ import annotations
@@ -13,91 +17,43 @@ import sqlite3
 import threading
 from collections import OrderedDict
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from loopgnn_ros.core.map_schema import (
+    DESCRIPTOR_DTYPES,
+    SCHEMA,
+    SCHEMA_VERSION,
+    MapMetadata,
+    MapStoreError,
+    closure_from_row,
+    decode_blob,
+    float32_if_half,
+    matrix_from_blob,
+)
 from loopgnn_ros.core.sqlite import (
-    BlobError,
+    StorageError,
     connect,
-    decode_array,
     enable_wal,
     encode_array,
-    float64_array,
     float64_blob,
     integrity_problem,
+    is_disk_full,
+    is_storage_fault,
+    lock_file,
     read_version,
     table_names,
     version_text,
 )
+from loopgnn_ros.core.store_overflow import MemoryOverflow
 from loopgnn_ros.core.types import Features, Keyframe, LoopClosure
 
-__all__ = ["SCHEMA_VERSION", "MapMetadata", "MapStore", "MapStoreError"]
+__all__ = ["DESCRIPTOR_DTYPES", "SCHEMA_VERSION", "MapMetadata", "MapStore", "MapStoreError"]
 
 _LOG = logging.getLogger(__name__)
-
-#: bumped whenever the table layout changes; an older map must be rebuilt
-SCHEMA_VERSION = 1
-
-#: how float local descriptors may be stored (``MapStore(descriptor_dtype=...)``); read back as float32
-DESCRIPTOR_DTYPES = ("float32", "float16")
-
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS metadata (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS keyframes (
-    id INTEGER PRIMARY KEY, stamp_ns INTEGER NOT NULL, pose BLOB NOT NULL, covariance BLOB NOT NULL);
-CREATE TABLE IF NOT EXISTS features (
-    keyframe_id INTEGER PRIMARY KEY REFERENCES keyframes(id), width INTEGER NOT NULL, height INTEGER NOT NULL,
-    keypoints BLOB NOT NULL, keypoints_dtype TEXT NOT NULL, keypoints_shape TEXT NOT NULL,
-    descriptors BLOB NOT NULL, descriptors_dtype TEXT NOT NULL, descriptors_shape TEXT NOT NULL,
-    scores BLOB NOT NULL, scores_dtype TEXT NOT NULL, scores_shape TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS vlad (
-    keyframe_id INTEGER PRIMARY KEY REFERENCES keyframes(id),
-    data BLOB NOT NULL, dtype TEXT NOT NULL, shape TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS embeddings (
-    keyframe_id INTEGER PRIMARY KEY REFERENCES keyframes(id),
-    data BLOB NOT NULL, dtype TEXT NOT NULL, shape TEXT NOT NULL);
-CREATE TABLE IF NOT EXISTS closures (
-    query_id INTEGER NOT NULL, match_id INTEGER NOT NULL, query_stamp_ns INTEGER NOT NULL,
-    match_stamp_ns INTEGER NOT NULL, transform BLOB NOT NULL, metric_scale INTEGER NOT NULL,
-    covariance BLOB NOT NULL, score REAL NOT NULL, inlier_ratio REAL NOT NULL, inliers INTEGER NOT NULL,
-    PRIMARY KEY (query_id, match_id));
-"""
-
-
-class MapStoreError(RuntimeError):
-    """A map file is corrupt, foreign, or was built with another extractor or vocabulary."""
-
-
-@dataclass(frozen=True)
-class MapMetadata:
-    """What a map was built with; checked when an existing map is reopened."""
-
-    extractor: str
-    vocabulary_sha: str
-    descriptor_dim: int = 0
-
-
-def _decode(data: bytes, dtype: str, shape: str) -> npt.NDArray[np.generic]:
-    try:
-        return decode_array(data, dtype, shape)
-    except BlobError as exc:
-        raise MapStoreError(f"map holds {exc}") from exc
-
-
-def _float32_if_half(array: npt.NDArray[np.generic]) -> npt.NDArray[np.generic]:
-    return array.astype(np.float32) if array.dtype == np.float16 else array
-
-
-def _matrix(data: bytes, n: int) -> npt.NDArray[np.float64]:
-    arr = float64_array(data, (n, n))
-    if arr is None:
-        values = len(data) // 8 if isinstance(data, bytes) else 0
-        raise MapStoreError(f"map holds a {n}x{n} matrix of {values} values: the file is corrupt")
-    return arr
 
 
 class MapStore:
@@ -112,10 +68,14 @@ class MapStore:
             (half the disk, or RAM for an in-memory map; a relative rounding of 5e-4, read back as
             float32). Binary (uint8) descriptors are stored as they are. An existing map keeps the
             precision its rows were written with.
+        min_free_bytes: refuse to open a file on a file system with less free space than this.
+
+    Attributes:
+        write_failures: writes refused by a full disk (the first one is logged).
 
     Raises:
-        MapStoreError: if the file is not a loopgnn map, is corrupt, or was built with another
-            schema, extractor or vocabulary.
+        MapStoreError: if the file is not a loopgnn map, is corrupt, was built with another schema,
+            extractor or vocabulary, is in use by another process, or its file system is read-only or full.
     """
 
     def __init__(
@@ -125,6 +85,7 @@ class MapStore:
         *,
         cache_size: int = 16,
         descriptor_dtype: str = "float32",
+        min_free_bytes: int = 0,
     ) -> None:
         if descriptor_dtype not in DESCRIPTOR_DTYPES:
             raise ValueError(
@@ -135,19 +96,47 @@ class MapStore:
         self._cache: OrderedDict[int, Features] = OrderedDict()
         self._cache_size = max(0, int(cache_size))
         self._lock = threading.RLock()
+        self.overflow: MemoryOverflow | None = None
+        self.write_failures = 0
+        self._file_lock = None
+        if self.path is not None:
+            try:
+                self._file_lock = lock_file(self.path, min_free_bytes=min_free_bytes)
+            except StorageError as exc:
+                raise MapStoreError(f"cannot open the map: {exc}") from None
         existed = self.path is not None and self.path.exists() and self.path.stat().st_size > 0
-        self._conn = connect(self.path, check_same_thread=False)
         try:
+            self._conn = connect(self.path, check_same_thread=False)
             self._open(existed, metadata)
-        except sqlite3.DatabaseError as exc:
-            self._conn.close()
+        except (sqlite3.OperationalError, OSError) as exc:
+            if not is_storage_fault(exc):
+                raise self._refused(exc) from exc
+            self._release()
             raise MapStoreError(
-                f"map file {self.path} is not a readable SQLite database ({exc}): "
-                "move it away or point map_path at a new file"
+                f"cannot write the map {self.path} ({exc}): its file system is read-only or full; "
+                "point map_path at a writable file system with free space"
             ) from exc
+        except sqlite3.DatabaseError as exc:
+            raise self._refused(exc) from exc
         except MapStoreError:
-            self._conn.close()
+            self._release()
             raise
+
+    def _release(self) -> None:
+        """Close the connection (if open) and drop the file lock."""
+        conn = getattr(self, "_conn", None)
+        if conn is not None:
+            conn.close()
+        if self._file_lock is not None:
+            self._file_lock.close()
+            self._file_lock = None
+
+    def _refused(self, exc: BaseException) -> MapStoreError:
+        self._release()
+        return MapStoreError(
+            f"map file {self.path} is not a readable SQLite database ({exc}): "
+            "move it away or point map_path at a new file"
+        )
 
     def _open(self, existed: bool, metadata: MapMetadata | None) -> None:
         conn = self._conn
@@ -155,7 +144,7 @@ class MapStore:
             self._check_existing()
         if self.path is not None:
             enable_wal(conn)
-        conn.executescript(_SCHEMA)
+        conn.executescript(SCHEMA)
         if existed:
             if metadata is not None:
                 self.check_metadata(metadata)
@@ -227,7 +216,39 @@ class MapStore:
             ValueError: if the keyframe id is not greater than every stored id.
         """
         with self._lock:
-            self._add(keyframe, features, vlad, embedding)
+            last = self.max_id()
+            if last is not None and keyframe.id <= last:
+                raise ValueError(f"keyframe id {keyframe.id} must be greater than the last stored id {last}")
+            if self.overflow is None:
+                try:
+                    self._add(keyframe, features, vlad, embedding)
+                    self._remember(int(keyframe.id), features)
+                    return
+                except sqlite3.OperationalError as exc:
+                    if not is_disk_full(exc):
+                        raise
+                    self._disk_full(exc, f"keyframe {keyframe.id}")
+            assert self.overflow is not None
+            self.overflow.add(keyframe, features, vlad, embedding)
+
+    def _disk_full(self, exc: BaseException, what: str) -> None:
+        """Count a write the full disk refused; from the first on, new rows are held in memory."""
+        self.write_failures += 1
+        if self.overflow is None:
+            self.overflow = MemoryOverflow()
+            _LOG.error(
+                "the disk of the map %s is full (%s writing %s): the map file keeps its %d keyframes; this "
+                "and later keyframes are kept in memory only and are lost on restart",
+                self.path,
+                exc,
+                what,
+                self._stored_count(),
+            )
+
+    @property
+    def in_memory_keyframes(self) -> int:
+        """Return how many keyframes are held in memory because the disk was full (0 normally)."""
+        return 0 if self.overflow is None else len(self.overflow)
 
     def _add(
         self,
@@ -236,9 +257,6 @@ class MapStore:
         vlad: npt.NDArray[np.float32],
         embedding: npt.NDArray[np.float32] | None,
     ) -> None:
-        last = self.max_id()
-        if last is not None and keyframe.id <= last:
-            raise ValueError(f"keyframe id {keyframe.id} must be greater than the last stored id {last}")
         conn = self._conn
         pose = float64_blob(keyframe.pose, (4, 4))
         cov = float64_blob(keyframe.covariance, (6, 6))
@@ -261,13 +279,37 @@ class MapStore:
                 conn.execute(
                     "INSERT INTO embeddings VALUES (?, ?, ?, ?)", (int(keyframe.id), *encode_array(embedding))
                 )
-        self._remember(int(keyframe.id), features)
+            if int(keyframe.session) != self._session_before(int(keyframe.id)):
+                conn.execute(
+                    "INSERT INTO session_starts VALUES (?, ?)", (int(keyframe.id), int(keyframe.session))
+                )
+
+    def _session_before(self, keyframe_id: int) -> int:
+        """Return the session of the last stored keyframe before ``keyframe_id`` (0 for none)."""
+        row = self._conn.execute(
+            "SELECT session FROM session_starts WHERE keyframe_id < ? ORDER BY keyframe_id DESC LIMIT 1",
+            (keyframe_id,),
+        ).fetchone()
+        return 0 if row is None else int(row[0])
 
     def add_closure(self, closure: LoopClosure) -> None:
         """Store (or replace) one loop closure."""
         t = float64_blob(closure.T_query_match, (4, 4))
         cov = float64_blob(closure.covariance, (6, 6))
-        with self._lock, self._conn:
+        with self._lock:
+            if self.overflow is None:
+                try:
+                    self._add_closure(closure, t, cov)
+                    return
+                except sqlite3.OperationalError as exc:
+                    if not is_disk_full(exc):
+                        raise
+                    self._disk_full(exc, f"loop closure {closure.query_id} -> {closure.match_id}")
+            assert self.overflow is not None
+            self.overflow.add_closure(closure)
+
+    def _add_closure(self, closure: LoopClosure, t: bytes, cov: bytes) -> None:
+        with self._conn:
             self._conn.execute(
                 "INSERT OR REPLACE INTO closures VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (
@@ -285,19 +327,33 @@ class MapStore:
             )
 
     def flush(self) -> None:
-        """Commit and checkpoint the write-ahead log into the main file."""
+        """Commit and checkpoint the write-ahead log into the main file.
+
+        On a full disk the checkpoint cannot grow the file: what is committed stays in the write-ahead
+        log, which SQLite reads back on the next open, so nothing committed is lost.
+
+        Raises:
+            sqlite3.OperationalError: if the file system refuses the commit for another reason.
+        """
         with self._lock:
-            self._conn.commit()
-            if self.path is not None:
-                self._conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+            try:
+                self._conn.commit()
+                if self.path is not None:
+                    self._conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+            except sqlite3.OperationalError as exc:
+                if not is_disk_full(exc):
+                    raise
+                _LOG.warning(
+                    "map %s: disk full, the write-ahead log was not checkpointed (%s)", self.path, exc
+                )
 
     def close(self) -> None:
-        """Flush and close the database."""
+        """Flush and close the database; release the file's lock."""
         with self._lock:
             try:
                 self.flush()
             finally:
-                self._conn.close()
+                self._release()
 
     def __enter__(self) -> MapStore:
         return self
@@ -314,12 +370,17 @@ class MapStore:
         rows = self._all(sql, params)
         return rows[0] if rows else None
 
-    def __len__(self) -> int:
-        """Return the number of stored keyframes."""
+    def _stored_count(self) -> int:
         return int(self._all("SELECT COUNT(*) FROM keyframes")[0][0])
 
+    def __len__(self) -> int:
+        """Return the number of keyframes in the map (those held in memory after a full disk included)."""
+        return self._stored_count() + self.in_memory_keyframes
+
     def max_id(self) -> int | None:
-        """Return the largest stored keyframe id, or None for an empty map."""
+        """Return the largest keyframe id in the map, or None for an empty map."""
+        if self.overflow is not None and len(self.overflow):
+            return self.overflow.max_id()
         row = self._all("SELECT MAX(id) FROM keyframes")[0]
         return None if row[0] is None else int(row[0])
 
@@ -338,17 +399,32 @@ class MapStore:
         Raises:
             KeyError: if no keyframe has this id.
         """
+        if self.overflow is not None and int(keyframe_id) in self.overflow.keyframes:
+            return self.overflow.keyframes[int(keyframe_id)]
         row = self._one(
             "SELECT id, stamp_ns, pose, covariance FROM keyframes WHERE id = ?", (int(keyframe_id),)
         )
         if row is None:
             raise KeyError(f"no keyframe {keyframe_id} in the map")
-        return Keyframe(int(row[0]), int(row[1]), _matrix(row[2], 4), _matrix(row[3], 6))
+        session = self._session_before(int(row[0]) + 1)
+        return Keyframe(
+            int(row[0]), int(row[1]), matrix_from_blob(row[2], 4), matrix_from_blob(row[3], 6), session
+        )
 
     def keyframes(self) -> list[Keyframe]:
-        """Return every stored keyframe in id order."""
+        """Return every keyframe of the map in id order."""
         rows = self._all("SELECT id, stamp_ns, pose, covariance FROM keyframes ORDER BY id")
-        return [Keyframe(int(r[0]), int(r[1]), _matrix(r[2], 4), _matrix(r[3], 6)) for r in rows]
+        starts = dict(self._all("SELECT keyframe_id, session FROM session_starts"))
+        out: list[Keyframe] = []
+        session = 0
+        for r in rows:
+            session = int(starts.get(r[0], session))
+            out.append(
+                Keyframe(int(r[0]), int(r[1]), matrix_from_blob(r[2], 4), matrix_from_blob(r[3], 6), session)
+            )
+        if self.overflow is not None:
+            out.extend(self.overflow.keyframes[k] for k in sorted(self.overflow.keyframes))
+        return out
 
     def features(self, keyframe_id: int) -> Features:
         """Return the local features of one keyframe (from the LRU cache or the disk).
@@ -361,6 +437,8 @@ class MapStore:
         if cached is not None:
             self._cache.move_to_end(key)
             return cached
+        if self.overflow is not None and key in self.overflow.features:
+            return self.overflow.features[key]
         row = self._one(
             "SELECT width, height, keypoints, keypoints_dtype, keypoints_shape, descriptors, "
             "descriptors_dtype, descriptors_shape, scores, scores_dtype, scores_shape "
@@ -370,9 +448,9 @@ class MapStore:
         if row is None:
             raise KeyError(f"no features of keyframe {keyframe_id} in the map")
         feats = Features(
-            keypoints=_decode(row[2], row[3], row[4]).astype(np.float32, copy=False),
-            descriptors=_float32_if_half(_decode(row[5], row[6], row[7])),  # type: ignore[arg-type]
-            scores=_decode(row[8], row[9], row[10]).astype(np.float32, copy=False),
+            keypoints=decode_blob(row[2], row[3], row[4]).astype(np.float32, copy=False),
+            descriptors=float32_if_half(decode_blob(row[5], row[6], row[7])),  # type: ignore[arg-type]
+            scores=decode_blob(row[8], row[9], row[10]).astype(np.float32, copy=False),
             image_size=(int(row[0]), int(row[1])),
         )
         self._remember(key, feats)
@@ -399,29 +477,22 @@ class MapStore:
             "JOIN vlad v ON v.keyframe_id = k.id ORDER BY k.id"
         )
         for r in rows:
-            yield int(r[0]), int(r[1]), _decode(r[2], r[3], r[4]).astype(np.float32, copy=False)
+            yield int(r[0]), int(r[1]), decode_blob(r[2], r[3], r[4]).astype(np.float32, copy=False)
+        if self.overflow is not None:
+            for kid in sorted(self.overflow.vlad):
+                yield kid, self.overflow.keyframes[kid].stamp_ns, self.overflow.vlad[kid]
 
     def embeddings(self) -> Iterator[tuple[int, npt.NDArray[np.float32]]]:
         """Yield ``(keyframe_id, embedding)`` of every keyframe that has one, in id order."""
         rows = self._all("SELECT keyframe_id, data, dtype, shape FROM embeddings ORDER BY keyframe_id")
         for r in rows:
-            yield int(r[0]), _decode(r[1], r[2], r[3]).astype(np.float32, copy=False)
+            yield int(r[0]), decode_blob(r[1], r[2], r[3]).astype(np.float32, copy=False)
+        if self.overflow is not None:
+            yield from sorted(self.overflow.embeddings.items())
 
     def closures(self) -> list[LoopClosure]:
         """Return every stored loop closure ordered by query then match id."""
         rows = self._all("SELECT * FROM closures ORDER BY query_id, match_id")
-        return [
-            LoopClosure(
-                query_id=int(r[0]),
-                match_id=int(r[1]),
-                query_stamp_ns=int(r[2]),
-                match_stamp_ns=int(r[3]),
-                T_query_match=_matrix(r[4], 4),
-                metric_scale=bool(r[5]),
-                covariance=_matrix(r[6], 6),
-                score=float(r[7]),
-                inlier_ratio=float(r[8]),
-                inliers=int(r[9]),
-            )
-            for r in rows
-        ]
+        held = [] if self.overflow is None else list(self.overflow.closures.values())
+        stored = [closure_from_row(r) for r in rows]
+        return sorted(stored + held, key=lambda c: (c.query_id, c.match_id)) if held else stored

@@ -99,12 +99,17 @@ class Features:
 
 @dataclass(frozen=True)
 class Keyframe:
-    """A keyframe: identity, time and odometry pose (``T_odom_body``)."""
+    """A keyframe: identity, time, odometry pose (``T_odom_body``) and odometry session.
+
+    ``session`` counts the odometry's discontinuities (resets, a new frame, a clock jumping back): poses
+    of different sessions are in unrelated odometry frames (:mod:`loopgnn_ros.core.sessions`).
+    """
 
     id: int
     stamp_ns: int
     pose: FloatArray = field(default_factory=_identity)
     covariance: FloatArray = field(default_factory=_zero_cov)
+    session: int = 0
 
 
 @dataclass(frozen=True)

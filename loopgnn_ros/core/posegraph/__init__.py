@@ -9,10 +9,11 @@ from __future__ import annotations
 
 from loopgnn_ros.core.posegraph.config import OUTLIER_GUARDS, ROBUST_KERNELS, PoseGraphConfig
 from loopgnn_ros.core.posegraph.errors import InvalidInputError, PoseGraphStoreError
-from loopgnn_ros.core.posegraph.graph import PoseGraph, write_tum
+from loopgnn_ros.core.posegraph.graph import PoseGraph
 from loopgnn_ros.core.posegraph.results import LoopEdge, LoopOutcome, PoseGraphStats
 from loopgnn_ros.core.posegraph.scale import triangulate_loop_scale
 from loopgnn_ros.core.posegraph.store import PoseGraphStore
+from loopgnn_ros.core.posegraph.tum import write_tum
 
 __all__ = [
     "OUTLIER_GUARDS",

@@ -73,6 +73,12 @@ class PoseGraphConfig:
     triangulation_max_residual_ratio: float = setting(
         0.2, "max triangulation residual relative to the baseline", low=0.0
     )
+    session_prior_sigma_rot: float = _positive(
+        1.0, "loose prior anchoring a new odometry session until a loop joins it, rotation (rad)"
+    )
+    session_prior_sigma_trans: float = _positive(
+        100.0, "loose prior anchoring a new odometry session until a loop joins it, translation (m)"
+    )
     max_pending_loops: int = setting(256, "loop closures kept while waiting for their keyframes", low=0)
     body_t_camera: tuple[float, ...] = setting(
         tuple(float(v) for v in BODY_T_OPTICAL.ravel()),

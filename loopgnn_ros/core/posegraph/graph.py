@@ -5,6 +5,7 @@ relates two camera frames (``p_query = T_query_match @ p_match``), is a factor b
 ``X_match`` without any conversion, and a scale-free loop is exactly gtsam's ``EssentialMatrixConstraint``
 (rotation + translation direction, 5 dof). The first keyframe gets a tight prior at its odometry pose, so the
 ``map`` frame coincides with the odometry frame at the start. ``estimate()`` converts back to body poses.
+A keyframe of a new odometry session starts a new chain under a loose prior (:mod:`.sessions`).
 
 Metric scale for monocular loops: when two scale-free loops ``(q, m)`` and ``(q2, m2)`` have neighbouring
 queries and matches (within ``triangulation_window`` keyframes), the centre of camera ``m`` seen from ``q``
@@ -38,7 +39,7 @@ import gtsam
 import numpy as np
 import numpy.typing as npt
 
-from loopgnn_ros.core.geometry import invert, is_valid_pose, matrix_to_quaternion
+from loopgnn_ros.core.geometry import invert, is_valid_pose
 from loopgnn_ros.core.posegraph.config import PoseGraphConfig
 from loopgnn_ros.core.posegraph.errors import InvalidInputError
 from loopgnn_ros.core.posegraph.gnc import GuardedLoop, classify_loops, guard_consistent
@@ -47,10 +48,11 @@ from loopgnn_ros.core.posegraph.noise import loop_factors, odometry_noise
 from loopgnn_ros.core.posegraph.noise import pose3 as _pose3
 from loopgnn_ros.core.posegraph.results import LoopEdge, LoopOutcome, PoseGraphStats
 from loopgnn_ros.core.posegraph.scale import best_triangulation
+from loopgnn_ros.core.posegraph.sessions import SessionBook
 from loopgnn_ros.core.posegraph.store import PoseGraphStore
 from loopgnn_ros.core.types import Keyframe, LoopClosure, StampedPose
 
-__all__ = ["PoseGraph", "write_tum"]
+__all__ = ["PoseGraph"]
 
 _LOG = logging.getLogger(__name__)
 
@@ -96,6 +98,7 @@ class PoseGraph:
         self._loop_pairs: set[tuple[int, int]] = set()
         self._pending: deque[LoopClosure] = deque()
         self._estimate: gtsam.Values | None = None
+        self.sessions = SessionBook()
         self.stats = PoseGraphStats()
 
     @property
@@ -131,15 +134,18 @@ class PoseGraph:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def open(cls, path: str | Path, config: PoseGraphConfig | None = None) -> PoseGraph:
+    def open(
+        cls, path: str | Path, config: PoseGraphConfig | None = None, *, min_free_bytes: int = 0
+    ) -> PoseGraph:
         """Open (or create) a persistent pose graph at ``path`` and rebuild it; ``""`` keeps it in memory.
 
         Raises:
-            PoseGraphStoreError: if the file is not a pose-graph database or a record is corrupt.
+            PoseGraphStoreError: if the file is not a pose-graph database, a record is corrupt, another
+                process holds the file, or its file system is read-only or has less than ``min_free_bytes``.
         """
         if str(path) in ("", ":memory:"):
             return cls(config)
-        return cls(config, PoseGraphStore(Path(path)))
+        return cls(config, PoseGraphStore(Path(path), min_free_bytes=min_free_bytes))
 
     def _replay(self, records: Iterable[Keyframe | LoopClosure]) -> None:
         n = 0
@@ -178,6 +184,9 @@ class PoseGraph:
     def add_keyframe(self, keyframe: Keyframe) -> bool:
         """Add a keyframe: a prior for the first, an odometry factor to the previous one otherwise.
 
+        A keyframe whose ``session`` differs from the previous keyframe's starts a new chain: no odometry
+        factor, a loose prior at the previous keyframe's estimate instead.
+
         Returns:
             True if added, False for a duplicate id (already in the graph).
 
@@ -198,35 +207,51 @@ class PoseGraph:
             )
         pose = np.asarray(keyframe.pose, dtype=np.float64)
         node = _Node(keyframe=keyframe, camera_odom=pose @ self._ext)
+        prev = self._nodes[self._order[-1]] if self._order else None
+        new_session = prev is not None and int(keyframe.session) != int(prev.keyframe.session)
+        factor, initial = self._chain_factor(prev, node, new_session)
         graph = gtsam.NonlinearFactorGraph()
         values = gtsam.Values()
-        key = _key(kid)
-        factor: Any
-        if not self._order:
-            sig = [self.config.prior_sigma_rot] * 3 + [self.config.prior_sigma_trans] * 3
-            factor = gtsam.PriorFactorPose3(
-                key, _pose3(node.camera_odom), gtsam.noiseModel.Diagonal.Sigmas(sig)
-            )
-            values.insert(key, _pose3(node.camera_odom))
-        else:
-            prev = self._nodes[self._order[-1]]
-            delta = invert(prev.camera_odom) @ node.camera_odom
-            noise = odometry_noise(self.config, prev.keyframe, keyframe, self._ext_inv)
-            factor = gtsam.BetweenFactorPose3(_key(prev.keyframe.id), key, _pose3(delta), noise)
-            prev_est = self._values().atPose3(_key(prev.keyframe.id))
-            values.insert(key, prev_est.compose(_pose3(delta)))
+        values.insert(_key(kid), initial)
         graph.add(factor)
         self._isam.update(graph, values)
         self._estimate = None
         self._base_factors.append(factor)
         self._nodes[kid] = node
         self._order.append(kid)
+        self.sessions.add(kid, int(keyframe.session))
         self.stats.keyframes += 1
         self._records.append(keyframe)
         if self._store is not None:
-            self._store.append_keyframe(keyframe)
+            starts = new_session or (prev is None and keyframe.session != 0)
+            self._store.append_keyframe(keyframe, new_session=starts)
         self._flush_pending()
         return True
+
+    def _chain_factor(self, prev: _Node | None, node: _Node, new_session: bool) -> tuple[Any, gtsam.Pose3]:
+        """Return the factor tying a new keyframe to the graph and its initial estimate.
+
+        The first keyframe: a tight prior at its odometry pose. The first of a new session: a loose prior at
+        the previous keyframe's estimate. Otherwise: the odometry factor from the previous keyframe.
+        """
+        cfg = self.config
+        key = _key(node.keyframe.id)
+        if prev is None or new_session:
+            loose = [cfg.session_prior_sigma_rot] * 3 + [cfg.session_prior_sigma_trans] * 3
+            tight = [cfg.prior_sigma_rot] * 3 + [cfg.prior_sigma_trans] * 3
+            at = _pose3(node.camera_odom) if prev is None else self._values().atPose3(_key(prev.keyframe.id))
+            noise = gtsam.noiseModel.Diagonal.Sigmas(loose if new_session else tight)
+            if new_session:
+                _LOG.info(
+                    "keyframe %d starts odometry session %d: a new chain, loosely anchored",
+                    node.keyframe.id,
+                    node.keyframe.session,
+                )
+            return gtsam.PriorFactorPose3(key, at, noise), at
+        delta = invert(prev.camera_odom) @ node.camera_odom
+        noise = odometry_noise(cfg, prev.keyframe, node.keyframe, self._ext_inv)
+        factor = gtsam.BetweenFactorPose3(_key(prev.keyframe.id), key, _pose3(delta), noise)
+        return factor, self._values().atPose3(_key(prev.keyframe.id)).compose(_pose3(delta))
 
     # ------------------------------------------------------------------ loops
     @property
@@ -312,7 +337,9 @@ class PoseGraph:
                 loops.append(self._new_loop(closure))
         self._commit(loops)
 
-    def _odometry_camera_delta(self, a: int, b: int) -> FloatArray:
+    def _odometry_camera_delta(self, a: int, b: int) -> FloatArray | None:
+        if not self.sessions.same_session(a, b):
+            return None  # odometry of two sessions is in unrelated frames
         return invert(self._nodes[a].camera_odom) @ self._nodes[b].camera_odom
 
     def _triangulated_scale(self, closure: LoopClosure) -> tuple[float, float] | None:
@@ -438,31 +465,16 @@ class PoseGraph:
         return np.asarray(map_body @ invert(np.asarray(self._nodes[kid].keyframe.pose)), dtype=np.float64)
 
     def odometry_edges(self) -> list[tuple[int, int]]:
-        """Return the ``(previous, next)`` keyframe id pairs of the odometry chain."""
-        return list(zip(self._order[:-1], self._order[1:], strict=True))
+        """Return the ``(previous, next)`` keyframe id pairs of the odometry chains (none across sessions)."""
+        pairs = zip(self._order[:-1], self._order[1:], strict=True)
+        return [(a, b) for a, b in pairs if self.sessions.same_session(a, b)]
+
+    def unanchored_sessions(self) -> list[int]:
+        """Return the sessions no accepted loop closure connects to the first one (still loosely anchored)."""
+        return self.sessions.unanchored(
+            (lp.closure.query_id, lp.closure.match_id) for lp in self._loops if lp.active
+        )
 
     def loop_edges(self) -> list[LoopEdge]:
         """Return every inserted loop closure with its current guard decision."""
         return [LoopEdge(lp.closure, lp.metric, lp.scale, lp.active) for lp in self._loops]
-
-
-def write_tum(path: str | Path, stamps_ns: Sequence[int], poses: Sequence[npt.ArrayLike]) -> None:
-    """Write a TUM trajectory file: one ``timestamp tx ty tz qx qy qz qw`` line per pose (seconds).
-
-    Raises:
-        ValueError: if the numbers of stamps and poses differ.
-    """
-    if len(stamps_ns) != len(poses):
-        raise ValueError(f"{len(stamps_ns)} stamps but {len(poses)} poses: pass one stamp per pose")
-    lines = []
-    for stamp, pose in zip(stamps_ns, poses, strict=True):
-        p = np.asarray(pose, dtype=np.float64)
-        q = matrix_to_quaternion(p[:3, :3])
-        sec, nsec = divmod(int(stamp), 1_000_000_000)
-        t = p[:3, 3]
-        lines.append(
-            f"{sec}.{nsec:09d} {t[0]:.9f} {t[1]:.9f} {t[2]:.9f} {q[0]:.9f} {q[1]:.9f} {q[2]:.9f} {q[3]:.9f}\n"
-        )
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text("".join(lines), encoding="utf-8")

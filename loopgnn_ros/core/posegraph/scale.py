@@ -65,11 +65,12 @@ def best_triangulation(
     cfg: PoseGraphConfig,
     closure: LoopClosure,
     others: Iterable[LoopClosure],
-    camera_delta: Callable[[int, int], FloatArray],
+    camera_delta: Callable[[int, int], FloatArray | None],
 ) -> tuple[float, float] | None:
     """Return ``(distance, ray angle in radians)`` of the best-conditioned triangulation, or None.
 
-    ``others`` are the loops already in the graph; ``camera_delta(a, b)`` is the odometry ``T_ca_cb``.
+    ``others`` are the loops already in the graph; ``camera_delta(a, b)`` is the odometry ``T_ca_cb``, or
+    None when the two keyframes' odometry cannot be compared (different sessions).
     """
     q, m = int(closure.query_id), int(closure.match_id)
     T1 = np.asarray(closure.T_query_match, dtype=np.float64)
@@ -86,7 +87,10 @@ def best_triangulation(
             continue
         T2 = np.asarray(c2.T_query_match, dtype=np.float64)
         T_q_q2 = camera_delta(q, q2)
-        t_m_m2 = camera_delta(m, m2)[:3, 3]
+        T_m_m2 = camera_delta(m, m2)
+        if T_q_q2 is None or T_m_m2 is None:
+            continue
+        t_m_m2 = T_m_m2[:3, 3]
         sol = triangulate_loop_scale(
             T1[:3, 3],
             T1[:3, :3],

@@ -4,7 +4,10 @@ The log holds measurements, not estimates: replaying it through :class:`~loopgnn
 rebuilds the same graph. Arrays are stored as little-endian float64 blobs (no pickle); every statement uses
 bound parameters; the database runs in WAL mode so a reader never blocks the writer (the shared layer is
 :mod:`loopgnn_ros.core.sqlite`). A file of another kind or version is refused before anything is
-written to it.
+written to it, and so is a file another process holds (``<file>.lock``) or a read-only or full file system.
+When the disk fills up during a run, the first refused write is logged, later ones are only counted, and the
+file keeps the measurements before it (a consistent prefix, which a restart rebuilds); the graph in memory
+goes on with everything.
 """
 
 from __future__ import annotations
@@ -18,10 +21,14 @@ import numpy as np
 
 from loopgnn_ros.core.posegraph.errors import PoseGraphStoreError
 from loopgnn_ros.core.sqlite import (
+    StorageError,
     connect,
     enable_wal,
     float64_array,
     float64_blob,
+    is_disk_full,
+    is_storage_fault,
+    lock_file,
     read_version,
     table_names,
     version_text,
@@ -45,6 +52,7 @@ CREATE TABLE IF NOT EXISTS keyframes (
     pose BLOB NOT NULL,
     covariance BLOB NOT NULL
 );
+CREATE TABLE IF NOT EXISTS session_starts (keyframe_id INTEGER PRIMARY KEY, session INTEGER NOT NULL);
 CREATE TABLE IF NOT EXISTS loops (
     seq INTEGER PRIMARY KEY,
     query_id INTEGER NOT NULL,
@@ -77,25 +85,43 @@ class PoseGraphStore:
 
     The connection may be used from any thread, one at a time (the pose graph node serialises its worker
     and its service behind one lock), like the map store's.
+
+    Args:
+        path: the SQLite file (created if missing).
+        min_free_bytes: refuse a file system with less free space than this.
+
+    Attributes:
+        write_failures: measurements not written because the disk was full (the graph still has them).
     """
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, *, min_free_bytes: int = 0) -> None:
         self.path = Path(path)
+        self.write_failures = 0
+        try:
+            self._lock = lock_file(self.path, min_free_bytes=min_free_bytes)
+        except StorageError as exc:
+            raise PoseGraphStoreError(f"cannot open the pose graph: {exc}") from None
         try:
             self._conn = connect(self.path, check_same_thread=False)
         except (OSError, sqlite3.Error) as exc:
+            self._lock.close()
             raise PoseGraphStoreError(f"cannot open pose-graph file {self.path}: {exc}") from exc
         try:
             fresh = self._check()
             enable_wal(self._conn)
             self._init(fresh)
         except sqlite3.DatabaseError as exc:
-            self._conn.close()
+            self.close()
+            if isinstance(exc, sqlite3.OperationalError) and is_storage_fault(exc):
+                raise PoseGraphStoreError(
+                    f"cannot write the pose graph {self.path} ({exc}): its file system is read-only or full; "
+                    "point map_path at a writable file system with free space"
+                ) from exc
             raise PoseGraphStoreError(
                 f"{self.path} is not a readable pose-graph database ({exc}); delete it or pass another path"
             ) from exc
         except PoseGraphStoreError:
-            self._conn.close()
+            self.close()
             raise
         self._next_seq = self._max_seq() + 1
 
@@ -153,10 +179,33 @@ class PoseGraphStore:
                 (text,),
             )
 
-    def append_keyframe(self, keyframe: Keyframe) -> None:
-        """Append one keyframe (odometry pose and covariance)."""
-        with self._conn:
-            self._conn.execute(
+    def _write(self, what: str, statements: list[tuple[str, tuple[object, ...]]]) -> None:
+        """Run a record's statements in one transaction; on a full disk, count it and write nothing more."""
+        if self.write_failures:
+            self.write_failures += 1
+            return
+        try:
+            with self._conn:
+                for sql, params in statements:
+                    self._conn.execute(sql, params)
+        except sqlite3.OperationalError as exc:
+            if not is_disk_full(exc):
+                raise
+            self.write_failures += 1
+            _LOG.error(
+                "the disk of the pose graph %s is full (%s writing %s): the file keeps the measurements "
+                "before it, the graph in memory goes on with everything",
+                self.path,
+                exc,
+                what,
+            )
+            return
+        self._next_seq += 1
+
+    def append_keyframe(self, keyframe: Keyframe, *, new_session: bool = False) -> None:
+        """Append one keyframe (odometry pose and covariance; ``new_session``: it starts a session)."""
+        statements: list[tuple[str, tuple[object, ...]]] = [
+            (
                 "INSERT INTO keyframes (seq, id, stamp_ns, pose, covariance) VALUES (?, ?, ?, ?, ?)",
                 (
                     self._next_seq,
@@ -166,30 +215,38 @@ class PoseGraphStore:
                     float64_blob(keyframe.covariance, (6, 6)),
                 ),
             )
-        self._next_seq += 1
+        ]
+        if new_session:
+            statements.append(
+                ("INSERT INTO session_starts VALUES (?, ?)", (int(keyframe.id), int(keyframe.session)))
+            )
+        self._write(f"keyframe {keyframe.id}", statements)
 
     def append_loop(self, closure: LoopClosure) -> None:
         """Append one loop closure."""
-        with self._conn:
-            self._conn.execute(
-                "INSERT INTO loops (seq, query_id, match_id, query_stamp_ns, match_stamp_ns, t_query_match, "
-                "metric_scale, covariance, score, inlier_ratio, inliers) "
-                "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+        self._write(
+            f"loop closure {closure.query_id} -> {closure.match_id}",
+            [
                 (
-                    self._next_seq,
-                    int(closure.query_id),
-                    int(closure.match_id),
-                    int(closure.query_stamp_ns),
-                    int(closure.match_stamp_ns),
-                    float64_blob(closure.T_query_match, (4, 4)),
-                    int(bool(closure.metric_scale)),
-                    float64_blob(closure.covariance, (6, 6)),
-                    float(closure.score),
-                    float(closure.inlier_ratio),
-                    int(closure.inliers),
-                ),
-            )
-        self._next_seq += 1
+                    "INSERT INTO loops (seq, query_id, match_id, query_stamp_ns, match_stamp_ns, "
+                    "t_query_match, metric_scale, covariance, score, inlier_ratio, inliers) "
+                    "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                    (
+                        self._next_seq,
+                        int(closure.query_id),
+                        int(closure.match_id),
+                        int(closure.query_stamp_ns),
+                        int(closure.match_stamp_ns),
+                        float64_blob(closure.T_query_match, (4, 4)),
+                        int(bool(closure.metric_scale)),
+                        float64_blob(closure.covariance, (6, 6)),
+                        float(closure.score),
+                        float(closure.inlier_ratio),
+                        int(closure.inliers),
+                    ),
+                )
+            ],
+        )
 
     def records(self) -> Iterator[Keyframe | LoopClosure]:
         """Yield every stored keyframe and loop closure in insertion order."""
@@ -197,6 +254,7 @@ class PoseGraphStore:
             keyframes = self._conn.execute(
                 "SELECT seq, id, stamp_ns, pose, covariance FROM keyframes ORDER BY seq"
             ).fetchall()
+            starts = dict(self._conn.execute("SELECT keyframe_id, session FROM session_starts").fetchall())
             loops = self._conn.execute(
                 "SELECT seq, query_id, match_id, query_stamp_ns, match_stamp_ns, t_query_match, "
                 "metric_scale, covariance, score, inlier_ratio, inliers FROM loops ORDER BY seq"
@@ -204,7 +262,9 @@ class PoseGraphStore:
         except sqlite3.DatabaseError as exc:
             raise PoseGraphStoreError(f"{self.path}: cannot read records ({exc}); delete the file") from exc
         items: list[tuple[int, Keyframe | LoopClosure]] = []
+        session = 0
         for seq, kf_id, stamp, pose, cov in keyframes:
+            session = int(starts.get(kf_id, session))
             items.append(
                 (
                     int(seq),
@@ -213,6 +273,7 @@ class PoseGraphStore:
                         stamp_ns=int(stamp),
                         pose=_array(pose, (4, 4), self.path, "keyframe pose"),
                         covariance=_array(cov, (6, 6), self.path, "keyframe covariance"),
+                        session=session,
                     ),
                 )
             )
@@ -239,5 +300,8 @@ class PoseGraphStore:
         yield from (record for _, record in items)
 
     def close(self) -> None:
-        """Close the database connection."""
-        self._conn.close()
+        """Close the database connection and release the file's lock."""
+        conn = getattr(self, "_conn", None)
+        if conn is not None:
+            conn.close()
+        self._lock.close()
