@@ -67,8 +67,14 @@ detector:
     pairing_max_age_s: 1.0  # decide an image once it is this much older than the newest stamp (s) [0, 60]
     queue_size: 8  # keyframes waiting for the detector; the oldest is dropped when full [1, 100000]
     map_path: ''  # SQLite map file (empty = in memory); an existing map is reloaded
+    map_min_free_mb: 100.0  # refuse to start when the map's file system has less free space than this (MB) [0, inf)
     feature_cache_size: 16  # keyframes whose local features stay in RAM (LRU) [0, 100000]
     map_descriptor_dtype: float32  # precision of float local descriptors in the map (float16 halves it, see README) (float32 | float16)
+    session:
+      max_speed_mps: 30.0  # odometry faster than this between two messages is a reset (m/s; 0 = never) [0, inf)
+      max_turn_rate_dps: 720.0  # odometry turning faster than this is a reset (deg/s; 0 = never) [0, inf)
+      min_interval_s: 0.05  # speeds are measured over at least this time (s), against stamp jitter [0, 60]
+      covariance_drop: 1000.0  # position variance falling by this factor at once is a reset (0 = never) [0, inf)
     device: cpu  # torch device of the extractor and scorer (cpu, cuda, cuda:0)
     num_threads: 0  # torch and BLAS CPU threads (0 = library defaults) [0, 1024]
     diagnostics_period_s: 1.0  # period of /diagnostics (s) [0.05, 3600]

@@ -25,6 +25,8 @@ pose_graph:
     triangulation_window: 3  # neighbouring loops used for triangulation: max keyframe id distance [1, inf)
     triangulation_min_angle_deg: 3.0  # minimum angle between the triangulated rays (deg) [0, 180]
     triangulation_max_residual_ratio: 0.2  # max triangulation residual relative to the baseline [0, inf)
+    session_prior_sigma_rot: 1.0  # loose prior anchoring a new odometry session until a loop joins it, rotation (rad) (0, inf)
+    session_prior_sigma_trans: 100.0  # loose prior anchoring a new odometry session until a loop joins it, translation (m) (0, inf)
     max_pending_loops: 256  # loop closures kept while waiting for their keyframes [0, inf)
     body_t_camera:  # camera extrinsic T_body_camera, rigid, row-major 4x4 (default: optical frame forward)
       [0.0, 0.0, 1.0, 0.0,
@@ -39,6 +41,12 @@ pose_graph:
     publish_tf: true  # publish the map -> odom correction on /tf (tf2_msgs/TFMessage)
     tf_period_s: 0.05  # period of the map -> odom broadcast, stamped with the node clock (0 = on graph updates only) [0, 10]
     map_path: ''  # SQLite file of the graph (restart rebuilds it); empty = in memory
+    map_min_free_mb: 10.0  # refuse to start when the graph file's file system has less free space than this (MB) [0, inf)
+    session:
+      max_speed_mps: 30.0  # odometry faster than this between two messages is a reset (m/s; 0 = never) [0, inf)
+      max_turn_rate_dps: 720.0  # odometry turning faster than this is a reset (deg/s; 0 = never) [0, inf)
+      min_interval_s: 0.05  # speeds are measured over at least this time (s), against stamp jitter [0, 60]
+      covariance_drop: 1000.0  # position variance falling by this factor at once is a reset (0 = never) [0, inf)
     trajectory_path: pose_graph_trajectory.tum  # TUM file written by the ~/save_trajectory service
     extrinsic_from_messages: true  # adopt the extrinsic carried by LoopClosure messages when it differs from body_t_camera
     queue_depth: 1000  # history depth of the RELIABLE input subscriptions [1, 100000]

@@ -59,6 +59,7 @@ def keyframe_to_msg(
         child_frame_id=str(child_frame_id),
         pose=matrix_to_pose_msg(keyframe.pose, factory),
         covariance=covariance_to_msg(keyframe.covariance),
+        session=_uint(keyframe.session, "keyframe session", 2**32 - 1),
     )
 
 
@@ -69,6 +70,7 @@ def keyframe_from_msg(msg: Any) -> Keyframe:
         stamp_ns=header_stamp_ns(msg),
         pose=pose_msg_to_matrix(msg.pose),
         covariance=covariance_from_msg(msg.covariance),
+        session=int(msg.session),
     )
 
 

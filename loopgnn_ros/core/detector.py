@@ -249,6 +249,13 @@ class LoopDetector:
         if count:
             _LOG.info("loaded %d keyframes from the map; new ids start at %d", count, self.next_id)
 
+    def restart_clock(self) -> None:
+        """Accept keyframes stamped before the last one from now on (the clock jumped back).
+
+        A bag replayed in a loop restarts its stamps; ids still increase, so every keyframe stays unique.
+        """
+        self._last_stamp = None
+
     @property
     def next_id(self) -> int:
         """Return the id the next keyframe should carry."""

@@ -90,8 +90,10 @@ class SessionTracker:
         """Take one odometry message; return True if it starts a new session (``session`` is incremented).
 
         ``frames`` identifies the message's frames (e.g. ``"odom>base_link"``). A message stamped at or
-        before the previous one is compared by pose and frames only.
+        before the previous one is ignored (the out-of-order rule drops it), unless :meth:`force` was called.
         """
+        if self._last is not None and int(stamp_ns) <= self._last[0] and not self._forced:
+            return False
         p = np.asarray(pose, dtype=np.float64)
         variance = _position_variance(None if covariance is None else np.asarray(covariance))
         reason = self._reset_reason(int(stamp_ns), p, variance, frames)

@@ -132,6 +132,13 @@ class ApproximateTimePairer(Generic[T]):
         out.extend(self._drain(final=False))
         return out
 
+    def reset(self) -> None:
+        """Drop every queued message and forget the last stamps (the clock jumped back); keep the counters."""
+        for queue in self._queues.values():
+            queue.clear()
+        self._last = dict.fromkeys(self._queues)
+        self._newest = None
+
     def push_many(self, messages: Iterable[tuple[str, int, T]]) -> list[Match[T]]:
         """Push ``(stream, stamp_ns, item)`` messages in order and return all completed matches."""
         out: list[Match[T]] = []

@@ -18,7 +18,8 @@ def build_detector(
 
     Raises:
         FileNotFoundError: if the vocabulary file does not exist.
-        loopgnn_ros.core.store.MapStoreError: if the map file is corrupt or from another setup.
+        loopgnn_ros.core.store.MapStoreError: if the map file is corrupt or from another setup, in use by
+            another detector, or on a read-only or full file system.
     """
     from loopgnn_ros.core.features import create_extractor
     from loopgnn_ros.core.scoring import create_scorer
@@ -46,5 +47,6 @@ def build_detector(
         node_config.map_path or None,
         cache_size=node_config.feature_cache_size,
         descriptor_dtype=node_config.map_descriptor_dtype,
+        min_free_bytes=round(node_config.map_min_free_mb * 1e6),
     )
     return LoopDetector(config, intrinsics, extractor, vocabulary, scorer, store)

@@ -8,6 +8,7 @@ import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.detector import DetectorConfig
+from loopgnn_ros.core.sessions import SessionConfig
 from loopgnn_ros.core.settings import Setting, setting, validate
 from loopgnn_ros.core.store import DESCRIPTOR_DTYPES
 from loopgnn_ros.nodes.params import parameter_settings
@@ -92,6 +93,9 @@ class DetectorNodeConfig:
         8, "keyframes waiting for the detector; the oldest is dropped when full", low=1, high=100000
     )
     map_path: str = setting("", "SQLite map file (empty = in memory); an existing map is reloaded")
+    map_min_free_mb: float = setting(
+        100.0, "refuse to start when the map's file system has less free space than this (MB)", low=0.0
+    )
     feature_cache_size: int = setting(
         16, "keyframes whose local features stay in RAM (LRU)", low=0, high=100000
     )
@@ -100,6 +104,7 @@ class DetectorNodeConfig:
         "precision of float local descriptors in the map (float16 halves it, see README)",
         choices=DESCRIPTOR_DTYPES,
     )
+    session: SessionConfig = field(default_factory=SessionConfig)
     device: str = setting("cpu", "torch device of the extractor and scorer (cpu, cuda, cuda:0)")
     num_threads: int = setting(0, "torch and BLAS CPU threads (0 = library defaults)", low=0, high=1024)
     diagnostics_period_s: float = setting(1.0, "period of /diagnostics (s)", low=0.05, high=3600.0)

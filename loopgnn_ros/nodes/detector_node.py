@@ -3,7 +3,10 @@
 Subscribes to an image (raw or compressed), nav_msgs/Odometry and sensor_msgs/CameraInfo; pairs image
 and odometry by stamp; selects a keyframe every ``keyframe_distance_m`` of path; runs the detector off
 the callback thread through a bounded work queue; publishes ``~/keyframes``, ``~/loop_closures``,
-``~/loop_markers`` and ``/diagnostics``; serves ``~/save_map``. The ROS-free parts live beside it:
+``~/loop_markers`` and ``/diagnostics``; serves ``~/save_map``. An odometry reset (a jump, a covariance reset,
+new frames) starts a new odometry session (:mod:`loopgnn_ros.core.sessions`) that the keyframes carry; a
+backwards jump of the node clock (``use_sim_time`` with a bag replayed in a loop) empties the pairing buffers
+and starts a new session too. The ROS-free parts live beside it:
 parameters in :mod:`~loopgnn_ros.nodes.detector_config`, loading in :mod:`~loopgnn_ros.nodes.detector_build`.
 """
 
@@ -21,7 +24,8 @@ from diagnostic_msgs.msg import DiagnosticArray
 from loopgnn_interfaces.msg import Keyframe as KeyframeMsg
 from loopgnn_interfaces.msg import LoopClosure as LoopClosureMsg
 from nav_msgs.msg import Odometry
-from rclpy.clock import Clock, ClockType
+from rclpy.clock import Clock, ClockType, JumpThreshold, TimeJump
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
@@ -34,6 +38,7 @@ from loopgnn_ros.core.detector import STAGES, DetectionResult, DetectorConfig
 from loopgnn_ros.core.geometry import is_valid_pose
 from loopgnn_ros.core.image import prepare_image
 from loopgnn_ros.core.keyframes import KeyframeSelector
+from loopgnn_ros.core.sessions import SessionTracker
 from loopgnn_ros.core.sync import ApproximateTimePairer
 from loopgnn_ros.core.types import CameraIntrinsics, Keyframe
 from loopgnn_ros.nodes.detector_build import build_detector
@@ -55,6 +60,8 @@ class _Work:
     frame_id: str
     child_frame_id: str
     image_msg: Any
+    session: int = 0
+    epoch: int = 0  # counts backwards clock jumps: a new epoch restarts the detector's stamp order
 
 
 class DetectorNode(Node):
@@ -87,6 +94,12 @@ class DetectorNode(Node):
             (c.query_id, c.match_id) for c in self.detector.store.closures()
         ]
         self._frame_id = "odom"
+        last = self.detector.store.max_id()
+        self.sessions = SessionTracker(
+            nc.session, 0 if last is None else self.detector.store.keyframe(last).session
+        )
+        self.clock_jumps_back = 0
+        self._epoch = self._epoch_done = 0
         self.selector = KeyframeSelector(nc.keyframe_distance_m)
         self.pairer: ApproximateTimePairer[Any] = ApproximateTimePairer(
             ["image", "odometry"],
@@ -104,6 +117,10 @@ class DetectorNode(Node):
         self._running = True
         self._worker = threading.Thread(target=self._work_loop, name="detector-worker", daemon=True)
         self._worker.start()
+        self._jump_handle = self.get_clock().create_jump_callback(
+            JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1), on_clock_change=False),
+            post_callback=self._on_clock_jump,
+        )
         self.get_logger().info(
             f"detector ready: scorer {self.detector.scorer.name}, extractor {self.config.extractor}, "
             f"{len(self.detector)} keyframes in the map, image {nc.image_topic} ({nc.image_transport})"
@@ -174,7 +191,28 @@ class DetectorNode(Node):
         if not is_valid_pose(pose.pose):
             self._skip("invalid odometry pose", "not a finite rigid transform")
             return
-        self._push("odometry", stamp, (pose, msg.header.frame_id, msg.child_frame_id))
+        frames = f"{msg.header.frame_id}>{msg.child_frame_id}"
+        if self.sessions.observe(stamp, pose.pose, pose.covariance, frames):
+            self.selector.reset()  # the first pose of the new session is a keyframe
+            self.get_logger().warning(
+                f"odometry reset ({self.sessions.last_reason}): keyframes from stamp {stamp} ns are in "
+                f"odometry session {self.sessions.session}"
+            )
+        item = (pose, msg.header.frame_id, msg.child_frame_id, self.sessions.session)
+        self._push("odometry", stamp, item)
+
+    def _on_clock_jump(self, jump: TimeJump) -> None:
+        """The node clock jumped back (a bag replayed in a loop): reset the pairing, start a new session."""
+        with self._lock:
+            self.clock_jumps_back += 1
+            self._epoch += 1
+        self.pairer.reset()
+        self.selector.reset()
+        self.sessions.force(f"clock jumped back by {-jump.delta.nanoseconds * 1e-9:.3f} s")
+        self.get_logger().warning(
+            f"the clock jumped back by {-jump.delta.nanoseconds * 1e-9:.3f} s (a bag replayed in a loop?): "
+            f"pairing buffers emptied, keyframes continue at id {self.detector.next_id} in a new session"
+        )
 
     def _push(self, stream: str, stamp: int, item: Any) -> None:
         before = self.pairer.stats.out_of_order[stream]
@@ -182,10 +220,12 @@ class DetectorNode(Node):
         if self.pairer.stats.out_of_order[stream] > before:
             self._skip(f"out-of-order {stream} stamp", f"stamp {stamp} ns is not newer than the last one")
         for match in matches:
-            pose, frame_id, child = match.items["odometry"]
+            pose, frame_id, child, session = match.items["odometry"]
             if not self.selector.offer(match.stamp_ns, pose.pose):
                 continue
-            work = _Work(match.stamp_ns, pose.pose, pose.covariance, frame_id, child, match.items["image"])
+            image = match.items["image"]
+            args = (match.stamp_ns, pose.pose, pose.covariance, frame_id, child, image, session, self._epoch)
+            work = _Work(*args)
             if not self.queue.put(work):
                 self.get_logger().warning(
                     f"detector behind: dropped a keyframe ({self.queue.dropped} so far)"
@@ -220,7 +260,10 @@ class DetectorNode(Node):
         valid = self.node_config.valid_rows or None
         prepared = prepare_image(image, self.config.image_width, self.config.image_height, valid_rows=valid)
         self.detector.intrinsics = self._prepared(raw)
-        keyframe = Keyframe(self.detector.next_id, work.stamp_ns, work.pose, work.covariance)
+        if work.epoch != self._epoch_done:
+            self.detector.restart_clock()
+            self._epoch_done = work.epoch
+        keyframe = Keyframe(self.detector.next_id, work.stamp_ns, work.pose, work.covariance, work.session)
         result = self.detector.process(keyframe, prepared)
         self._frame_id = work.frame_id or self._frame_id
         self._publish(keyframe, work, result)
@@ -272,8 +315,12 @@ class DetectorNode(Node):
             response.success = False
             response.message = f"could not save the map to {store.path}: {exc}"
             return response
-        response.success = True
-        response.message = f"saved {len(store)} keyframes to {store.path}"
+        response.success = store.in_memory_keyframes == 0
+        response.message = f"saved {len(store) - store.in_memory_keyframes} keyframes to {store.path}"
+        if store.in_memory_keyframes:
+            response.message += (
+                f"; the disk is full: {store.in_memory_keyframes} keyframes are in memory only"
+            )
         return response
 
     def diagnostics_values(self) -> dict[str, str]:
@@ -289,6 +336,12 @@ class DetectorNode(Node):
                 pairing_unmatched=self.pairer.stats.unmatched,
                 skipped=self.skipped,
                 latency=self.latency,
+                extra={
+                    "session": str(self.sessions.session),
+                    "clock_jumps_back": str(self.clock_jumps_back),
+                    "map_write_failures": str(self.detector.store.write_failures),
+                    "map_keyframes_in_memory": str(self.detector.store.in_memory_keyframes),
+                },
             )
 
     def _publish_diagnostics(self) -> None:
@@ -297,12 +350,23 @@ class DetectorNode(Node):
         self.pub_diag.publish(diagnostic_array(name, self.diagnostics_values(), stamp))
 
     def shutdown(self) -> None:
-        """Finish the queued keyframes' work loop, then flush and close the map."""
+        """Finish (and publish) the keyframe in work, then flush and close the map.
+
+        Keyframes still queued were never acknowledged on ``~/keyframes``: they are dropped, and counted in
+        the log line.
+        """
         self._running = False
         self.queue.close()
-        self._worker.join(timeout=30.0)
+        self._worker.join(timeout=60.0)
+        left = len(self.queue)
+        store = self.detector.store
+        count, where = len(store), store.path or "(in memory)"
         self.detector.close()
-        self.detector.store.close()
+        store.close()
+        if self.context.ok():
+            self.get_logger().info(
+                f"stopped: {count} keyframes in the map {where}, {left} queued keyframes not processed"
+            )
 
 
 def create_node(**kwargs: Any) -> DetectorNode:

@@ -25,11 +25,13 @@ def detector_diagnostics(
     pairing_unmatched: int,
     skipped: Mapping[str, int],
     latency: Mapping[str, Sequence[float]],
+    extra: Mapping[str, str] | None = None,
 ) -> dict[str, str]:
     """Return the key/values of the detector's diagnostic status: counters, skips, stage latencies.
 
     ``candidates_followed`` counts candidates put up for verification below the score threshold because
-    they continue a loop just confirmed (:mod:`loopgnn_ros.core.sequence_guide`).
+    they continue a loop just confirmed (:mod:`loopgnn_ros.core.sequence_guide`). ``extra`` values
+    (sessions, clock jumps, map writes) follow the counters.
     """
     values = {
         "keyframes": str(keyframes),
@@ -40,6 +42,7 @@ def detector_diagnostics(
         "dropped_keyframes": str(dropped_keyframes),
         "pairing_unmatched": str(pairing_unmatched),
         "skipped_total": str(sum(skipped.values())),
+        **(extra or {}),
     }
     for reason, count in sorted(skipped.items()):
         values[f"skipped: {reason}"] = str(count)

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from loopgnn_ros.core.posegraph import PoseGraphConfig
+from loopgnn_ros.core.sessions import SessionConfig
 from loopgnn_ros.core.settings import Setting, setting, validate
 from loopgnn_ros.nodes.params import parameter_settings
 
@@ -31,6 +32,10 @@ class PoseGraphNodeConfig:
         high=10.0,
     )
     map_path: str = setting("", "SQLite file of the graph (restart rebuilds it); empty = in memory")
+    map_min_free_mb: float = setting(
+        10.0, "refuse to start when the graph file's file system has less free space than this (MB)", low=0.0
+    )
+    session: SessionConfig = field(default_factory=SessionConfig)
     trajectory_path: str = setting(
         "pose_graph_trajectory.tum", "TUM file written by the ~/save_trajectory service"
     )

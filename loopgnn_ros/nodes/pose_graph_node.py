@@ -4,7 +4,10 @@ Wiring only: the graph is :class:`loopgnn_ros.core.posegraph.PoseGraph`. Paramet
 :class:`PoseGraphConfig` and :class:`PoseGraphNodeConfig` one-to-one (see ``config/pose_graph.yaml``).
 The callbacks only queue (:class:`~loopgnn_ros.nodes.pose_graph_inbox.Inbox`); a worker thread drains
 the queue in batches, so a keyframe's loop closures enter the graph in one update and the graph never
-falls more than ``max_queued_loops`` closures behind. ``/diagnostics`` reports the backlog.
+falls more than ``max_queued_loops`` closures behind. ``/diagnostics`` reports the backlog. A keyframe
+starts a new odometry session when its ``session`` field changes or when the node itself sees the odometry
+reset between keyframes (the same :mod:`loopgnn_ros.core.sessions` rule as the detector's); sessions not yet
+joined to the first by a loop closure are reported in ``/diagnostics`` and drawn as ``unanchored_sessions``.
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ import threading
 import time
 from collections import Counter, deque
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +39,7 @@ from loopgnn_ros.core.posegraph import (
     PoseGraphStoreError,
     write_tum,
 )
+from loopgnn_ros.core.sessions import SessionTracker
 from loopgnn_ros.nodes.diagnostics import diagnostic_array, percentile
 from loopgnn_ros.nodes.markers import line_list
 from loopgnn_ros.nodes.params import declare_parameters, read_parameters, reject_unknown_parameters
@@ -57,7 +62,12 @@ class PoseGraphNode(Node):
         self.config: PoseGraphConfig = read_parameters(self, PoseGraphConfig, settings)
         self.node_config: PoseGraphNodeConfig = read_parameters(self, PoseGraphNodeConfig, settings)
         nc = self.node_config
-        self.graph = PoseGraph.open(nc.map_path, self.config)
+        self.graph = PoseGraph.open(nc.map_path, self.config, min_free_bytes=round(nc.map_min_free_mb * 1e6))
+        ids = self.graph.keyframe_ids
+        self._session = self.graph.sessions.session_of(ids[-1]) if ids else 0
+        self._sessions = SessionTracker(nc.session, self._session)
+        self._msg_session: int | None = None  # the session field of the last keyframe message
+        self._last_stamp: int | None = None
         self.skipped: Counter[str] = Counter()
         self.received = Counter[str]()
         self.inbox = Inbox(nc.max_queued_loops)
@@ -145,7 +155,7 @@ class PoseGraphNode(Node):
         changed = False
         for msg in batch.keyframes:
             try:
-                changed |= self.graph.add_keyframe(ma.keyframe_from_msg(msg))
+                changed |= self.graph.add_keyframe(self._in_session(ma.keyframe_from_msg(msg), msg))
             except (ValueError, InvalidInputError) as exc:
                 self._skip("invalid_keyframe", str(exc))
             except RuntimeError as exc:  # gtsam (e.g. an indeterminant system): keep the node alive
@@ -179,6 +189,23 @@ class PoseGraphNode(Node):
         )
         return changed or added > 0
 
+    def _in_session(self, keyframe: Any, msg: Any) -> Any:
+        """Return the keyframe in the graph's session: a new one when the detector's or ours begins."""
+        if keyframe.id in self.graph:
+            return keyframe  # a duplicate: the graph ignores it
+        frames = f"{msg.header.frame_id}>{msg.child_frame_id}"
+        if self._last_stamp is not None and keyframe.stamp_ns < self._last_stamp:
+            self._sessions.force("keyframe stamps went back")
+        self._last_stamp = keyframe.stamp_ns
+        reset = self._sessions.observe(keyframe.stamp_ns, keyframe.pose, keyframe.covariance, frames)
+        changed = self._msg_session is not None and keyframe.session != self._msg_session
+        self._msg_session = keyframe.session
+        if (reset or changed) and len(self.graph):
+            self._session += 1
+            why = f"the detector's session {keyframe.session}" if changed else self._sessions.last_reason
+            self._log("info", f"keyframe {keyframe.id} starts session {self._session} ({why})")
+        return replace(keyframe, session=self._session)
+
     def _adopt_extrinsic(self, msg: Any) -> None:
         try:
             ext = ma.body_t_camera_from_msg(msg)
@@ -211,11 +238,15 @@ class PoseGraphNode(Node):
         edges = self.graph.loop_edges()
         accepted = [(e.closure.query_id, e.closure.match_id) for e in edges if e.active]
         rejected = [(e.closure.query_id, e.closure.match_id) for e in edges if not e.active]
+        loose = set(self.graph.unanchored_sessions())
+        odometry = self.graph.odometry_edges()
+        unanchored = [(a, b) for a, b in odometry if self.graph.sessions.session_of(a) in loose]
         array = MarkerArray()
         array.markers = [
-            lines(0, "odometry", self.graph.odometry_edges(), (0.2, 0.4, 1.0)),
+            lines(0, "odometry", [e for e in odometry if e not in set(unanchored)], (0.2, 0.4, 1.0)),
             lines(1, "loops", accepted, (0.1, 0.9, 0.2)),
             lines(2, "rejected_loops", rejected, (1.0, 0.1, 0.1)),
+            lines(3, "unanchored_sessions", unanchored, (1.0, 0.6, 0.0)),
         ]
         return array
 
@@ -257,6 +288,9 @@ class PoseGraphNode(Node):
             "queued_keyframes": str(self.inbox.queued_keyframes),
             "dropped_loops": str(self.inbox.dropped_loops),
             "skipped_total": str(sum(self.skipped.values())),
+            "sessions": str(len(self.graph.sessions.sessions)),
+            "sessions_unanchored": str(len(self.graph.unanchored_sessions())),
+            "store_write_failures": str(self.graph.store_write_failures),
             "update_ms_p50": f"{percentile(window, 50):.2f}",
             "update_ms_p95": f"{percentile(window, 95):.2f}",
         }
@@ -272,10 +306,24 @@ class PoseGraphNode(Node):
         self.pub_diag.publish(diagnostic_array(name, values, stamp, problems))
 
     def shutdown(self) -> None:
-        """Stop the worker (it finishes its batch), then close the graph's file."""
+        """Stop the worker (it finishes its batch), add what is still queued, then close the graph's file.
+
+        Everything received is in the graph and its file when this returns (keyframes and loop closures the
+        detector acknowledged are not lost by a graceful stop).
+        """
         self._running = False
         self.inbox.close()
-        self._worker.join(timeout=30.0)
+        self._worker.join(timeout=60.0)
+        rest = self.inbox.take(timeout=0.0)
+        if rest:
+            with self._graph_lock:
+                try:
+                    self._apply(rest)
+                finally:
+                    self.inbox.done()
+        self._log(
+            "info", f"stopped: {len(self.graph)} keyframes, {self.graph.stats.loops} loops in the graph"
+        )
         self.graph.close()
 
 

@@ -2,13 +2,17 @@
 
 Before rclpy starts: ``-h``/``--help`` prints the node's parameters, topics and services, ``--version``
 the package version, and both exit 0; an unknown argument before ``--ros-args`` is a one-line error.
-Errors at start-up or while running are one line (``--debug`` adds the traceback); Ctrl-C stops the
-node cleanly, also while it is busy.
+Errors at start-up or while running are one line (``--debug`` adds the traceback). SIGINT (Ctrl-C) and
+SIGTERM stop the node gracefully, also while it is busy: spinning stops, then the node's ``shutdown()`` runs
+while the ROS context is still valid (the detector finishes and publishes the keyframe in work and flushes
+its map, the pose graph adds what it received), and the process exits with status 0. A second signal
+during that shutdown stops the process at once.
 """
 
 from __future__ import annotations
 
 import logging
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -17,6 +21,18 @@ from typing import Any
 __all__ = ["parse_script_args", "run_node"]
 
 _OWN_FLAGS = ("-h", "--help", "--version", "--debug")
+_SPIN_PERIOD_S = 0.1  # how often spinning looks at a pending signal
+
+
+class _Stop(BaseException):
+    """Raised in the main thread by SIGINT or SIGTERM (a BaseException, as KeyboardInterrupt): stop."""
+
+
+def _on_signal(signum: int, frame: object) -> None:
+    # a second signal while the node shuts down: the default behaviour (terminate / KeyboardInterrupt)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    raise _Stop(signal.Signals(signum).name)
 
 
 def parse_script_args(prog: str, argv: Sequence[str]) -> set[str]:
@@ -80,16 +96,22 @@ def _spin(
 ) -> int:
     import rclpy
     from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
 
     log = logging.getLogger(name.replace(" ", "_"))
-    rclpy.init(args=args)
+    # rclpy's own handlers would invalidate the context at once, before the node could finish its work
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    previous = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     node = None
     code = 0
     try:
         node = create_node()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        executor.spin()
+        while rclpy.ok():
+            executor.spin_once(timeout_sec=_SPIN_PERIOD_S)
+    except _Stop as stop:
+        log.info("%s: stopping the %s", stop, name)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:
@@ -100,10 +122,14 @@ def _spin(
         else:
             code = _failed(log, name, exc, debug)
     finally:
-        if node is not None:
-            node.shutdown()
-            node.destroy_node()
-        rclpy.try_shutdown()
+        try:
+            if node is not None:
+                node.shutdown()
+                node.destroy_node()
+        finally:
+            rclpy.try_shutdown()
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
     return code
 
 

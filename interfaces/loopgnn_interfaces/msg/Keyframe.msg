@@ -15,3 +15,8 @@ geometry_msgs/Pose pose
 # Row-major 6x6 covariance of `pose` over (x, y, z, rotation about x, y, z) as in nav_msgs/Odometry;
 # all zeros when the odometry gave none.
 float64[36] covariance
+
+# Odometry session: 0 at the start, +1 at every odometry reset the detector noticed (a jump faster than its
+# session.* parameters allow, a covariance reset, new frame ids, the clock jumping back). Poses of different
+# sessions are in unrelated odometry frames: the pose graph puts no odometry factor between them.
+uint32 session

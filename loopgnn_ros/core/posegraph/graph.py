@@ -469,6 +469,11 @@ class PoseGraph:
         pairs = zip(self._order[:-1], self._order[1:], strict=True)
         return [(a, b) for a, b in pairs if self.sessions.same_session(a, b)]
 
+    @property
+    def store_write_failures(self) -> int:
+        """Return the measurements the graph's file could not take because its disk was full."""
+        return 0 if self._store is None else self._store.write_failures
+
     def unanchored_sessions(self) -> list[int]:
         """Return the sessions no accepted loop closure connects to the first one (still loosely anchored)."""
         return self.sessions.unanchored(
