@@ -111,7 +111,8 @@ def _spin(
         while rclpy.ok():
             executor.spin_once(timeout_sec=_SPIN_PERIOD_S)
     except _Stop as stop:
-        log.info("%s: stopping the %s", stop, name)
+        if node is not None:
+            node.get_logger().info(f"{stop}: stopping the {name}")
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:

@@ -205,3 +205,35 @@ def test_the_pose_graph_keeps_going_when_its_disk_fills_up(
     graph.close()
     with PoseGraph.open(path) as again:  # a consistent prefix: the keyframes before the fault
         assert again.keyframe_ids == list(range(written))
+
+
+# ----------------------------------------------------------------------------- the nodes
+@pytest.mark.ros
+def test_nodes_refuse_a_map_in_use_and_a_full_file_system_at_start_up(
+    ros_context: object, tmp_path: Path
+) -> None:
+    from hardening_io import detector_params, fit_vocabulary, panorama
+    from rclpy.parameter import Parameter
+
+    from loopgnn_ros.nodes.detector_node import create_node
+    from loopgnn_ros.nodes.pose_graph_node import PoseGraphNode
+
+    vocabulary = fit_vocabulary(tmp_path / "vlad_xfeat.npz", panorama(seed=5))
+    map_path = tmp_path / "map.db"
+    first = create_node(context=ros_context, parameter_overrides=detector_params(vocabulary, map_path))
+    try:
+        with pytest.raises(MapStoreError, match=r"map\.db is in use by another process"):
+            create_node(context=ros_context, parameter_overrides=detector_params(vocabulary, map_path))
+        assert first.diagnostics_values()["map_write_failures"] == "0"
+    finally:
+        first.shutdown()
+        first.destroy_node()
+    params = detector_params(vocabulary, tmp_path / "other.db", map_min_free_mb=1e12)
+    with pytest.raises(MapStoreError, match="MB free on the file system"):
+        create_node(context=ros_context, parameter_overrides=params)
+    graph = [
+        Parameter("map_path", value=str(tmp_path / "graph.db")),
+        Parameter("map_min_free_mb", value=1e12),
+    ]
+    with pytest.raises(PoseGraphStoreError, match="MB free on the file system"):
+        PoseGraphNode(context=ros_context, parameter_overrides=graph)

@@ -10,12 +10,11 @@ from typing import Any
 
 import numpy as np
 import pytest
-import yaml
 
 from loopgnn_ros.core.geometry import BODY_T_OPTICAL, make_pose
 from loopgnn_ros.core.posegraph import PoseGraphConfig
 from loopgnn_ros.core.types import Keyframe, LoopClosure
-from loopgnn_ros.nodes.param_files import pose_graph_parameter_yaml
+from loopgnn_ros.nodes.param_files import load_parameter_file, pose_graph_parameter_yaml
 from loopgnn_ros.nodes.params import flatten
 from loopgnn_ros.nodes.pose_graph_config import PoseGraphNodeConfig, pose_graph_settings
 
@@ -27,8 +26,7 @@ N = 20
 
 
 def test_yaml_mirrors_the_configs() -> None:
-    data = yaml.safe_load((REPO / "config" / "pose_graph.yaml").read_text())
-    params = data["pose_graph"]["ros__parameters"]
+    params = load_parameter_file(REPO / "config" / "pose_graph.yaml", "pose_graph")
     defaults = {**flatten(PoseGraphConfig()), **flatten(PoseGraphNodeConfig())}
     assert set(params) == set(defaults) == set(pose_graph_settings())
     for name, value in defaults.items():
@@ -160,7 +158,12 @@ def test_node_optimises_over_dds(ros_context, spin_until, tmp_path: Path) -> Non
         def markers() -> dict[str, int]:
             return {m.ns: len(m.points) for m in io.markers[-1].markers} if io.markers else {}
 
-        expected = {"odometry": 2 * (len(kfs) - 1), "loops": 2 * len(closures), "rejected_loops": 0}
+        expected = {
+            "odometry": 2 * (len(kfs) - 1),
+            "loops": 2 * len(closures),
+            "rejected_loops": 0,
+            "unanchored_sessions": 0,  # one odometry session
+        }
         assert spin_until(executor, lambda: markers() == expected, 10.0), markers()
 
         assert io.save.wait_for_service(timeout_sec=10.0)
