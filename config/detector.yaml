@@ -68,6 +68,8 @@ detector:
     queue_size: 8  # keyframes waiting for the detector; the oldest is dropped when full [1, 100000]
     map_path: ''  # SQLite map file (empty = in memory); an existing map is reloaded
     map_min_free_mb: 100.0  # refuse to start when the map's file system has less free space than this (MB) [0, inf)
+    map_max_keypoints: 16384  # a map entry claiming more keypoints is refused as corrupt before allocation [1, 1e+09]
+    max_image_pixels: 50000000  # images claiming more pixels are skipped before decoding [1, 1e+12]
     feature_cache_size: 16  # keyframes whose local features stay in RAM (LRU) [0, 100000]
     map_descriptor_dtype: float32  # precision of float local descriptors in the map (float16 halves it, see README) (float32 | float16)
     session:

@@ -1,11 +1,14 @@
 """Convert ``sensor_msgs/Image`` and ``sensor_msgs/CompressedImage`` to numpy arrays and back.
 
 Decoded images follow the core convention: ``uint8`` RGB ``H x W x 3`` for colour encodings (alpha is
-dropped, BGR is reordered), ``H x W`` for mono (``uint16`` for ``mono16``).
+dropped, BGR is reordered), ``H x W`` for mono (``uint16`` for ``mono16``). ``max_pixels`` bounds what a
+message may claim: a raw image's width x height is checked before its data is touched, a compressed image's
+header (read by Pillow, without decoding) before OpenCV allocates the pixels.
 """
 
 from __future__ import annotations
 
+import io
 from typing import Any
 
 import numpy as np
@@ -44,14 +47,22 @@ def _as_bytes(data: Any) -> npt.NDArray[np.uint8]:
         return np.asarray(data, dtype=np.uint8).reshape(-1)
 
 
-def image_msg_to_array(msg: Any) -> np.ndarray:
+def _check_pixels(width: int, height: int, max_pixels: int, what: str) -> None:
+    if max_pixels > 0 and width * height > max_pixels:
+        raise MessageConversionError(
+            f"{what} of {width}x{height} pixels is larger than the {max_pixels} pixels allowed"
+        )
+
+
+def image_msg_to_array(msg: Any, *, max_pixels: int = 0) -> np.ndarray:
     """Decode a ``sensor_msgs/Image`` into a numpy image (RGB uint8, or mono uint8/uint16).
 
     Honours ``step`` (row padding) and ``is_bigendian`` (for ``mono16``).
 
     Raises:
-        MessageConversionError: on an unsupported encoding, a zero-size image, a ``step`` shorter than a
-            row, or ``data`` shorter than ``step * height``.
+        MessageConversionError: on an unsupported encoding, a zero-size image or one of more than
+            ``max_pixels`` (> 0) pixels, a ``step`` shorter than a row, or ``data`` shorter than
+            ``step * height``.
     """
     encoding = str(msg.encoding)
     if encoding not in SUPPORTED_ENCODINGS:
@@ -62,6 +73,7 @@ def image_msg_to_array(msg: Any) -> np.ndarray:
     height, width, step = int(msg.height), int(msg.width), int(msg.step)
     if height <= 0 or width <= 0:
         raise MessageConversionError(f"{encoding} image has zero size ({width}x{height})")
+    _check_pixels(width, height, max_pixels, f"{encoding} image")
     dtype = np.dtype(kind).newbyteorder(">" if msg.is_bigendian else "<")
     row_bytes = width * channels * dtype.itemsize
     if step < row_bytes:
@@ -137,11 +149,29 @@ def array_to_image_msg(
     )
 
 
-def compressed_msg_to_array(msg: Any) -> np.ndarray:
+def _header_size(data: npt.NDArray[np.uint8]) -> tuple[int, int] | None:
+    """Return ``(width, height)`` from a png/jpeg header without decoding it (None if Pillow cannot tell).
+
+    Raises:
+        MessageConversionError: if the header claims more pixels than Pillow's decompression-bomb limit.
+    """
+    from PIL import Image as PilImage
+
+    try:
+        with PilImage.open(io.BytesIO(data.tobytes())) as image:
+            return int(image.size[0]), int(image.size[1])
+    except PilImage.DecompressionBombError as exc:
+        raise MessageConversionError(f"compressed image header claims a huge size: {exc}") from None
+    except Exception:
+        return None
+
+
+def compressed_msg_to_array(msg: Any, *, max_pixels: int = 0) -> np.ndarray:
     """Decode a ``sensor_msgs/CompressedImage`` (png or jpeg) into RGB uint8 or mono (uint8/uint16).
 
     Raises:
-        MessageConversionError: if the format is neither png nor jpeg or the data does not decode.
+        MessageConversionError: if the format is neither png nor jpeg, the header claims more than
+            ``max_pixels`` (> 0) pixels, or the data does not decode.
     """
     import cv2
 
@@ -153,11 +183,21 @@ def compressed_msg_to_array(msg: Any) -> np.ndarray:
     data = _as_bytes(msg.data)
     if data.size == 0:
         raise MessageConversionError(f"compressed image ({msg.format!r}) has no data")
-    decoded = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    if max_pixels > 0:
+        size = _header_size(data)
+        if size is not None:
+            _check_pixels(size[0], size[1], max_pixels, f"compressed image ({msg.format!r})")
+    try:
+        decoded = cv2.imdecode(data, cv2.IMREAD_UNCHANGED)
+    except cv2.error as exc:  # e.g. a header over OpenCV's own pixel limit
+        raise MessageConversionError(
+            f"compressed image data ({data.size} bytes) does not decode: {exc}"
+        ) from None
     if decoded is None or decoded.size == 0:
         raise MessageConversionError(
             f"compressed image data ({data.size} bytes, {msg.format!r}) does not decode"
         )
+    _check_pixels(decoded.shape[1], decoded.shape[0], max_pixels, f"compressed image ({msg.format!r})")
     if decoded.ndim == 3 and decoded.shape[2] == 1:
         decoded = decoded[:, :, 0]
     if decoded.ndim == 3:
@@ -218,8 +258,12 @@ def array_to_compressed_msg(
     )
 
 
-def decode_image_msg(msg: Any) -> np.ndarray:
-    """Decode either image message type: CompressedImage if it has ``format``, else Image."""
+def decode_image_msg(msg: Any, *, max_pixels: int = 0) -> np.ndarray:
+    """Decode either image message type: CompressedImage if it has ``format``, else Image.
+
+    Raises:
+        MessageConversionError: as :func:`compressed_msg_to_array` or :func:`image_msg_to_array`.
+    """
     if hasattr(msg, "format") and not hasattr(msg, "encoding"):
-        return compressed_msg_to_array(msg)
-    return image_msg_to_array(msg)
+        return compressed_msg_to_array(msg, max_pixels=max_pixels)
+    return image_msg_to_array(msg, max_pixels=max_pixels)

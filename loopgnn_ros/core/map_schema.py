@@ -9,7 +9,7 @@ import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.sqlite import BlobError, decode_array, float64_array
-from loopgnn_ros.core.types import LoopClosure
+from loopgnn_ros.core.types import Features, LoopClosure
 
 __all__ = [
     "DESCRIPTOR_DTYPES",
@@ -19,6 +19,7 @@ __all__ = [
     "MapStoreError",
     "closure_from_row",
     "decode_blob",
+    "features_from_row",
     "float32_if_half",
     "matrix_from_blob",
 ]
@@ -66,10 +67,10 @@ class MapMetadata:
     descriptor_dim: int = 0
 
 
-def decode_blob(data: bytes, dtype: str, shape: str) -> npt.NDArray[np.generic]:
-    """Return a stored array; raise MapStoreError if its blob disagrees with its dtype or shape header."""
+def decode_blob(data: bytes, dtype: str, shape: str, max_rows: int = 0) -> npt.NDArray[np.generic]:
+    """Return a stored array; raise MapStoreError if its blob disagrees with its header or is too long."""
     try:
-        return decode_array(data, dtype, shape)
+        return decode_array(data, dtype, shape, max_rows=max_rows)
     except BlobError as exc:
         raise MapStoreError(f"map holds {exc}") from exc
 
@@ -86,6 +87,20 @@ def matrix_from_blob(data: bytes, n: int) -> npt.NDArray[np.float64]:
         values = len(data) // 8 if isinstance(data, bytes) else 0
         raise MapStoreError(f"map holds a {n}x{n} matrix of {values} values: the file is corrupt")
     return arr
+
+
+def features_from_row(row: Any, max_keypoints: int = 0) -> Features:
+    """Return the features of one ``features`` row (width, height, then the three arrays' blob, dtype, shape).
+
+    Raises:
+        MapStoreError: if a blob disagrees with its header or holds more than ``max_keypoints`` (> 0) rows.
+    """
+    return Features(
+        keypoints=decode_blob(row[2], row[3], row[4], max_keypoints).astype(np.float32, copy=False),
+        descriptors=float32_if_half(decode_blob(row[5], row[6], row[7], max_keypoints)),  # type: ignore[arg-type]
+        scores=decode_blob(row[8], row[9], row[10], max_keypoints).astype(np.float32, copy=False),
+        image_size=(int(row[0]), int(row[1])),
+    )
 
 
 def closure_from_row(r: Any) -> LoopClosure:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import math
 import os
 import shutil
 import sqlite3
@@ -189,21 +190,30 @@ def encode_array(array: npt.NDArray[np.generic]) -> tuple[bytes, str, str]:
     return arr.tobytes(), dtype, ",".join(str(int(n)) for n in arr.shape)
 
 
-def decode_array(data: bytes, dtype: str, shape: str) -> npt.NDArray[np.generic]:
+def decode_array(data: bytes, dtype: str, shape: str, *, max_rows: int = 0) -> npt.NDArray[np.generic]:
     """Return the array that :func:`encode_array` stored (a copy, not a view on ``data``).
 
+    The header (dtype, shape) is checked before any array is allocated: ``max_rows`` > 0 bounds the first
+    dimension (e.g. the keypoints of one map entry), and the blob must fill the shape exactly.
+
     Raises:
-        BlobError: if the dtype is not one of :data:`ARRAY_DTYPES`, the shape is not integers or the data
-            does not fill the shape.
+        BlobError: if the dtype is not one of :data:`ARRAY_DTYPES`, the shape is not non-negative integers,
+            its first dimension exceeds ``max_rows`` or the data does not fill the shape.
     """
     if dtype not in ARRAY_DTYPES:
         raise BlobError(f"an array of unsupported dtype {dtype!r}: the file is corrupt")
+    if not isinstance(shape, str):
+        raise BlobError(f"an array whose shape is a {type(shape).__name__}, not text: the file is corrupt")
     try:
         dims = tuple(int(n) for n in shape.split(",")) if shape else ()
-    except (AttributeError, ValueError):
+    except ValueError:
         raise BlobError(f"an array of shape {shape!r}: the file is corrupt") from None
+    if any(n < 0 for n in dims):
+        raise BlobError(f"an array of shape {dims}: the file is corrupt")
+    if max_rows > 0 and dims and dims[0] > max_rows:
+        raise BlobError(f"an array of {dims[0]} rows, more than the {max_rows} allowed")
     kind = np.dtype(dtype)
-    expected = int(np.prod(dims, dtype=np.int64))
+    expected = math.prod(dims)  # Python integers: a hostile shape cannot overflow to a small size
     if not isinstance(data, bytes) or len(data) != expected * kind.itemsize:
         values = len(data) // kind.itemsize if isinstance(data, bytes) else 0
         raise BlobError(f"an array of {values} values where shape {dims} says otherwise")

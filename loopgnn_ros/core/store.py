@@ -31,7 +31,7 @@ from loopgnn_ros.core.map_schema import (
     MapStoreError,
     closure_from_row,
     decode_blob,
-    float32_if_half,
+    features_from_row,
     matrix_from_blob,
 )
 from loopgnn_ros.core.sqlite import (
@@ -69,6 +69,8 @@ class MapStore:
             float32). Binary (uint8) descriptors are stored as they are. An existing map keeps the
             precision its rows were written with.
         min_free_bytes: refuse to open a file on a file system with less free space than this.
+        max_keypoints: a stored entry claiming more keypoints than this (> 0) is refused as corrupt before
+            its arrays are allocated.
 
     Attributes:
         write_failures: writes refused by a full disk (the first one is logged).
@@ -86,12 +88,14 @@ class MapStore:
         cache_size: int = 16,
         descriptor_dtype: str = "float32",
         min_free_bytes: int = 0,
+        max_keypoints: int = 0,
     ) -> None:
         if descriptor_dtype not in DESCRIPTOR_DTYPES:
             raise ValueError(
                 f"unknown descriptor_dtype {descriptor_dtype!r}: choose {' or '.join(DESCRIPTOR_DTYPES)}"
             )
         self.descriptor_dtype = descriptor_dtype
+        self.max_keypoints = int(max_keypoints)
         self.path = Path(path) if path else None
         self._cache: OrderedDict[int, Features] = OrderedDict()
         self._cache_size = max(0, int(cache_size))
@@ -447,12 +451,7 @@ class MapStore:
         )
         if row is None:
             raise KeyError(f"no features of keyframe {keyframe_id} in the map")
-        feats = Features(
-            keypoints=decode_blob(row[2], row[3], row[4]).astype(np.float32, copy=False),
-            descriptors=float32_if_half(decode_blob(row[5], row[6], row[7])),  # type: ignore[arg-type]
-            scores=decode_blob(row[8], row[9], row[10]).astype(np.float32, copy=False),
-            image_size=(int(row[0]), int(row[1])),
-        )
+        feats = features_from_row(row, self.max_keypoints)
         self._remember(key, feats)
         return feats
 

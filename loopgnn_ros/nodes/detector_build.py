@@ -48,5 +48,6 @@ def build_detector(
         cache_size=node_config.feature_cache_size,
         descriptor_dtype=node_config.map_descriptor_dtype,
         min_free_bytes=round(node_config.map_min_free_mb * 1e6),
+        max_keypoints=node_config.map_max_keypoints,
     )
     return LoopDetector(config, intrinsics, extractor, vocabulary, scorer, store)

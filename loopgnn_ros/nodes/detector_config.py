@@ -96,6 +96,15 @@ class DetectorNodeConfig:
     map_min_free_mb: float = setting(
         100.0, "refuse to start when the map's file system has less free space than this (MB)", low=0.0
     )
+    map_max_keypoints: int = setting(
+        16384,
+        "a map entry claiming more keypoints is refused as corrupt before allocation",
+        low=1,
+        high=10**9,
+    )
+    max_image_pixels: int = setting(
+        50_000_000, "images claiming more pixels are skipped before decoding", low=1, high=10**12
+    )
     feature_cache_size: int = setting(
         16, "keyframes whose local features stay in RAM (LRU)", low=0, high=100000
     )

@@ -249,7 +249,7 @@ class DetectorNode(Node):
             self._skip("no camera intrinsics yet", "waiting for CameraInfo or fx/fy/cx/cy parameters")
             return
         try:
-            image = ma.decode_image_msg(work.image_msg)
+            image = ma.decode_image_msg(work.image_msg, max_pixels=self.node_config.max_image_pixels)
         except ValueError as exc:
             self._skip("bad image", str(exc))
             return
