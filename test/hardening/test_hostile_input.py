@@ -94,7 +94,7 @@ def test_a_compressed_image_whose_header_claims_a_huge_size_is_refused_before_de
         ma.compressed_msg_to_array(msg, max_pixels=50_000_000)
     bomb = Msg(format="png", data=_png_claiming(60_000, 60_000))  # over Pillow's and OpenCV's own limits
     for limit in (50_000_000, 0):
-        with pytest.raises(ma.MessageConversionError, match="huge size|does not decode"):
+        with pytest.raises(ma.MessageConversionError, match=r"huge size|does not decode"):
             ma.compressed_msg_to_array(bomb, max_pixels=limit)
 
 
