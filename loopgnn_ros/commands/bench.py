@@ -77,12 +77,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workdir", type=Path, default=None, help="where map files go (default: a temp dir)")
     parser.add_argument("--keep-maps", action="store_true", help="keep the map files in --workdir")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    parser.add_argument(
+        "--soak",
+        type=int,
+        default=0,
+        metavar="N",
+        help="instead: replay N keyframes with revisits through the live detector and pose graph and "
+        "report the slopes of RSS, latency and queue depth (JSON key soak)",
+    )
+    parser.add_argument("--soak-image-size", type=int, default=128, help="image size of the soak run (px)")
+    parser.add_argument("--soak-keypoints", type=int, default=256, help="keypoints per image of the soak run")
 
 
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark, print the tables with the targets, optionally write JSON; return the exit code."""
     from loopgnn_ros.learn.bench import BenchConfig, LiveConfig, format_report, run_bench
 
+    if args.soak:
+        return _soak(args)
     defaults, live_defaults = BenchConfig(), LiveConfig()
     sizes = args.sizes or (QUICK_SIZES if args.quick else defaults.sizes)
     base_frames = args.base_frames or (_QUICK_BASE if args.quick else defaults.base_frames)
@@ -111,11 +123,33 @@ def run(args: argparse.Namespace) -> int:
         frames = args.live_frames or (_QUICK_LIVE_FRAMES if args.quick else live_defaults.frames)
         live = LiveConfig(frames=frames, max_runs=_QUICK_LIVE_RUNS if args.quick else live_defaults.max_runs)
     results = run_bench(config, live)
-    report = format_report(results)
-    for line in report.splitlines():
-        _LOG.info("%s", line)
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(results, indent=2, sort_keys=False) + "\n")
-        _LOG.info("wrote %s", args.json)
+    _report(format_report(results), results, args.json)
     return 0
+
+
+def _soak(args: argparse.Namespace) -> int:
+    from loopgnn_ros.learn.bench.soak import SoakConfig, format_soak, run_soak
+
+    try:
+        config = SoakConfig(
+            keyframes=args.soak,
+            image_size=args.soak_image_size,
+            max_keypoints=args.soak_keypoints,
+            scorer=args.scorer,
+            workdir=args.workdir,
+        )
+    except ValueError as exc:
+        _LOG.error("%s", exc)
+        return 2
+    result = run_soak(config)
+    _report(format_soak(result), {"soak": result}, args.json)
+    return 0
+
+
+def _report(text: str, results: dict[str, object], json_path: Path | None) -> None:
+    for line in text.splitlines():
+        _LOG.info("%s", line)
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(results, indent=2, sort_keys=False) + "\n")
+        _LOG.info("wrote %s", json_path)
