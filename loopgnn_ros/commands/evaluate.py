@@ -170,6 +170,13 @@ def _add_verification_arguments(parser: argparse.ArgumentParser, defaults: EvalS
         help="... and every pair whose GNN score is above this (default %(default)s)",
     )
     parser.add_argument(
+        "--score-quantile",
+        type=float,
+        default=rule.score_quantile,
+        help="online protocol (the node's rule): also verify pairs among this best fraction of every "
+        "GNN score seen so far, the paper's top 0.5 %% made causal (0 = off; default %(default)s)",
+    )
+    parser.add_argument(
         "--verified-score",
         choices=VERIFIED_SCORES,
         default=rule.verified_score,
@@ -197,6 +204,11 @@ def _add_verification_arguments(parser: argparse.ArgumentParser, defaults: EvalS
         help="threads the xfeat-ransac and loopgnn-ransac rows verify on (same outcome; the time column "
         "is then wall time on that many threads)",
     )
+    _add_sequence_arguments(parser, defaults)
+
+
+def _add_sequence_arguments(parser: argparse.ArgumentParser, defaults: EvalSettings) -> None:
+    """Declare which pairs loopgnn-ransac verifies because they continue a loop (the sequence guide)."""
     guide = defaults.sequence
     parser.add_argument(
         "--sequence-depth",
@@ -251,6 +263,7 @@ def _settings(args: argparse.Namespace) -> EvalSettings:
             verified_score=args.verified_score,
             min_verified_score=args.min_verified_score,
             max_rotation_deg=args.max_rotation_deg,
+            score_quantile=args.score_quantile,
         ),
         sequence=SequenceGuideConfig(
             args.sequence_depth, args.sequence_width, args.sequence_min_inlier_ratio

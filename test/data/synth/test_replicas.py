@@ -12,7 +12,8 @@ from loopgnn_ros.data.synth.bagwriter import read_synth_info, write_synth_bag
 from loopgnn_ros.data.synth.generator import SynthSequence, make_sequence
 from loopgnn_ros.data.synth.replicas import ALIASING_LEVELS, MIN_SEPARATION_M, add_replicas
 
-# digests of the world and of frame 40 with the generator as it was before aliasing levels existed
+# digests of the world and of frame 40 with the generator as it was before aliasing levels existed; the nclt
+# frame since the preset renders NCLT's real camera (upright 616 x 808, camera 5's extrinsic): same world
 TODAY = {
     ("td2", "test"): (
         "109d7ac80a229498200d35d6f35799bc43107a6a",
@@ -20,7 +21,7 @@ TODAY = {
     ),
     ("nclt", "val"): (
         "f71ea0e83bad429cf2cd97da664a71e0cbe0b3de",
-        "d24d59b994d2716ef4a11a82e36c83ba8a641d49",
+        "4343ef741020ec633ae2500375d960c2fd0e2ab1",
     ),
 }
 
@@ -140,3 +141,9 @@ def test_ground_patch_moves_the_ground_rigidly() -> None:
         np.testing.assert_allclose(moved, source, atol=1)  # OpenCV's fixed-point bilinear warp
     far = center_dst + np.array([3.0, 0.0])  # outside the disc: untouched
     np.testing.assert_array_equal(out[texel(far)], texture[texel(far)])
+
+
+def test_a_footprint_at_the_layout_edge_is_skipped_not_an_index_error() -> None:
+    # train seed 3 places an object whose grown footprint ends one cell short of the raster's edge
+    seq = make_sequence("td2", seed=3, n_frames=4, split="train", aliasing="heavy")
+    assert len(seq.replicas) >= 4
