@@ -78,6 +78,7 @@ detector:
       max_turn_rate_dps: 720.0  # odometry turning faster than this is a reset (deg/s; 0 = never) [0, inf)
       min_interval_s: 0.05  # speeds are measured over at least this time (s), against stamp jitter [0, 60]
       covariance_drop: 1000.0  # position variance falling by this factor at once is a reset (0 = never) [0, inf)
+    clock_jump_back_s: 1.0  # the node clock going back by more than this restarts pairing and the session (s) [1e-09, 1e+09]
     device: cpu  # torch device of the extractor and scorer (cpu, cuda, cuda:0)
     num_threads: 0  # torch and BLAS CPU threads (0 = library defaults) [0, 1024]
     diagnostics_period_s: 1.0  # period of /diagnostics (s) [0.05, 3600]

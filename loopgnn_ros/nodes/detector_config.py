@@ -114,6 +114,12 @@ class DetectorNodeConfig:
         choices=DESCRIPTOR_DTYPES,
     )
     session: SessionConfig = field(default_factory=SessionConfig)
+    clock_jump_back_s: float = setting(
+        1.0,
+        "the node clock going back by more than this restarts pairing and the session (s)",
+        low=1e-9,
+        high=1e9,
+    )
     device: str = setting("cpu", "torch device of the extractor and scorer (cpu, cuda, cuda:0)")
     num_threads: int = setting(0, "torch and BLAS CPU threads (0 = library defaults)", low=0, high=1024)
     diagnostics_period_s: float = setting(1.0, "period of /diagnostics (s)", low=0.05, high=3600.0)

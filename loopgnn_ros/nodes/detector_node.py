@@ -118,7 +118,11 @@ class DetectorNode(Node):
         self._worker = threading.Thread(target=self._work_loop, name="detector-worker", daemon=True)
         self._worker.start()
         self._jump_handle = self.get_clock().create_jump_callback(
-            JumpThreshold(min_forward=None, min_backward=Duration(nanoseconds=-1), on_clock_change=False),
+            JumpThreshold(
+                min_forward=None,
+                min_backward=Duration(nanoseconds=-max(1, round(nc.clock_jump_back_s * 1e9))),
+                on_clock_change=False,
+            ),
             post_callback=self._on_clock_jump,
         )
         self.get_logger().info(
