@@ -208,3 +208,42 @@ def test_a_clock_jumping_back_resets_pairing_and_the_map_carries_on(
     rig.detector.destroy_node()
     with MapStore(map_path) as store:  # integrity-checked on open; both plays, ids unique
         assert [(kf.id, kf.stamp_ns, kf.session) for kf in store.keyframes()] == keyframes
+
+
+def test_the_pose_graph_notices_a_reset_the_detector_did_not_report(
+    ros_context: Any, spin_until: Any
+) -> None:
+    import rclpy
+    from loopgnn_interfaces.msg import Keyframe as KeyframeMsg
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+
+    from loopgnn_ros.core.types import Keyframe
+    from loopgnn_ros.nodes.pose_graph_node import PoseGraphNode
+
+    node = PoseGraphNode(context=ros_context, parameter_overrides=[Parameter("publish_tf", value=False)])
+    io = rclpy.create_node("session_io", context=ros_context)
+    pub = io.create_publisher(
+        KeyframeMsg, "/detector/keyframes", QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    )
+    executor = SingleThreadedExecutor(context=ros_context)
+    for n in (node, io):
+        executor.add_node(n)
+    try:
+        assert spin_until(executor, lambda: pub.get_subscription_count() > 0, 20.0)
+        for k in range(12):  # 1 m/s, then the odometry jumps 100 m in 0.5 s (session field stays 0)
+            pose = make_pose([0.5 * k + (100.0 if k >= 8 else 0.0), 0.0, 0.0], [0.0, 0.0, 0.0, 1.0])
+            pub.publish(ma.keyframe_to_msg(Keyframe(k, T0 + k * 500_000_000, pose), "odom", "base_link"))
+        assert spin_until(executor, lambda: len(node.graph) == 12, 20.0)
+        assert node.graph.sessions.session_of(7) == 0 and node.graph.sessions.session_of(8) == 1
+        assert (7, 8) not in node.graph.odometry_edges()
+        values = node.diagnostics_values()
+        assert values["sessions"] == "2" and values["sessions_unanchored"] == "1"
+    finally:
+        for n in (node, io):
+            executor.remove_node(n)
+        node.shutdown()
+        node.destroy_node()
+        io.destroy_node()
+        executor.shutdown()
