@@ -87,6 +87,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--soak-image-size", type=int, default=128, help="image size of the soak run (px)")
     parser.add_argument("--soak-keypoints", type=int, default=256, help="keypoints per image of the soak run")
+    parser.add_argument(
+        "--soak-settle-s",
+        type=float,
+        default=600.0,
+        help="how long the soak waits for the pose graph to catch up",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -137,6 +143,7 @@ def _soak(args: argparse.Namespace) -> int:
             max_keypoints=args.soak_keypoints,
             scorer=args.scorer,
             workdir=args.workdir,
+            settle_timeout_s=args.soak_settle_s,
         )
     except ValueError as exc:
         _LOG.error("%s", exc)

@@ -51,6 +51,7 @@ class SoakConfig:
     scorer: str = "loopgnn"
     seed: int = 0
     keyframe_timeout_s: float = 60.0
+    settle_timeout_s: float = 600.0
     workdir: Path | None = None
 
     def __post_init__(self) -> None:
@@ -301,7 +302,7 @@ class _SoakRun:
             if (k + 1) % cfg.sample_every == 0:
                 self._sample(k + 1, time.perf_counter() - started)
         done = self.detector.keyframes_done
-        self._spin_until(lambda: self._graph_value("keyframes") >= done, 600.0)
+        self._spin_until(lambda: self._graph_value("keyframes") >= done, self.config.settle_timeout_s)
         return self._result(time.perf_counter() - started)
 
     def _handled(self) -> int:
