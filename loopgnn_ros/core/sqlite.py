@@ -1,6 +1,8 @@
 """The SQLite layer shared by the map store and the pose-graph store.
 
-Both stores open a file (or memory), refuse a file of another kind before writing anything to it, run in
+Both stores open a file (or memory), refuse a file of another kind before writing anything to it, hold an
+exclusive lock on ``<file>.lock`` while open (a second process on the same file is refused; the kernel
+releases the lock of a killed process), refuse a read-only or nearly full file system at start-up, run in
 WAL mode so a reader never blocks the writer, keep an integer schema version as text in a key/value table,
 and store numpy arrays as raw bytes. No pickle is involved: a blob is read back with ``np.frombuffer``
 against a whitelisted dtype and a known shape, so it can only ever be numbers.
@@ -8,8 +10,14 @@ against a whitelisted dtype and a known shape, so it can only ever be numbers.
 
 from __future__ import annotations
 
+import errno
+import fcntl
+import math
+import os
+import shutil
 import sqlite3
 from pathlib import Path
+from typing import BinaryIO
 
 import numpy as np
 import numpy.typing as npt
@@ -17,6 +25,7 @@ import numpy.typing as npt
 __all__ = [
     "ARRAY_DTYPES",
     "BlobError",
+    "StorageError",
     "connect",
     "decode_array",
     "enable_wal",
@@ -24,6 +33,9 @@ __all__ = [
     "float64_array",
     "float64_blob",
     "integrity_problem",
+    "is_disk_full",
+    "is_storage_fault",
+    "lock_file",
     "read_version",
     "table_names",
     "version_text",
@@ -37,6 +49,82 @@ _F8 = np.dtype("<f8")
 
 class BlobError(ValueError):
     """Raised for a stored array whose dtype is not allowed or whose size disagrees with its shape."""
+
+
+class StorageError(RuntimeError):
+    """Raised when the file system refuses a database: read-only, full, or the file is in use elsewhere."""
+
+
+#: errno values of a file system that refuses writes (read-only, full, over quota, no permission, I/O)
+_STORAGE_ERRNOS = frozenset({errno.EROFS, errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EIO})
+#: SQLite's messages for the same faults (it maps ENOSPC to SQLITE_FULL, EROFS to SQLITE_READONLY)
+_FULL_MESSAGES = ("database or disk is full",)
+_STORAGE_MESSAGES = (*_FULL_MESSAGES, "readonly database", "unable to open database file", "disk i/o error")
+
+
+def is_disk_full(exc: BaseException) -> bool:
+    """Return True for the error of a full file system (``OSError(ENOSPC)`` or SQLite's SQLITE_FULL)."""
+    if isinstance(exc, OSError):
+        return exc.errno in (errno.ENOSPC, errno.EDQUOT)
+    return isinstance(exc, sqlite3.OperationalError) and any(m in str(exc).lower() for m in _FULL_MESSAGES)
+
+
+def is_storage_fault(exc: BaseException) -> bool:
+    """Return True if ``exc`` says the file system refused a write (read-only, full, permission, I/O)."""
+    if isinstance(exc, OSError):
+        return exc.errno in _STORAGE_ERRNOS
+    return isinstance(exc, sqlite3.OperationalError) and any(m in str(exc).lower() for m in _STORAGE_MESSAGES)
+
+
+def _open_lock(lock_path: Path) -> BinaryIO:
+    return open(lock_path, "a+b")
+
+
+def lock_file(path: Path, *, min_free_bytes: int = 0) -> BinaryIO:
+    """Check the file system of ``path`` and take an exclusive lock on ``<path>.lock``.
+
+    The returned handle holds the lock until it is closed (or the process dies). The lock file records
+    the holder's pid, for the message a second process gets.
+
+    Raises:
+        StorageError: if the folder cannot be created, fewer than ``min_free_bytes`` are free, the file
+            system refuses the lock file (read-only, full) or another process holds the lock.
+    """
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StorageError(f"cannot create the folder of {path}: {exc.strerror or exc}") from exc
+    free = shutil.disk_usage(path.parent).free
+    if free < min_free_bytes:
+        raise StorageError(
+            f"only {free / 1e6:.1f} MB free on the file system of {path} ({min_free_bytes / 1e6:.1f} MB "
+            "required): free some space or put the file on another disk"
+        )
+    lock_path = path.with_name(path.name + ".lock")
+    try:
+        handle = _open_lock(lock_path)
+    except OSError as exc:
+        raise StorageError(
+            f"cannot write {lock_path} ({exc.strerror or exc}): the file system of {path} is read-only or "
+            "full; put the file on a writable file system"
+        ) from exc
+    try:
+        fcntl.flock(handle.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        handle.seek(0)
+        holder = handle.read(64).decode("ascii", "replace").strip()
+        handle.close()
+        raise StorageError(
+            f"{path} is in use by another process ({holder or 'unknown pid'} holds {lock_path}): "
+            "stop it or use another file"
+        ) from None
+    try:
+        handle.truncate(0)
+        handle.write(f"pid {os.getpid()}".encode("ascii"))
+        handle.flush()
+    except OSError:
+        pass  # the lock is what counts; the pid is only for the message
+    return handle
 
 
 # ---------------------------------------------------------------------- connections
@@ -102,21 +190,30 @@ def encode_array(array: npt.NDArray[np.generic]) -> tuple[bytes, str, str]:
     return arr.tobytes(), dtype, ",".join(str(int(n)) for n in arr.shape)
 
 
-def decode_array(data: bytes, dtype: str, shape: str) -> npt.NDArray[np.generic]:
+def decode_array(data: bytes, dtype: str, shape: str, *, max_rows: int = 0) -> npt.NDArray[np.generic]:
     """Return the array that :func:`encode_array` stored (a copy, not a view on ``data``).
 
+    The header (dtype, shape) is checked before any array is allocated: ``max_rows`` > 0 bounds the first
+    dimension (e.g. the keypoints of one map entry), and the blob must fill the shape exactly.
+
     Raises:
-        BlobError: if the dtype is not one of :data:`ARRAY_DTYPES`, the shape is not integers or the data
-            does not fill the shape.
+        BlobError: if the dtype is not one of :data:`ARRAY_DTYPES`, the shape is not non-negative integers,
+            its first dimension exceeds ``max_rows`` or the data does not fill the shape.
     """
     if dtype not in ARRAY_DTYPES:
         raise BlobError(f"an array of unsupported dtype {dtype!r}: the file is corrupt")
+    if not isinstance(shape, str):
+        raise BlobError(f"an array whose shape is a {type(shape).__name__}, not text: the file is corrupt")
     try:
         dims = tuple(int(n) for n in shape.split(",")) if shape else ()
-    except (AttributeError, ValueError):
+    except ValueError:
         raise BlobError(f"an array of shape {shape!r}: the file is corrupt") from None
+    if any(n < 0 for n in dims):
+        raise BlobError(f"an array of shape {dims}: the file is corrupt")
+    if max_rows > 0 and dims and dims[0] > max_rows:
+        raise BlobError(f"an array of {dims[0]} rows, more than the {max_rows} allowed")
     kind = np.dtype(dtype)
-    expected = int(np.prod(dims, dtype=np.int64))
+    expected = math.prod(dims)  # Python integers: a hostile shape cannot overflow to a small size
     if not isinstance(data, bytes) or len(data) != expected * kind.itemsize:
         values = len(data) // kind.itemsize if isinstance(data, bytes) else 0
         raise BlobError(f"an array of {values} values where shape {dims} says otherwise")

@@ -8,6 +8,7 @@ import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.detector import DetectorConfig
+from loopgnn_ros.core.sessions import SessionConfig
 from loopgnn_ros.core.settings import Setting, setting, validate
 from loopgnn_ros.core.store import DESCRIPTOR_DTYPES
 from loopgnn_ros.nodes.params import parameter_settings
@@ -92,6 +93,18 @@ class DetectorNodeConfig:
         8, "keyframes waiting for the detector; the oldest is dropped when full", low=1, high=100000
     )
     map_path: str = setting("", "SQLite map file (empty = in memory); an existing map is reloaded")
+    map_min_free_mb: float = setting(
+        100.0, "refuse to start when the map's file system has less free space than this (MB)", low=0.0
+    )
+    map_max_keypoints: int = setting(
+        16384,
+        "a map entry claiming more keypoints is refused as corrupt before allocation",
+        low=1,
+        high=10**9,
+    )
+    max_image_pixels: int = setting(
+        50_000_000, "images claiming more pixels are skipped before decoding", low=1, high=10**12
+    )
     feature_cache_size: int = setting(
         16, "keyframes whose local features stay in RAM (LRU)", low=0, high=100000
     )
@@ -99,6 +112,13 @@ class DetectorNodeConfig:
         "float32",
         "precision of float local descriptors in the map (float16 halves it, see README)",
         choices=DESCRIPTOR_DTYPES,
+    )
+    session: SessionConfig = field(default_factory=SessionConfig)
+    clock_jump_back_s: float = setting(
+        1.0,
+        "the node clock going back by more than this restarts pairing and the session (s)",
+        low=1e-9,
+        high=1e9,
     )
     device: str = setting("cpu", "torch device of the extractor and scorer (cpu, cuda, cuda:0)")
     num_threads: int = setting(0, "torch and BLAS CPU threads (0 = library defaults)", low=0, high=1024)
