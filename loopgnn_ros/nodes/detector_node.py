@@ -362,6 +362,7 @@ class DetectorNode(Node):
         self._running = False
         self.queue.close()
         self._worker.join(timeout=60.0)
+        self._wait_delivered()
         left = len(self.queue)
         store = self.detector.store
         count, where = len(store), store.path or "(in memory)"
@@ -371,6 +372,20 @@ class DetectorNode(Node):
             self.get_logger().info(
                 f"stopped: {count} keyframes in the map {where}, {left} queued keyframes not processed"
             )
+
+    def _wait_delivered(self, timeout_s: float = 5.0) -> None:
+        """Wait until the subscribers acknowledged the last keyframe and its closures (reliable QoS).
+
+        Without it the process can exit with the last messages still in the middleware, and a pose graph
+        that got a keyframe but not its closures waits for them forever.
+        """
+        if not self.context.ok():
+            return
+        from rclpy.duration import Duration
+
+        for publisher in (self.pub_keyframes, self.pub_closures):
+            if not publisher.wait_for_all_acked(Duration(seconds=timeout_s)):
+                self.get_logger().warning(f"{publisher.topic_name}: not every subscriber acknowledged")
 
 
 def create_node(**kwargs: Any) -> DetectorNode:
