@@ -148,14 +148,26 @@ def test_a_frontend_bag_through_the_launch_wiring(  # noqa: PLR0917 (pytest fixt
     for key in ("ROS_DOMAIN_ID", "ROS_AUTOMATIC_DISCOVERY_RANGE"):
         env[key] = os.environ[key]
     listener = _Listener(ros_context)
-    processes = [
-        subprocess.Popen(
+
+    def start(exe: str) -> subprocess.Popen[str]:
+        return subprocess.Popen(
             commands[exe], cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
         )
-        for exe in ("detector", "pose_graph", "replay")
-    ]
-    replay = processes[-1]
+
+    processes = [start("detector"), start("pose_graph")]
     try:
+        # the bag starts once the pose graph and this listener are matched with the detector's keyframes
+        # (a reliable, volatile topic: what is published before discovery reaches nobody)
+        node = listener.node
+        topic = "/detector/keyframes"
+        assert spin_until(
+            node,
+            lambda: node.count_publishers(topic) >= 1 and node.count_subscribers(topic) >= 2,
+            timeout_s=90.0,
+        ), _stop(processes)
+        spin_until(node, lambda: False, timeout_s=1.0)  # the detector's side of the match
+        processes.append(start("replay"))
+        replay = processes[-1]
         assert spin_until(listener.node, lambda: replay.poll() is not None, timeout_s=240.0), "replay hangs"
         assert replay.returncode == 0, _stop(processes)
 
