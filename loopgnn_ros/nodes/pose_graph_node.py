@@ -272,6 +272,15 @@ class PoseGraphNode(Node):
 
     def diagnostics_values(self) -> dict[str, str]:
         """Return the key/values of the pose graph's diagnostic status: graph, backlog and update time."""
+        # The inbox first: the worker updates the graph before it empties its batch, so a backlog read as
+        # zero means the graph's figures below already hold every closure taken from it.
+        backlog = {
+            "queued_loops": str(self.inbox.queued_loops),
+            "queued_loops_peak": str(self.inbox.peak_loops),
+            "max_queued_loops": str(self.inbox.max_loops),
+            "queued_keyframes": str(self.inbox.queued_keyframes),
+            "dropped_loops": str(self.inbox.dropped_loops),
+        }
         stats = self.graph.stats
         window = list(self.update_ms)
         values = {
@@ -282,11 +291,7 @@ class PoseGraphNode(Node):
             "duplicates": str(stats.duplicates),
             "loops_rejected": str(stats.loops_rejected),
             "loops_pending": str(self.graph.pending_loops),
-            "queued_loops": str(self.inbox.queued_loops),
-            "queued_loops_peak": str(self.inbox.peak_loops),
-            "max_queued_loops": str(self.inbox.max_loops),
-            "queued_keyframes": str(self.inbox.queued_keyframes),
-            "dropped_loops": str(self.inbox.dropped_loops),
+            **backlog,
             "skipped_total": str(sum(self.skipped.values())),
             "sessions": str(len(self.graph.sessions.sessions)),
             "sessions_unanchored": str(len(self.graph.unanchored_sessions())),

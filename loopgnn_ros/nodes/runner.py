@@ -24,15 +24,22 @@ _OWN_FLAGS = ("-h", "--help", "--version", "--debug")
 _SPIN_PERIOD_S = 0.1  # how often spinning looks at a pending signal
 
 
-class _Stop(BaseException):
-    """Raised in the main thread by SIGINT or SIGTERM (a BaseException, as KeyboardInterrupt): stop."""
+class _Signals:
+    """The first SIGINT or SIGTERM, noted by the handler and acted on by the spin loop between callbacks.
 
+    The handler only notes the signal: an exception raised from it would surface inside whatever the main
+    thread runs at that moment (in the middle of a gtsam or OpenCV call, pybind11 turns it into a
+    RuntimeError) instead of at a point where stopping is safe.
+    """
 
-def _on_signal(signum: int, frame: object) -> None:
-    # a second signal while the node shuts down: the default behaviour (terminate / KeyboardInterrupt)
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    raise _Stop(signal.Signals(signum).name)
+    received: str | None = None
+
+    @classmethod
+    def on_signal(cls, signum: int, frame: object) -> None:
+        # a second signal while the node shuts down: the default behaviour (terminate / KeyboardInterrupt)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        cls.received = signal.Signals(signum).name
 
 
 def parse_script_args(prog: str, argv: Sequence[str]) -> set[str]:
@@ -101,18 +108,18 @@ def _spin(
     log = logging.getLogger(name.replace(" ", "_"))
     # rclpy's own handlers would invalidate the context at once, before the node could finish its work
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    previous = {sig: signal.signal(sig, _on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    _Signals.received = None
+    previous = {sig: signal.signal(sig, _Signals.on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     node = None
     code = 0
     try:
         node = create_node()
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        while rclpy.ok():
+        while rclpy.ok() and _Signals.received is None:
             executor.spin_once(timeout_sec=_SPIN_PERIOD_S)
-    except _Stop as stop:
-        if node is not None:
-            node.get_logger().info(f"{stop}: stopping the {name}")
+        if _Signals.received is not None:
+            node.get_logger().info(f"{_Signals.received}: stopping the {name}")
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:

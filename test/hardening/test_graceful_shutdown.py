@@ -76,6 +76,9 @@ def test_sigterm_and_sigint_flush_the_map_and_the_graph_and_a_restart_resumes(
     io.node.create_subscription(PathMsg, "/pose_graph/path", paths.append, latched)
     t0, dt = 9_000_000_000_000, 200_000_000
 
+    def graph_listens() -> bool:  # the pose graph and this test both subscribe to the keyframes
+        return io.node.count_subscribers("/detector/keyframes") >= 2
+
     def graph_size() -> int:
         return len(paths[-1].poses) if paths else 0
 
@@ -84,7 +87,7 @@ def test_sigterm_and_sigint_flush_the_map_and_the_graph_and_a_restart_resumes(
             step = k + 0.5 * lap
             stamp = t0 + (lap * STEPS + k) * dt
             io.frame(stamp, circle_pose(step, STEPS, 1.6), view(pano, lap_column(step, STEPS)))
-            io.pause(spin_until, 0.1)  # faster than the detector works: a backlog builds up
+            io.pause(spin_until, 0.02)  # faster than the detector works, even on an idle machine: a backlog
 
     def acks() -> list[tuple[int, int]]:
         return [(int(k.id), ma.header_stamp_ns(k)) for k in io.keyframes]
@@ -93,6 +96,7 @@ def test_sigterm_and_sigint_flush_the_map_and_the_graph_and_a_restart_resumes(
         first_graph = ros_process(pose_graph, cwd=str(REPO))
         first = ros_process(detector, cwd=str(REPO))
         assert io.wait(spin_until, io.connected, 90.0), "the detector did not come up"
+        assert io.wait(spin_until, graph_listens, 90.0), "the pose graph does not listen to the detector"
         for _ in range(3):
             io.camera_info(t0 - dt)
             io.pause(spin_until, 0.3)
@@ -116,6 +120,7 @@ def test_sigterm_and_sigint_flush_the_map_and_the_graph_and_a_restart_resumes(
         second_graph = ros_process(pose_graph, cwd=str(REPO))
         second = ros_process(detector, cwd=str(REPO))
         assert io.wait(spin_until, lambda: io.diag("map_keyframes", -1) == len(acked), 90.0)
+        assert io.wait(spin_until, graph_listens, 90.0), "the pose graph does not listen to the detector"
         assert io.wait(spin_until, lambda: graph_size() == len(acked), 60.0), "the graph was not rebuilt"
         for _ in range(5):
             io.camera_info(t0 - dt)
