@@ -207,7 +207,7 @@ def extract_cache(
     )
 
 
-def _synthetic_keyframes(
+def synthetic_keyframes(
     dataset: str,
     seed: int,
     split: str,
@@ -265,7 +265,7 @@ def synthetic_cache(
         _LOG.info("using cached keyframes %s", path)
         cache = DescriptorCache.load(path)
     else:
-        total, keyframes = _synthetic_keyframes(
+        total, keyframes = synthetic_keyframes(
             dataset, seed, split, n_frames, keyframe_distance_m, aliasing=level
         )
         cache = extract_cache(name, world or name, keyframes, extractor, total=total)
