@@ -44,7 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--methods",
         default=None,
-        help="comma-separated rows: vlad, bow, xfeat-ransac, pair-netvlad, loopgnn, "
+        help="comma-separated rows: vlad, bow, calc, pair-netvlad, loopcnn, loopgnn, xfeat-ransac, "
         f"loopgnn-ransac (default {DEFAULT_METHODS}; with --experiment: its rows)",
     )
     parser.add_argument(
@@ -130,6 +130,13 @@ def _add_weights_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--pair-checkpoint", type=Path, default=None, help="pair-netvlad checkpoint (default: shipped)"
     )
+    for model in ("calc", "loopcnn"):
+        parser.add_argument(
+            f"--{model}-checkpoint",
+            type=Path,
+            default=None,
+            help=f"{model} checkpoint (`loopgnn train --model {model}`; default: shipped)",
+        )
     parser.add_argument(
         "--weights-dir",
         type=Path,
@@ -245,7 +252,12 @@ def _settings(args: argparse.Namespace) -> EvalSettings:
         raise ValueError(f"--weights-dir {args.weights_dir} is not a folder")
     checkpoints = tuple(
         (name, path)
-        for name, path in (("loopgnn", args.checkpoint), ("pair-netvlad", args.pair_checkpoint))
+        for name, path in (
+            ("loopgnn", args.checkpoint),
+            ("pair-netvlad", args.pair_checkpoint),
+            ("calc", args.calc_checkpoint),
+            ("loopcnn", args.loopcnn_checkpoint),
+        )
         if path is not None
     )
     return EvalSettings(

@@ -1,10 +1,12 @@
 """``loopgnn train``: train LoopGNN (or Pair-NetVLAD with ``--depth 0``) on labelled sequences.
 
-Examples::
+``--model calc`` or ``--model loopcnn`` trains a whole-image baseline on the same inputs instead
+(``commands.train_whole_image``). Examples::
 
     loopgnn train --synthetic td2 --train-seeds 0 1 2 3 --val-seeds 10 --frames 600 --out loopgnn.pt
     loopgnn train train/*.bag --val val.bag --dataset td2 --out loopgnn.pt
     loopgnn train nclt/2012-01-22 nclt/2012-02-02 --same-world --val nclt/2012-02-12 --out nclt.pt
+    loopgnn train --model calc --synthetic td2 --train-seeds 0 1 2 3 --val-seeds 100 --out calc.pt
 """
 
 from __future__ import annotations
@@ -50,6 +52,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="all training inputs share one ground-truth frame (NCLT): inter-sequence loops between them",
     )
     parser.add_argument("--synthetic", default=None, metavar="DATASET", help="train on synthetic sequences")
+    parser.add_argument(
+        "--model",
+        choices=("loopgnn", "calc", "loopcnn"),
+        default="loopgnn",
+        help="loopgnn (and pair-netvlad with --depth 0), or a whole-image baseline: calc, loopcnn "
+        "(training flags left at their defaults take the model's own) (default: %(default)s)",
+    )
     add_seeds_argument(parser, "--train-seeds", [0, 1], "synthetic train seeds")
     add_seeds_argument(parser, "--val-seeds", [100], "synthetic validation seeds")
     parser.add_argument(
@@ -266,6 +275,10 @@ def run(args: argparse.Namespace) -> int:
     if not args.inputs and not args.synthetic:
         _LOG.error("nothing to train on: give INPUT sequences or --synthetic DATASET")
         return 2
+    if args.model != "loopgnn":
+        from loopgnn_ros.commands.train_whole_image import run_whole_image
+
+        return run_whole_image(args)
     if args.no_progress:
         disable_progress_bars()
     if args.threads > 0:

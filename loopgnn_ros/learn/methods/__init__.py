@@ -1,10 +1,10 @@
 """Evaluated methods (the rows of Table I, LoopGNN included) behind one registry.
 
-``create_method(name)`` builds a :class:`~loopgnn_ros.learn.methods.protocol.Method`. Rows to come
-(``calc``, ``loopcnn``: a global CNN descriptor per keyframe scored by cosine over the same
-candidates) implement ``Method`` and call :func:`register_method`. Modules: ``protocol`` (the
-``Method`` protocol), ``sequence_data`` (the per-sequence context), ``settings`` (``EvalSettings``),
-``scores`` (``PairScores``), ``runners`` (shared scoring loops) and one module per row family.
+``create_method(name)`` builds a :class:`~loopgnn_ros.learn.methods.protocol.Method`; further rows
+implement ``Method`` and call :func:`register_method`. Modules: ``protocol`` (the ``Method`` protocol),
+``sequence_data`` (the per-sequence context), ``settings`` (``EvalSettings``), ``scores``
+(``PairScores``), ``runners`` (shared scoring loops) and one module per row family (``whole_image``:
+``calc`` and ``loopcnn``, one CNN descriptor per keyframe).
 """
 
 from __future__ import annotations
@@ -37,11 +37,14 @@ def _builtin() -> dict[str, Callable[[], Method]]:
     from loopgnn_ros.learn.methods.bow import BowMethod
     from loopgnn_ros.learn.methods.gnn import GnnMethod, GnnRansacMethod
     from loopgnn_ros.learn.methods.vlad import VladMethod
+    from loopgnn_ros.learn.methods.whole_image import WholeImageMethod
     from loopgnn_ros.learn.methods.xfeat_ransac import XFeatRansacMethod
 
     return {
         "vlad": VladMethod,
         "bow": BowMethod,
+        "calc": lambda: WholeImageMethod("calc"),
+        "loopcnn": lambda: WholeImageMethod("loopcnn"),
         "xfeat-ransac": XFeatRansacMethod,
         "pair-netvlad": lambda: GnnMethod("pair-netvlad"),
         "loopgnn": lambda: GnnMethod("loopgnn"),
@@ -50,7 +53,16 @@ def _builtin() -> dict[str, Callable[[], Method]]:
 
 
 #: the built-in rows in Table I order (VPR, LCD, GV)
-METHOD_NAMES: tuple[str, ...] = ("bow", "vlad", "pair-netvlad", "loopgnn", "xfeat-ransac", "loopgnn-ransac")
+METHOD_NAMES: tuple[str, ...] = (
+    "bow",
+    "vlad",
+    "calc",
+    "pair-netvlad",
+    "loopcnn",
+    "loopgnn",
+    "xfeat-ransac",
+    "loopgnn-ransac",
+)
 
 
 def register_method(name: str, factory: Callable[[], Method]) -> None:
