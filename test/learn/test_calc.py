@@ -91,11 +91,11 @@ def _tiny_sets(n_places: int = 12, views: int = 3) -> list[ImageSet]:
 def test_calc_loss_goes_down_and_the_best_epoch_is_kept() -> None:
     torch.manual_seed(0)
     config = CalcTrainConfig(
-        epochs=6, lr=3e-3, batch_size=8, patience=0, network=CalcConfig(conv1=16, conv2=32, hidden=64)
+        epochs=10, batch_size=8, patience=0, network=CalcConfig(conv1=16, conv2=32, hidden=64)
     )
     describer = train_calc(_tiny_sets(), [], config, progress=False)
     meta = describer.meta
-    assert meta["epochs_run"] == 6 and meta["best_epoch"] == 5  # no validation: the last epoch
+    assert meta["epochs_run"] == 10 and meta["best_epoch"] == 9  # no validation: the last epoch
     assert meta["train_loss_best"] < 0.8 * meta["train_loss_first"]
     out = describer.describe(_tiny_sets()[0].images)
     assert out.shape == (36, config.network.descriptor_dim) == (36, 1064) and out.dtype == np.float32

@@ -297,7 +297,16 @@ def test_select_for_verification():
 
 
 def test_registry_knows_table_rows():
-    assert {"vlad", "bow", "xfeat-ransac", "loopgnn", "pair-netvlad", "loopgnn-ransac"} <= set(METHOD_NAMES)
+    assert {
+        "vlad",
+        "bow",
+        "calc",
+        "loopcnn",
+        "xfeat-ransac",
+        "loopgnn",
+        "pair-netvlad",
+        "loopgnn-ransac",
+    } <= set(METHOD_NAMES)
     with pytest.raises(ValueError, match="unknown method"):
         create_method("dbow3")
 

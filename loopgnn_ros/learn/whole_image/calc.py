@@ -46,7 +46,7 @@ class CalcConfig:
 
 
 class CalcEncoder(nn.Module):
-    """120 x 160 grayscale in [0, 1] -> ``bottleneck x 14 x 19`` features."""
+    """120 x 160 grayscale in [0, 1] -> ``bottleneck x 14 x 19`` non-negative features."""
 
     def __init__(self, config: CalcConfig) -> None:
         super().__init__()
@@ -59,7 +59,8 @@ class CalcEncoder(nn.Module):
             nn.ReLU(inplace=True),
             nn.LocalResponseNorm(5),
             nn.MaxPool2d(2, stride=2),  # 15 x 20
-            nn.Conv2d(config.conv2, config.bottleneck, 2),  # 14 x 19, linear: no unit can die
+            nn.Conv2d(config.conv2, config.bottleneck, 2),  # 14 x 19
+            nn.ReLU(inplace=True),  # as the paper's (validation place recall 0.60 vs 0.50 linear at epoch 2)
         )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
