@@ -78,9 +78,9 @@ def test_isam2_matches_batch_optimum(world) -> None:
     config = PoseGraphConfig(outlier_guard="none", relinearize_threshold=1e-3)
     graph = run(PoseGraph(config), keyframes(odom, stamps), loops(gt, stamps, N, metric=True))
     batch = gtsam.NonlinearFactorGraph()
-    for factor in graph._base_factors:
+    for factor in graph._solver.base_factors:
         batch.add(factor)
-    for loop in graph._loops:
+    for loop in graph._solver.loops:
         batch.add(loop.factor)
     initial = gtsam.Values()
     ext = graph.config.extrinsic

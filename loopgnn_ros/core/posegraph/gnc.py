@@ -27,9 +27,11 @@ class GuardedLoop:
     gaussian: Any  # the same measurement without kernel: what the guard tests
     metric: bool
     scale: float | None
+    rotation_only: bool = False  # scale-free between (nearly) coincident cameras: the direction is dropped
     active: bool = False
     isam_index: int | None = None
     judged: bool = False  # a GNC run has classified it
+    failed: bool = False  # its iSAM2 update raised: rolled back for good, in no graph and no GNC run
 
 
 @functools.lru_cache(maxsize=64)

@@ -23,12 +23,18 @@ If any accepted factor lies outside (or a rejected loop inside), the whole batch
 as known inliers) is solved with ``GncLMOptimizer`` (truncated least squares, the same thresholds); loops
 whose GNC weight falls below 0.5 are removed from iSAM2 and re-inserted if a later run accepts them.
 Robust kernels act on the loops inside iSAM2 only.
+
+Degenerate loops: a scale-free loop between cameras closer than ``MIN_DIRECTION_BASELINE`` in the current
+estimate (a revisit at the same pose) enters as a rotation-only ``BetweenFactorPose3``: the direction of so
+short a baseline is noise, and the ``EssentialMatrixConstraint`` is singular there (indeterminate at 0.1 mm,
+NaN at 0). An iSAM2 update that raises anyway is rolled back by a rebuild without the loops it brought in,
+which are left out for good (:mod:`.isam`). The store keeps each loop's :class:`LoopForm`, so a restart
+repeats these decisions.
 """
 
 from __future__ import annotations
 
 import logging
-import math
 from collections import deque
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
@@ -42,12 +48,13 @@ import numpy.typing as npt
 from loopgnn_ros.core.geometry import invert, is_valid_pose
 from loopgnn_ros.core.posegraph.config import PoseGraphConfig
 from loopgnn_ros.core.posegraph.errors import InvalidInputError
-from loopgnn_ros.core.posegraph.gnc import GuardedLoop, classify_loops, guard_consistent
+from loopgnn_ros.core.posegraph.gnc import GuardedLoop
+from loopgnn_ros.core.posegraph.isam import LoopSolver
+from loopgnn_ros.core.posegraph.noise import MIN_DIRECTION_BASELINE, loop_factors, odometry_noise
 from loopgnn_ros.core.posegraph.noise import key as _key
-from loopgnn_ros.core.posegraph.noise import loop_factors, odometry_noise
 from loopgnn_ros.core.posegraph.noise import pose3 as _pose3
-from loopgnn_ros.core.posegraph.results import LoopEdge, LoopOutcome, PoseGraphStats
-from loopgnn_ros.core.posegraph.scale import best_triangulation
+from loopgnn_ros.core.posegraph.results import LoopEdge, LoopForm, LoopOutcome, PoseGraphStats
+from loopgnn_ros.core.posegraph.scale import best_triangulation, metric_loop
 from loopgnn_ros.core.posegraph.sessions import SessionBook
 from loopgnn_ros.core.posegraph.store import PoseGraphStore
 from loopgnn_ros.core.types import Keyframe, LoopClosure, StampedPose
@@ -77,29 +84,28 @@ class PoseGraph:
             if stored is not None and not np.allclose(stored, self.config.extrinsic, atol=1e-9):
                 _LOG.warning("%s: using the stored body_t_camera instead of the configured one", store.path)
                 self.config = replace(self.config, body_t_camera=tuple(float(v) for v in stored.ravel()))
+        stored_forms = {} if store is None else store.loop_forms()
+        self._forms = dict(stored_forms)  # how each loop entered the graph, repeated by every rebuild
         self._reset()
         if store is not None:
             self._replay(store.records())
+            for (q, m), form in self._forms.items():  # decided afresh (an older file) or failed in the replay
+                if stored_forms.get((q, m)) is not form:
+                    store.set_loop_form(q, m, form)
             store.set_extrinsic(self.config.extrinsic)
             self._store = store
 
     def _reset(self) -> None:
         self._ext = self.config.extrinsic
         self._ext_inv = invert(self._ext)
-        params = gtsam.ISAM2Params()
-        params.setRelinearizeThreshold(self.config.relinearize_threshold)
-        params.relinearizeSkip = self.config.relinearize_skip
-        self._isam = gtsam.ISAM2(params)
         self._nodes: dict[int, _Node] = {}
         self._order: list[int] = []
         self._records: list[Keyframe | LoopClosure] = []  # every measurement in the graph, in order
-        self._base_factors: list[Any] = []  # prior + odometry, always inliers
-        self._loops: list[GuardedLoop] = []
         self._loop_pairs: set[tuple[int, int]] = set()
         self._pending: deque[LoopClosure] = deque()
-        self._estimate: gtsam.Values | None = None
         self.sessions = SessionBook()
         self.stats = PoseGraphStats()
+        self._solver = LoopSolver(self.config, self.stats, self._loop_failed)
 
     @property
     def body_t_camera(self) -> FloatArray:
@@ -186,6 +192,7 @@ class PoseGraph:
 
         A keyframe whose ``session`` differs from the previous keyframe's starts a new chain: no odometry
         factor, a loose prior at the previous keyframe's estimate instead.
+        An iSAM2 update that raises is rolled back; the keyframe stays in (``stats.isam_failures``).
 
         Returns:
             True if added, False for a duplicate id (already in the graph).
@@ -210,13 +217,7 @@ class PoseGraph:
         prev = self._nodes[self._order[-1]] if self._order else None
         new_session = prev is not None and int(keyframe.session) != int(prev.keyframe.session)
         factor, initial = self._chain_factor(prev, node, new_session)
-        graph = gtsam.NonlinearFactorGraph()
-        values = gtsam.Values()
-        values.insert(_key(kid), initial)
-        graph.add(factor)
-        self._isam.update(graph, values)
-        self._estimate = None
-        self._base_factors.append(factor)
+        self._solver.add_variable(_key(kid), factor, initial)  # a failed update is rolled back inside
         self._nodes[kid] = node
         self._order.append(kid)
         self.sessions.add(kid, int(keyframe.session))
@@ -275,6 +276,8 @@ class PoseGraph:
         """Add several loop closures (e.g. one keyframe's) in one iSAM2 update and one outlier check.
 
         The outcome of each closure is that of :meth:`add_loop`; only the optimisation is shared.
+        A scale-free loop between (nearly) coincident cameras enters as rotation alone. If the iSAM2 update
+        raises, it is rolled back and the batch's loops are left out for good (``stats.loops_failed``).
 
         Raises:
             InvalidInputError: as :meth:`add_loop`, before any closure of the batch is added.
@@ -294,7 +297,7 @@ class PoseGraph:
             else:
                 ready.append(self._new_loop(closure))
                 outcomes.append(LoopOutcome.ADDED)
-        self._commit(ready)
+        self._solver.commit(ready)
         return outcomes
 
     @staticmethod
@@ -335,7 +338,7 @@ class PoseGraph:
         for closure in ready:
             if (closure.query_id, closure.match_id) not in self._loop_pairs:
                 loops.append(self._new_loop(closure))
-        self._commit(loops)
+        self._solver.commit(loops)
 
     def _odometry_camera_delta(self, a: int, b: int) -> FloatArray | None:
         if not self.sessions.same_session(a, b):
@@ -344,7 +347,7 @@ class PoseGraph:
 
     def _triangulated_scale(self, closure: LoopClosure) -> tuple[float, float] | None:
         """Return ``(distance, ray angle in radians)`` of the best-conditioned triangulation, or None."""
-        others = (loop.closure for loop in self._loops)
+        others = (loop.closure for loop in self._solver.loops)
         return best_triangulation(self.config, closure, others, self._odometry_camera_delta)
 
     def _new_loop(self, closure: LoopClosure) -> GuardedLoop:
@@ -359,84 +362,56 @@ class PoseGraph:
             triangulated = self._triangulated_scale(closure)
             if triangulated is not None:
                 scale, angle = triangulated
-                d = T[:3, 3] / np.linalg.norm(T[:3, 3])
-                T[:3, 3] = d * scale
+                T, trans_cov = metric_loop(cfg, T, scale, angle)
                 metric = True
-                # direction noise: lateral s*sigma, depth s*sigma/sin(angle); expressed in the match frame
-                lateral = scale * cfg.loop_sigma_direction
-                depth = lateral / max(math.sin(angle), 1e-3)
-                in_query = lateral**2 * (np.eye(3) - np.outer(d, d)) + depth**2 * np.outer(d, d)
-                trans_cov = trans_cov + T[:3, :3].T @ in_query @ T[:3, :3]
-        factor, gaussian = loop_factors(cfg, q, m, T, metric=metric, trans_cov=trans_cov)
-        loop = GuardedLoop(closure=closure, factor=factor, gaussian=gaussian, metric=metric, scale=scale)
-        self._loops.append(loop)
+        form = self._forms.get((q, m))
+        if form is None:
+            form = (
+                LoopForm.ROTATION_ONLY
+                if not metric and self._cameras_coincide(q, m)
+                else LoopForm.AS_MEASURED
+            )
+            self._forms[q, m] = form
+        rotation_only = not metric and form is LoopForm.ROTATION_ONLY
+        factor, gaussian = loop_factors(
+            cfg, q, m, T, metric=metric, trans_cov=trans_cov, rotation_only=rotation_only
+        )
+        loop = GuardedLoop(
+            closure=closure,
+            factor=factor,
+            gaussian=gaussian,
+            metric=metric,
+            scale=scale,
+            rotation_only=rotation_only,
+            failed=form is LoopForm.FAILED,
+        )
+        self._solver.loops.append(loop)
         self._loop_pairs.add((q, m))
         self.stats.loops += 1
         self.stats.loops_metric += int(metric)
         self.stats.loops_triangulated += int(scale is not None)
+        self.stats.loops_rotation_only += int(rotation_only)
+        self.stats.loops_failed += int(loop.failed)
         self._records.append(closure)
         if self._store is not None:
-            self._store.append_loop(closure)
+            self._store.append_loop(closure, form)
         return loop
 
-    def _commit(self, loops: Sequence[GuardedLoop]) -> None:
-        """Insert new loops into iSAM2 in one update, refine, and run the outlier guard once."""
-        if not loops:
-            return
-        self._activate(loops, [])
-        self._refine()
-        if self.config.outlier_guard == "gnc" and not self._consistent():
-            self._run_gnc()
-            self._refine()
+    def _cameras_coincide(self, q: int, m: int) -> bool:
+        """Return True if the cameras of ``q`` and ``m`` are closer than ``MIN_DIRECTION_BASELINE`` now."""
+        gap = self._solver.pose(_key(q)).translation() - self._solver.pose(_key(m)).translation()
+        return float(np.linalg.norm(gap)) < MIN_DIRECTION_BASELINE
 
-    def _activate(self, add: Sequence[GuardedLoop], remove: Sequence[GuardedLoop]) -> None:
-        graph = gtsam.NonlinearFactorGraph()
-        for loop in add:
-            graph.add(loop.factor)
-        removed = [int(loop.isam_index) for loop in remove if loop.isam_index is not None]
-        result = self._isam.update(graph, gtsam.Values(), removed)
-        for loop, index in zip(add, result.getNewFactorsIndices(), strict=True):
-            loop.active = True
-            loop.isam_index = int(index)
-        for loop in remove:
-            loop.active = False
-            loop.isam_index = None
-        self._estimate = None
-
-    def _refine(self) -> None:
-        for _ in range(self.config.extra_isam2_updates):
-            self._isam.update()
-        self._estimate = None
-
-    def _consistent(self) -> bool:
-        """Return True if the guard's decision is evidently right at the current estimate (no GNC run)."""
-        return guard_consistent(
-            self._base_factors, self._loops, self._values(), self.config.gnc_inlier_probability
-        )
-
-    def _run_gnc(self) -> None:
-        """Classify every loop as inlier/outlier with GNC on the batch graph and sync iSAM2 with it."""
-        if not self._loops:
-            return
-        try:
-            add, remove = classify_loops(
-                self._base_factors, self._loops, self._values(), self.config.gnc_inlier_probability
-            )
-        except RuntimeError as exc:  # keep the current decision when GNC cannot run
-            self.stats.gnc_failures += 1
-            _LOG.warning("GNC failed (%s): keeping the current loop set", exc)
-            return
-        self.stats.gnc_runs += 1
-        if add or remove:
-            _LOG.info("outlier guard: %d loops accepted, %d rejected", len(add), len(remove))
-            self._activate(add, remove)
-        self.stats.loops_rejected = sum(1 for lp in self._loops if not lp.active)
+    def _loop_failed(self, loop: GuardedLoop) -> None:
+        """Record that a loop is left out for good, so that a rebuild leaves it out too."""
+        pair = (int(loop.closure.query_id), int(loop.closure.match_id))
+        self._forms[pair] = LoopForm.FAILED
+        if self._store is not None:
+            self._store.set_loop_form(*pair, LoopForm.FAILED)
 
     # ------------------------------------------------------------------ results
     def _values(self) -> gtsam.Values:
-        if self._estimate is None:
-            self._estimate = self._isam.calculateEstimate()
-        return self._estimate
+        return self._solver.values()
 
     def estimate(self) -> dict[int, FloatArray]:
         """Return the optimised body poses ``T_map_body`` by keyframe id."""
@@ -477,9 +452,12 @@ class PoseGraph:
     def unanchored_sessions(self) -> list[int]:
         """Return the sessions no accepted loop closure connects to the first one (still loosely anchored)."""
         return self.sessions.unanchored(
-            (lp.closure.query_id, lp.closure.match_id) for lp in self._loops if lp.active
+            (lp.closure.query_id, lp.closure.match_id) for lp in self._solver.loops if lp.active
         )
 
     def loop_edges(self) -> list[LoopEdge]:
         """Return every inserted loop closure with its current guard decision."""
-        return [LoopEdge(lp.closure, lp.metric, lp.scale, lp.active) for lp in self._loops]
+        return [
+            LoopEdge(lp.closure, lp.metric, lp.scale, lp.active, lp.rotation_only, lp.failed)
+            for lp in self._solver.loops
+        ]

@@ -11,9 +11,27 @@ import numpy.typing as npt
 from loopgnn_ros.core.posegraph.config import PoseGraphConfig
 from loopgnn_ros.core.types import Keyframe
 
-__all__ = ["covariance_valid", "key", "loop_factors", "odometry_noise", "pose3", "robust", "ros_to_gtsam_cov"]
+__all__ = [
+    "FREE_TRANSLATION_SIGMA",
+    "MIN_DIRECTION_BASELINE",
+    "covariance_valid",
+    "key",
+    "loop_factors",
+    "odometry_noise",
+    "pose3",
+    "robust",
+    "ros_to_gtsam_cov",
+]
 
 FloatArray = npt.NDArray[np.float64]
+
+#: a scale-free loop whose cameras lie closer than this (m) in the estimate enters as rotation alone: the
+#: direction of so short a baseline is noise, and gtsam's direction Jacobian grows as 1/baseline (at 0.1 mm
+#: the system is indeterminate, at exactly 0 it is NaN)
+MIN_DIRECTION_BASELINE = 0.05
+#: translation sigma (m) of a rotation-only loop: its translation carries no information (whitened Jacobian
+#: 1e-3 per metre), yet the factor is a plain full-rank BetweenFactorPose3 with no singularity anywhere
+FREE_TRANSLATION_SIGMA = 1e3
 
 
 def pose3(matrix: FloatArray) -> gtsam.Pose3:
@@ -76,16 +94,31 @@ def robust(cfg: PoseGraphConfig, base: Any) -> Any:
 
 
 def loop_factors(
-    cfg: PoseGraphConfig, q: int, m: int, T: FloatArray, *, metric: bool, trans_cov: FloatArray
+    cfg: PoseGraphConfig,
+    q: int,
+    m: int,
+    T: FloatArray,
+    *,
+    metric: bool,
+    trans_cov: FloatArray,
+    rotation_only: bool = False,
 ) -> tuple[Any, Any]:
     """Return the loop factor ``q -> m`` with the robust kernel and the same factor without it.
 
     A metric loop is a ``BetweenFactorPose3`` (translation covariance ``trans_cov``), a scale-free one an
-    ``EssentialMatrixConstraint`` on rotation and translation direction.
+    ``EssentialMatrixConstraint`` on rotation and translation direction, a ``rotation_only`` one (scale-free
+    between coincident cameras) a ``BetweenFactorPose3`` on the rotation with a free, zero translation.
     """
     factor: Any
     gaussian: Any
-    if metric:
+    noise: Any
+    if rotation_only:
+        sigmas = [cfg.loop_sigma_rot] * 3 + [FREE_TRANSLATION_SIGMA] * 3
+        noise = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, dtype=np.float64))
+        measured = gtsam.Pose3(gtsam.Rot3(T[:3, :3]), np.zeros(3))
+        factor = gtsam.BetweenFactorPose3(key(q), key(m), measured, robust(cfg, noise))
+        gaussian = gtsam.BetweenFactorPose3(key(q), key(m), measured, noise)
+    elif metric:
         cov = np.zeros((6, 6))
         cov[:3, :3] = np.eye(3) * cfg.loop_sigma_rot**2
         cov[3:, 3:] = trans_cov

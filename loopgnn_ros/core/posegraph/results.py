@@ -7,7 +7,7 @@ from enum import Enum
 
 from loopgnn_ros.core.types import LoopClosure
 
-__all__ = ["LoopEdge", "LoopOutcome", "PoseGraphStats"]
+__all__ = ["LoopEdge", "LoopForm", "LoopOutcome", "PoseGraphStats"]
 
 
 class LoopOutcome(Enum):
@@ -18,6 +18,14 @@ class LoopOutcome(Enum):
     DUPLICATE = "duplicate"  # the same (query, match) pair is already in the graph
 
 
+class LoopForm(Enum):
+    """How a loop closure entered the graph; the store keeps it so that a rebuild repeats it."""
+
+    AS_MEASURED = "as_measured"  # metric, triangulated or scale-free, as the closure and odometry give
+    ROTATION_ONLY = "rotation_only"  # scale-free between (nearly) coincident cameras: rotation alone
+    FAILED = "failed"  # its iSAM2 update raised: rolled back and never inserted again
+
+
 @dataclass(frozen=True)
 class LoopEdge:
     """A loop closure in the graph: its measurement, how it entered and whether the guard accepts it."""
@@ -25,7 +33,9 @@ class LoopEdge:
     closure: LoopClosure
     metric: bool  # inserted as a metric BetweenFactorPose3 (measured or triangulated scale)
     scale: float | None  # the triangulated distance when the scale came from triangulation
-    active: bool  # currently in iSAM2 (False: rejected by the outlier guard)
+    active: bool  # currently in iSAM2 (False: rejected by the outlier guard, or failed)
+    rotation_only: bool = False  # a scale-free loop between coincident cameras, inserted as rotation alone
+    failed: bool = False  # its iSAM2 update raised: rolled back and left out for good
 
 
 @dataclass
@@ -37,7 +47,10 @@ class PoseGraphStats:
         loops: loop closures inserted (whatever the guard decides later).
         loops_metric: inserted loops with a metric scale (measured or triangulated).
         loops_triangulated: inserted loops whose scale came from triangulation.
-        loops_rejected: inserted loops the outlier guard currently rejects.
+        loops_rotation_only: scale-free loops between (nearly) coincident cameras, inserted as rotation alone.
+        loops_rejected: inserted loops the outlier guard currently rejects (failed ones not included).
+        loops_failed: loops left out for good because an iSAM2 update with them raised.
+        isam_failures: iSAM2 updates that raised; each was rolled back by a rebuild of iSAM2.
         pending_dropped: loops dropped while waiting for their keyframes (buffer full or disabled).
         duplicates: keyframes and loops ignored because they were already in the graph.
         gnc_runs: GNC runs of the outlier guard.
@@ -48,7 +61,10 @@ class PoseGraphStats:
     loops: int = 0
     loops_metric: int = 0
     loops_triangulated: int = 0
+    loops_rotation_only: int = 0
     loops_rejected: int = 0
+    loops_failed: int = 0
+    isam_failures: int = 0
     pending_dropped: int = 0
     duplicates: int = 0
     gnc_runs: int = 0

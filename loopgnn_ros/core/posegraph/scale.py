@@ -11,7 +11,7 @@ import numpy.typing as npt
 from loopgnn_ros.core.posegraph.config import PoseGraphConfig
 from loopgnn_ros.core.types import LoopClosure
 
-__all__ = ["best_triangulation", "triangulate_loop_scale"]
+__all__ = ["best_triangulation", "metric_loop", "triangulate_loop_scale"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -107,3 +107,21 @@ def best_triangulation(
         if best is None or angle > best[1]:
             best = (sol[0], angle)
     return best
+
+
+def metric_loop(
+    cfg: PoseGraphConfig, T: FloatArray, scale: float, angle: float
+) -> tuple[FloatArray, FloatArray]:
+    """Return a scale-free loop ``T`` given the triangulated ``scale`` and its translation covariance.
+
+    The direction's noise: lateral ``s * sigma_direction``, along the ray that over ``sin(angle)`` (the
+    angle between the triangulated rays), added to ``loop_sigma_trans`` and expressed in the match frame.
+    """
+    out = np.asarray(T, dtype=np.float64).copy()
+    d = out[:3, 3] / np.linalg.norm(out[:3, 3])
+    out[:3, 3] = d * scale
+    lateral = scale * cfg.loop_sigma_direction
+    depth = lateral / max(math.sin(angle), 1e-3)
+    in_query = lateral**2 * (np.eye(3) - np.outer(d, d)) + depth**2 * np.outer(d, d)
+    trans_cov = np.eye(3) * cfg.loop_sigma_trans**2 + out[:3, :3].T @ in_query @ out[:3, :3]
+    return out, trans_cov

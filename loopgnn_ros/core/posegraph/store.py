@@ -8,6 +8,11 @@ written to it, and so is a file another process holds (``<file>.lock``) or a rea
 When the disk fills up during a run, the first refused write is logged, later ones are only counted, and the
 file keeps the measurements before it (a consistent prefix, which a restart rebuilds); the graph in memory
 goes on with everything.
+
+The table ``loop_forms`` keeps how each loop entered the graph (:class:`LoopForm`: as measured, rotation
+only, or failed in iSAM2 and left out), so a rebuild repeats those decisions instead of making them again
+on a slightly different estimate. It was added within version 1: a file without it is read as before (every
+loop as measured, decided afresh), and older code reading a newer file ignores it.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from loopgnn_ros.core.posegraph.errors import PoseGraphStoreError
+from loopgnn_ros.core.posegraph.results import LoopForm
 from loopgnn_ros.core.sqlite import (
     StorageError,
     connect,
@@ -66,7 +72,18 @@ CREATE TABLE IF NOT EXISTS loops (
     inlier_ratio REAL NOT NULL,
     inliers INTEGER NOT NULL
 );
+CREATE TABLE IF NOT EXISTS loop_forms (
+    query_id INTEGER NOT NULL,
+    match_id INTEGER NOT NULL,
+    form TEXT NOT NULL,
+    PRIMARY KEY (query_id, match_id)
+);
 """
+
+_SET_FORM = (
+    "INSERT INTO loop_forms (query_id, match_id, form) VALUES (?, ?, ?) "
+    "ON CONFLICT(query_id, match_id) DO UPDATE SET form = excluded.form"
+)
 
 
 def _array(blob: bytes, shape: tuple[int, ...], path: Path, what: str) -> np.ndarray:
@@ -97,6 +114,7 @@ class PoseGraphStore:
     def __init__(self, path: Path, *, min_free_bytes: int = 0) -> None:
         self.path = Path(path)
         self.write_failures = 0
+        self._disk_full = False
         try:
             self._lock = lock_file(self.path, min_free_bytes=min_free_bytes)
         except StorageError as exc:
@@ -179,10 +197,16 @@ class PoseGraphStore:
                 (text,),
             )
 
-    def _write(self, what: str, statements: list[tuple[str, tuple[object, ...]]]) -> None:
-        """Run a record's statements in one transaction; on a full disk, count it and write nothing more."""
-        if self.write_failures:
-            self.write_failures += 1
+    def _write(
+        self, what: str, statements: list[tuple[str, tuple[object, ...]]], *, record: bool = True
+    ) -> None:
+        """Run a record's statements in one transaction; on a full disk, count it and write nothing more.
+
+        ``record``: the statements append a measurement, which takes the next sequence number and is counted
+        in ``write_failures`` when refused (a loop's later change of form is not).
+        """
+        if self._disk_full:
+            self.write_failures += int(record)
             return
         try:
             with self._conn:
@@ -191,7 +215,8 @@ class PoseGraphStore:
         except sqlite3.OperationalError as exc:
             if not is_disk_full(exc):
                 raise
-            self.write_failures += 1
+            self._disk_full = True
+            self.write_failures += int(record)
             _LOG.error(
                 "the disk of the pose graph %s is full (%s writing %s): the file keeps the measurements "
                 "before it, the graph in memory goes on with everything",
@@ -200,7 +225,7 @@ class PoseGraphStore:
                 what,
             )
             return
-        self._next_seq += 1
+        self._next_seq += int(record)
 
     def append_keyframe(self, keyframe: Keyframe, *, new_session: bool = False) -> None:
         """Append one keyframe (odometry pose and covariance; ``new_session``: it starts a session)."""
@@ -222,8 +247,9 @@ class PoseGraphStore:
             )
         self._write(f"keyframe {keyframe.id}", statements)
 
-    def append_loop(self, closure: LoopClosure) -> None:
-        """Append one loop closure."""
+    def append_loop(self, closure: LoopClosure, form: LoopForm = LoopForm.AS_MEASURED) -> None:
+        """Append one loop closure and the form it entered the graph in, in one transaction."""
+        pair = (int(closure.query_id), int(closure.match_id))
         self._write(
             f"loop closure {closure.query_id} -> {closure.match_id}",
             [
@@ -244,9 +270,33 @@ class PoseGraphStore:
                         float(closure.inlier_ratio),
                         int(closure.inliers),
                     ),
-                )
+                ),
+                (_SET_FORM, (*pair, form.value)),
             ],
         )
+
+    def set_loop_form(self, query_id: int, match_id: int, form: LoopForm) -> None:
+        """Record a new form of a stored loop closure (e.g. ``FAILED`` after iSAM2 rolled it back)."""
+        what = f"the form of loop closure {query_id} -> {match_id}"
+        self._write(what, [(_SET_FORM, (int(query_id), int(match_id), form.value))], record=False)
+
+    def loop_forms(self) -> dict[tuple[int, int], LoopForm]:
+        """Return the stored form of each loop closure by ``(query_id, match_id)``."""
+        try:
+            rows = self._conn.execute("SELECT query_id, match_id, form FROM loop_forms").fetchall()
+        except sqlite3.DatabaseError as exc:
+            raise PoseGraphStoreError(
+                f"{self.path}: cannot read loop forms ({exc}); delete the file"
+            ) from exc
+        forms: dict[tuple[int, int], LoopForm] = {}
+        for q, m, form in rows:
+            try:
+                forms[int(q), int(m)] = LoopForm(form)
+            except ValueError:
+                raise PoseGraphStoreError(
+                    f"{self.path}: corrupt loop form {form!r} of loop {q} -> {m}; delete the file"
+                ) from None
+        return forms
 
     def records(self) -> Iterator[Keyframe | LoopClosure]:
         """Yield every stored keyframe and loop closure in insertion order."""

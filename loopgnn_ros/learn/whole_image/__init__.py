@@ -58,7 +58,7 @@ def load_describer(path: Path, *, device: str = "cpu") -> Describer:
 
     try:
         checkpoint = torch.load(path, map_location=device, weights_only=True)
-    except (RuntimeError, EOFError, pickle.UnpicklingError) as exc:  # torch's errors for a truncated or foreign file
+    except (RuntimeError, EOFError, pickle.UnpicklingError) as exc:  # a truncated or foreign file
         raise ValueError(f"{path} is not a readable checkpoint: {exc}") from exc
     model = checkpoint.get("model") if isinstance(checkpoint, dict) else None
     if model == "calc":

@@ -1,0 +1,247 @@
+"""iSAM2 of the pose graph: its updates, the outlier guard's sync, and the rollback of a failed update.
+
+:class:`LoopSolver` holds the factors and runs every iSAM2 update. gtsam's ``ISAM2.update`` adds the new
+factors and values before it eliminates, so an update that raises (an indeterminate system) leaves them
+inside and every later update raises the same way. :func:`recover` builds a new iSAM2 instead: the prior
+and odometry factors and the active loops, started at the last good estimate, without the loops the failed
+update brought in (they are marked failed). Should that raise too (a loop already inside went bad at a new
+linearisation point), the loops are put back one at a time on the odometry alone, which always has a
+solution, and each loop whose update raises is marked failed as well.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import gtsam
+import numpy as np
+
+from loopgnn_ros.core.posegraph.config import PoseGraphConfig
+from loopgnn_ros.core.posegraph.gnc import GuardedLoop, classify_loops, guard_consistent
+from loopgnn_ros.core.posegraph.results import PoseGraphStats
+
+__all__ = ["LoopSolver", "new_isam", "rebuild", "recover"]
+
+_LOG = logging.getLogger(__name__)
+
+
+def new_isam(cfg: PoseGraphConfig) -> gtsam.ISAM2:
+    """Return an empty iSAM2 with the configured relinearisation."""
+    params = gtsam.ISAM2Params()
+    params.setRelinearizeThreshold(cfg.relinearize_threshold)
+    params.relinearizeSkip = cfg.relinearize_skip
+    return gtsam.ISAM2(params)
+
+
+def _graph(factors: Sequence[Any]) -> gtsam.NonlinearFactorGraph:
+    graph = gtsam.NonlinearFactorGraph()
+    for factor in factors:
+        graph.add(factor)
+    return graph
+
+
+def rebuild(
+    cfg: PoseGraphConfig, base_factors: Sequence[Any], loops: Sequence[GuardedLoop], start: gtsam.Values
+) -> gtsam.ISAM2:
+    """Return a new iSAM2 holding ``base_factors`` and ``loops`` (marked active, with their indices).
+
+    ``start`` holds a value for every variable of ``base_factors``.
+
+    Raises:
+        RuntimeError: if gtsam cannot solve the system.
+    """
+    isam = new_isam(cfg)
+    result = isam.update(_graph([*base_factors, *(loop.factor for loop in loops)]), start)
+    indices = list(result.getNewFactorsIndices())[len(base_factors) :]
+    for loop, index in zip(loops, indices, strict=True):
+        loop.active = True
+        loop.isam_index = int(index)
+    return isam
+
+
+def _fail(loop: GuardedLoop) -> None:
+    loop.failed = True
+    loop.active = False
+    loop.isam_index = None
+
+
+def recover(
+    cfg: PoseGraphConfig,
+    base_factors: Sequence[Any],
+    loops: Sequence[GuardedLoop],
+    start: gtsam.Values,
+    suspects: Sequence[GuardedLoop],
+) -> tuple[gtsam.ISAM2, list[GuardedLoop]]:
+    """Return a new iSAM2 without the loops that make the system fail, and the loops newly marked failed.
+
+    ``suspects`` are the loops the failed update brought in; the others keep their ``active`` state.
+
+    Raises:
+        RuntimeError: if even the prior and odometry factors alone cannot be solved (non-finite ``start``).
+    """
+    dropped = [loop for loop in suspects if not loop.failed]
+    for loop in dropped:
+        _fail(loop)
+    keep = [loop for loop in loops if loop.active and not loop.failed]
+    try:
+        return rebuild(cfg, base_factors, keep, start), dropped
+    except RuntimeError as exc:
+        _LOG.warning("iSAM2 rebuild with %d loops failed (%s): adding them one at a time", len(keep), exc)
+    isam = rebuild(cfg, base_factors, [], start)
+    kept: list[GuardedLoop] = []
+    for loop in keep:
+        try:
+            result = isam.update(_graph([loop.factor]), gtsam.Values())
+        except RuntimeError:
+            _fail(loop)
+            dropped.append(loop)
+            isam = rebuild(cfg, base_factors, kept, start)
+            continue
+        loop.isam_index = int(result.getNewFactorsIndices()[0])
+        kept.append(loop)
+    return isam, dropped
+
+
+class LoopSolver:
+    """iSAM2 over the prior, odometry and loop factors, synced with the outlier guard, rolled back on failure.
+
+    Args:
+        config: the pose graph's settings.
+        stats: the graph's counters, updated in place (guard runs, failed updates, failed loops).
+        on_failed: called with each loop left out for good after a failed update.
+
+    Attributes:
+        base_factors: prior and odometry factors, always inliers.
+        loops: every loop closure inserted, in order (the graph appends; :meth:`commit` inserts them).
+    """
+
+    def __init__(
+        self, config: PoseGraphConfig, stats: PoseGraphStats, on_failed: Callable[[GuardedLoop], None]
+    ) -> None:
+        self.config = config
+        self.stats = stats
+        self._on_failed = on_failed
+        self.isam = new_isam(config)
+        self.base_factors: list[Any] = []
+        self.loops: list[GuardedLoop] = []
+        self._initial = gtsam.Values()  # every variable's value when it entered
+        self._estimate: gtsam.Values | None = None
+        self._known: gtsam.Values | None = None  # the last estimate computed: where a rollback starts
+
+    def add_variable(self, key: int, factor: Any, initial: gtsam.Pose3) -> None:
+        """Add a keyframe's variable with its prior or odometry factor; a rollback keeps both."""
+        self.base_factors.append(factor)
+        self._initial.insert(key, initial)
+        values = gtsam.Values()
+        values.insert(key, initial)
+        self._update(_graph([factor]), values)
+
+    def values(self) -> gtsam.Values:
+        """Return the current estimate of every variable."""
+        if self._estimate is None:
+            self._estimate = self._known = self.isam.calculateEstimate()
+        return self._estimate
+
+    def pose(self, key: int) -> gtsam.Pose3:
+        """Return the current estimate of one variable (without computing the others)."""
+        if self._estimate is not None:
+            return self._estimate.atPose3(key)
+        return self.isam.calculateEstimatePose3(key)
+
+    def live_loops(self) -> list[GuardedLoop]:
+        """Return the loops that have not failed (active or rejected by the guard)."""
+        return [loop for loop in self.loops if not loop.failed]
+
+    def commit(self, loops: Sequence[GuardedLoop]) -> None:
+        """Insert new loops into iSAM2 in one update, refine, and run the outlier guard once."""
+        loops = [loop for loop in loops if not loop.failed]
+        if not loops:
+            return
+        self._activate(loops, [])
+        self._refine(loops)
+        if self.config.outlier_guard == "gnc" and not self._consistent():
+            self._run_gnc()
+            self._refine()
+
+    def _activate(self, add: Sequence[GuardedLoop], remove: Sequence[GuardedLoop]) -> None:
+        removed = [int(loop.isam_index) for loop in remove if loop.isam_index is not None]
+        for loop in remove:
+            loop.active = False
+            loop.isam_index = None
+        result = self._update(_graph([loop.factor for loop in add]), gtsam.Values(), removed, add)
+        if result is None:
+            return  # rolled back: ``add`` failed
+        for loop, index in zip(add, result.getNewFactorsIndices(), strict=True):
+            loop.active = True
+            loop.isam_index = int(index)
+
+    def _refine(self, suspects: Sequence[GuardedLoop] = ()) -> None:
+        for _ in range(self.config.extra_isam2_updates):
+            self._update(suspects=suspects)
+
+    def _update(
+        self,
+        graph: gtsam.NonlinearFactorGraph | None = None,
+        values: gtsam.Values | None = None,
+        removed: Sequence[int] = (),
+        suspects: Sequence[GuardedLoop] = (),
+    ) -> Any:
+        """Run one iSAM2 update and return its result; if it raises, roll back and return None.
+
+        The rollback rebuilds iSAM2 without ``suspects`` (the loops this update or its refinement brings in).
+        """
+        self._estimate = None
+        try:
+            if graph is None:
+                return self.isam.update()
+            return self.isam.update(graph, gtsam.Values() if values is None else values, list(removed))
+        except RuntimeError as exc:
+            self.stats.isam_failures += 1
+            self.isam, dropped = recover(self.config, self.base_factors, self.loops, self._start(), suspects)
+            for loop in dropped:
+                self._on_failed(loop)
+            self.stats.loops_failed += len(dropped)
+            self.stats.loops_rejected = sum(1 for lp in self.live_loops() if not lp.active)
+            _LOG.warning(
+                "iSAM2 update failed (%s): rebuilt from the graph's factors, %d loop closures left out (%s)",
+                " ".join(str(exc).split()) or type(exc).__name__,
+                len(dropped),
+                ", ".join(f"{lp.closure.query_id}->{lp.closure.match_id}" for lp in dropped) or "none",
+            )
+            return None
+
+    def _start(self) -> gtsam.Values:
+        """Return a value for every variable: the last estimate, else the value it entered with."""
+        start, known = gtsam.Values(), self._known
+        keys = self._initial.keys()  # a gtsam.Values is not iterable
+        for key in keys:
+            pose = known.atPose3(key) if known is not None and known.exists(key) else None
+            if pose is None or not np.all(np.isfinite(pose.matrix())):
+                pose = self._initial.atPose3(key)
+            start.insert(key, pose)
+        return start
+
+    def _consistent(self) -> bool:
+        """Return True if the guard's decision is evidently right at the current estimate (no GNC run)."""
+        probability = self.config.gnc_inlier_probability
+        return guard_consistent(self.base_factors, self.live_loops(), self.values(), probability)
+
+    def _run_gnc(self) -> None:
+        """Classify every loop as inlier/outlier with GNC on the batch graph and sync iSAM2 with it."""
+        live = self.live_loops()
+        if not live:
+            return
+        try:
+            probability = self.config.gnc_inlier_probability
+            add, remove = classify_loops(self.base_factors, live, self.values(), probability)
+        except RuntimeError as exc:  # keep the current decision when GNC cannot run
+            self.stats.gnc_failures += 1
+            _LOG.warning("GNC failed (%s): keeping the current loop set", exc)
+            return
+        self.stats.gnc_runs += 1
+        if add or remove:
+            _LOG.info("outlier guard: %d loops accepted, %d rejected", len(add), len(remove))
+            self._activate(add, remove)
+        self.stats.loops_rejected = sum(1 for lp in self.live_loops() if not lp.active)
