@@ -276,9 +276,7 @@ def run(args: argparse.Namespace) -> int:
         _LOG.error("nothing to train on: give INPUT sequences or --synthetic DATASET")
         return 2
     if args.model != "loopgnn":
-        from loopgnn_ros.commands.train_whole_image import run_whole_image
-
-        return run_whole_image(args)
+        return _run_whole_image(args)
     if args.no_progress:
         disable_progress_bars()
     if args.threads > 0:
@@ -343,6 +341,12 @@ def run(args: argparse.Namespace) -> int:
         result.wall_s,
     )
     return 0
+
+
+def _run_whole_image(args: argparse.Namespace) -> int:
+    from loopgnn_ros.commands.train_whole_image import run_whole_image
+
+    return run_whole_image(args)
 
 
 def _training_record(

@@ -86,7 +86,8 @@ def run_whole_image(args: argparse.Namespace) -> int:
             train, val, _config(args, CalcTrainConfig()), progress=not args.no_progress
         )
     else:
-        from loopgnn_ros.learn.whole_image.loopcnn import LoopCnnTrainConfig, train_loopcnn
+        from loopgnn_ros.learn.whole_image.loopcnn import LoopCnnTrainConfig
+        from loopgnn_ros.learn.whole_image.loopcnn_train import train_loopcnn
 
         describer = train_loopcnn(
             train, val, _config(args, LoopCnnTrainConfig()), progress=not args.no_progress
