@@ -136,12 +136,15 @@ def test_checkpoint_round_trip_loads_with_weights_only(tmp_path: Path) -> None:
         load_describer(tmp_path / "broken.pt")
 
 
-def test_shipped_calc_is_small_and_invariant_to_small_warps() -> None:
-    """The shipped encoder: a place under small warps stays nearer itself than other places."""
-    path = shipped_whole_image_path("calc")
-    assert path.is_file() and path.stat().st_size < 1_000_000
+@pytest.mark.parametrize(("model", "max_bytes"), [("calc", 1_000_000), ("loopcnn", 2_000_000)])
+def test_shipped_whole_image_models_are_small_and_invariant_to_small_warps(
+    model: str, max_bytes: int
+) -> None:
+    """The shipped checkpoints: a place under small warps stays nearer itself than other places."""
+    path = shipped_whole_image_path(model)
+    assert path.is_file() and path.stat().st_size < max_bytes
     describer = load_describer(path)
-    assert describer.meta["train_sequences"] and describer.meta["val_place_recall_at_1"] > 0
+    assert describer.name == model and describer.meta["train_sequences"] and describer.meta["best_epoch"] > 0
     from loopgnn_ros.core.image import prepare_image
     from loopgnn_ros.data.synth import make_sequence
 
