@@ -18,6 +18,7 @@ pose_graph:
     loop_sigma_direction: 0.05  # scale-free loop closure noise, translation direction (rad) (0, inf)
     outlier_guard: gnc  # outlier guard on loop closures (gnc | none)
     gnc_inlier_probability: 0.99  # chi-square quantile of the per-loop inlier threshold (0, 1)
+    guard_window: 30  # outlier guard: keyframes either side of a new loop's ends it checks and judges (0: all) [0, inf)
     relinearize_threshold: 0.01  # iSAM2 relinearisation threshold [0, inf)
     relinearize_skip: 1  # iSAM2: relinearise every this many updates [1, inf)
     extra_isam2_updates: 2  # extra iSAM2 iterations after a loop changes the graph [0, inf)

@@ -297,6 +297,7 @@ def test_busy_node_bounds_and_reports_its_backlog_and_stops_cleanly(
         def settled() -> bool:
             return (
                 bool(status)
+                and status[-1]["received_loops"] == str(len(closures))  # delivered: not still in DDS
                 and status[-1]["queued_loops"] == "0"
                 and status[-1]["keyframes"] == str(len(kfs))
             )

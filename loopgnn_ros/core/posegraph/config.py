@@ -58,6 +58,9 @@ class PoseGraphConfig:
         low_open=True,
         high_open=True,
     )
+    guard_window: int = setting(
+        30, "outlier guard: keyframes either side of a new loop's ends it checks and judges (0: all)", low=0
+    )
     relinearize_threshold: float = setting(0.01, "iSAM2 relinearisation threshold", low=0.0)
     relinearize_skip: int = setting(1, "iSAM2: relinearise every this many updates", low=1)
     extra_isam2_updates: int = setting(2, "extra iSAM2 iterations after a loop changes the graph", low=0)

@@ -13,7 +13,15 @@ from scipy.stats import chi2
 
 from loopgnn_ros.core.types import LoopClosure
 
-__all__ = ["GNC_SLACK", "GuardedLoop", "classify_loops", "guard_consistent", "inlier_threshold"]
+__all__ = [
+    "GNC_SLACK",
+    "GuardedLoop",
+    "classify_loops",
+    "factor_keys",
+    "guard_consistent",
+    "inconsistent_keys",
+    "inlier_threshold",
+]
 
 GNC_SLACK = 2.0  # factor on the inlier threshold for factors GNC has already accepted
 
@@ -34,31 +42,44 @@ class GuardedLoop:
     failed: bool = False  # its iSAM2 update raised: rolled back for good, in no graph and no GNC run
 
 
+def factor_keys(factor: Any) -> list[int]:
+    """Return the keys of a gtsam factor."""
+    return [int(k) for k in factor.keys()]  # noqa: SIM118 (a gtsam KeyVector, not a dict)
+
+
 @functools.lru_cache(maxsize=64)
 def inlier_threshold(probability: float, dim: int) -> float:
     """Return the inlier cost threshold ``0.5 * chi2.ppf(p, dim)`` on ``0.5 * |whitened residual|²``."""
     return 0.5 * float(chi2.ppf(probability, dim))
 
 
-def guard_consistent(
+def inconsistent_keys(
     base_factors: Sequence[Any], loops: Sequence[GuardedLoop], values: gtsam.Values, probability: float
-) -> bool:
-    """Return True if the guard's decision is evidently right at ``values``, so GNC need not run.
+) -> set[int]:
+    """Return the keys of the factors that contradict the guard's decision at ``values`` (empty: none).
 
-    That is: every prior, odometry and new loop factor lies within its chi² inlier threshold, every loop
-    GNC accepted within twice that (GNC's own boundary has slack) and every rejected loop outside it.
+    A factor contradicts it when a prior, odometry or new loop factor lies outside its chi² inlier threshold,
+    a loop GNC accepted outside twice that (GNC's own boundary has slack) or a rejected loop inside it.
+    ``values`` holds every key of the factors.
     """
+    keys: set[int] = set()
     for factor in base_factors:
         if factor.error(values) > GNC_SLACK * inlier_threshold(probability, int(factor.dim())):
-            return False
+            keys.update(factor_keys(factor))
     for loop in loops:
         error = loop.gaussian.error(values)
         threshold = inlier_threshold(probability, int(loop.gaussian.dim()))
-        if loop.active and error > (GNC_SLACK if loop.judged else 1.0) * threshold:
-            return False
-        if not loop.active and error <= threshold:
-            return False
-    return True
+        accepted_outside = loop.active and error > (GNC_SLACK if loop.judged else 1.0) * threshold
+        if accepted_outside or (not loop.active and error <= threshold):
+            keys.update(factor_keys(loop.gaussian))
+    return keys
+
+
+def guard_consistent(
+    base_factors: Sequence[Any], loops: Sequence[GuardedLoop], values: gtsam.Values, probability: float
+) -> bool:
+    """Return True if the guard's decision is evidently right at ``values``, so GNC need not run."""
+    return not inconsistent_keys(base_factors, loops, values, probability)
 
 
 def classify_loops(

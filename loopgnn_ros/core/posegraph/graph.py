@@ -17,11 +17,15 @@ meet at a clear angle, with positive depths and a small residual, the new loop i
 across the ray and ``s * sigma_direction / sin(angle)`` along it; otherwise it stays scale-free. The scale
 is the odometry's: triangulation fixes the loop's length, not a scale drift of the odometry itself.
 
-Outlier guard ``gnc``: after a new loop enters iSAM2, every factor is checked against its chi² inlier
-threshold (``gnc_inlier_probability``; twice that for factors GNC already accepted) at the new estimate.
-If any accepted factor lies outside (or a rejected loop inside), the whole batch graph (prior and odometry
-as known inliers) is solved with ``GncLMOptimizer`` (truncated least squares, the same thresholds); loops
-whose GNC weight falls below 0.5 are removed from iSAM2 and re-inserted if a later run accepts them.
+Outlier guard ``gnc``: after new loops enter iSAM2, the factors on their window (the keyframes within
+``guard_window`` of each loop's ends, :mod:`.window`) are checked against their chi² inlier threshold
+(``gnc_inlier_probability``; twice that for factors GNC already accepted) at the new estimate. If any
+accepted factor lies outside (or a rejected loop inside), GNC (``GncLMOptimizer``, truncated least squares,
+the same thresholds) solves the window's problem: its prior and odometry factors as known inliers, its
+border held at the estimate from before the new loops with its iSAM2 marginal, and the loops with both
+ends inside; loops whose GNC weight falls below 0.5 are removed from iSAM2 and re-inserted if a later run
+accepts them. ``guard_window`` 0 checks and judges the whole graph. Both cost what the window holds, not
+what the graph does.
 Robust kernels act on the loops inside iSAM2 only.
 
 Degenerate loops: a scale-free loop between cameras closer than ``MIN_DIRECTION_BASELINE`` in the current
@@ -102,6 +106,7 @@ class PoseGraph:
         self._order: list[int] = []
         self._records: list[Keyframe | LoopClosure] = []  # every measurement in the graph, in order
         self._loop_pairs: set[tuple[int, int]] = set()
+        self._by_query: dict[int, list[tuple[int, LoopClosure]]] = {}  # (insertion number, loop) by query
         self._pending: deque[LoopClosure] = deque()
         self.sessions = SessionBook()
         self.stats = PoseGraphStats()
@@ -240,7 +245,7 @@ class PoseGraph:
         if prev is None or new_session:
             loose = [cfg.session_prior_sigma_rot] * 3 + [cfg.session_prior_sigma_trans] * 3
             tight = [cfg.prior_sigma_rot] * 3 + [cfg.prior_sigma_trans] * 3
-            at = _pose3(node.camera_odom) if prev is None else self._values().atPose3(_key(prev.keyframe.id))
+            at = _pose3(node.camera_odom) if prev is None else self._solver.pose(_key(prev.keyframe.id))
             noise = gtsam.noiseModel.Diagonal.Sigmas(loose if new_session else tight)
             if new_session:
                 _LOG.info(
@@ -252,7 +257,7 @@ class PoseGraph:
         delta = invert(prev.camera_odom) @ node.camera_odom
         noise = odometry_noise(cfg, prev.keyframe, node.keyframe, self._ext_inv)
         factor = gtsam.BetweenFactorPose3(_key(prev.keyframe.id), key, _pose3(delta), noise)
-        return factor, self._values().atPose3(_key(prev.keyframe.id)).compose(_pose3(delta))
+        return factor, self._solver.pose(_key(prev.keyframe.id)).compose(_pose3(delta))
 
     # ------------------------------------------------------------------ loops
     @property
@@ -347,7 +352,9 @@ class PoseGraph:
 
     def _triangulated_scale(self, closure: LoopClosure) -> tuple[float, float] | None:
         """Return ``(distance, ray angle in radians)`` of the best-conditioned triangulation, or None."""
-        others = (loop.closure for loop in self._solver.loops)
+        w, q = self.config.triangulation_window, int(closure.query_id)
+        near = sorted(entry for q2 in range(q - w, q + w + 1) for entry in self._by_query.get(q2, ()))
+        others = (c for _, c in near)  # in insertion order, as every loop would be
         return best_triangulation(self.config, closure, others, self._odometry_camera_delta)
 
     def _new_loop(self, closure: LoopClosure) -> GuardedLoop:
@@ -385,7 +392,8 @@ class PoseGraph:
             rotation_only=rotation_only,
             failed=form is LoopForm.FAILED,
         )
-        self._solver.loops.append(loop)
+        self._by_query.setdefault(q, []).append((len(self._solver.loops), closure))
+        self._solver.add_loop(loop)
         self._loop_pairs.add((q, m))
         self.stats.loops += 1
         self.stats.loops_metric += int(metric)

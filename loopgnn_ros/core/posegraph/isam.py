@@ -19,8 +19,9 @@ import gtsam
 import numpy as np
 
 from loopgnn_ros.core.posegraph.config import PoseGraphConfig
-from loopgnn_ros.core.posegraph.gnc import GuardedLoop, classify_loops, guard_consistent
+from loopgnn_ros.core.posegraph.gnc import GuardedLoop, classify_loops, factor_keys, inconsistent_keys
 from loopgnn_ros.core.posegraph.results import PoseGraphStats
+from loopgnn_ros.core.posegraph.window import GraphIndex, border_prior, loop_keys
 
 __all__ = ["LoopSolver", "new_isam", "rebuild", "recover"]
 
@@ -114,7 +115,7 @@ class LoopSolver:
 
     Attributes:
         base_factors: prior and odometry factors, always inliers.
-        loops: every loop closure inserted, in order (the graph appends; :meth:`commit` inserts them).
+        loops: every loop closure inserted, in order (:meth:`add_loop` appends; :meth:`commit` inserts them).
     """
 
     def __init__(
@@ -129,10 +130,13 @@ class LoopSolver:
         self._initial = gtsam.Values()  # every variable's value when it entered
         self._estimate: gtsam.Values | None = None
         self._known: gtsam.Values | None = None  # the last estimate computed: where a rollback starts
+        self.index = GraphIndex()
+        self._before: dict[int, gtsam.Pose3] = {}  # border estimates before the newest loops (local GNC)
 
     def add_variable(self, key: int, factor: Any, initial: gtsam.Pose3) -> None:
         """Add a keyframe's variable with its prior or odometry factor; a rollback keeps both."""
         self.base_factors.append(factor)
+        self.index.add_variable(key)
         self._initial.insert(key, initial)
         values = gtsam.Values()
         values.insert(key, initial)
@@ -150,19 +154,40 @@ class LoopSolver:
             return self._estimate.atPose3(key)
         return self.isam.calculateEstimatePose3(key)
 
+    def add_loop(self, loop: GuardedLoop) -> None:
+        """Record a new loop (:meth:`commit` inserts it)."""
+        self.loops.append(loop)
+        self.index.add_loop(loop)
+
+    def values_at(self, keys: set[int]) -> gtsam.Values:
+        """Return the current estimate of the given variables only."""
+        out = gtsam.Values()
+        for key in keys:
+            out.insert(key, self.pose(key))
+        return out
+
     def live_loops(self) -> list[GuardedLoop]:
         """Return the loops that have not failed (active or rejected by the guard)."""
         return [loop for loop in self.loops if not loop.failed]
 
     def commit(self, loops: Sequence[GuardedLoop]) -> None:
-        """Insert new loops into iSAM2 in one update, refine, and run the outlier guard once."""
+        """Insert new loops into iSAM2 in one update, refine, and run the outlier guard on their window."""
         loops = [loop for loop in loops if not loop.failed]
         if not loops:
             return
+        guarded = self.config.outlier_guard == "gnc"
+        width = self.config.guard_window
+        ends = [k for loop in loops for k in loop_keys(loop)]
+        region = self.index.window(ends, width) if guarded else set()
+        # the border's estimate before the new loops pull on it: where a local GNC run anchors the window
+        self._before = {key: self.pose(key) for key in self.index.border(region)}
         self._activate(loops, [])
         self._refine(loops)
-        if self.config.outlier_guard == "gnc" and not self._consistent():
-            self._run_gnc()
+        if not guarded:
+            return
+        bad = self._inconsistent(region)
+        if bad:
+            self._run_gnc(region | self.index.window(bad, width))
             self._refine()
 
     def _activate(self, add: Sequence[GuardedLoop], remove: Sequence[GuardedLoop]) -> None:
@@ -223,19 +248,33 @@ class LoopSolver:
             start.insert(key, pose)
         return start
 
-    def _consistent(self) -> bool:
-        """Return True if the guard's decision is evidently right at the current estimate (no GNC run)."""
+    def _inconsistent(self, positions: set[int]) -> set[int]:
+        """Return the keys of the factors at ``positions`` that contradict the guard's decision now."""
+        base = [self.base_factors[p] for p in sorted(positions)]
+        loops = [loop for loop in self.index.loops_touching(positions) if not loop.failed]
+        keys = {k for factor in base for k in factor_keys(factor)}
+        keys.update(k for loop in loops for k in loop_keys(loop))
         probability = self.config.gnc_inlier_probability
-        return guard_consistent(self.base_factors, self.live_loops(), self.values(), probability)
+        return inconsistent_keys(base, loops, self.values_at(keys), probability)
 
-    def _run_gnc(self) -> None:
-        """Classify every loop as inlier/outlier with GNC on the batch graph and sync iSAM2 with it."""
-        live = self.live_loops()
-        if not live:
+    def _anchor(self, key: int) -> Any:
+        """Return a prior holding a border variable of a window at its estimate, with its marginal."""
+        try:
+            covariance = np.asarray(self.isam.marginalCovariance(key), dtype=np.float64)
+        except RuntimeError:
+            covariance = None
+        before = self._before.get(key)
+        return border_prior(key, self.pose(key) if before is None else before, covariance)
+
+    def _run_gnc(self, positions: set[int]) -> None:
+        """Classify the loops inside a window with GNC on its local problem and sync iSAM2 with it."""
+        problem = self.index.local_problem(positions, self.base_factors, self._anchor)
+        if not problem.loops:
             return
         try:
             probability = self.config.gnc_inlier_probability
-            add, remove = classify_loops(self.base_factors, live, self.values(), probability)
+            values = self.values_at(problem.keys)
+            add, remove = classify_loops(problem.base_factors, problem.loops, values, probability)
         except RuntimeError as exc:  # keep the current decision when GNC cannot run
             self.stats.gnc_failures += 1
             _LOG.warning("GNC failed (%s): keeping the current loop set", exc)

@@ -1,0 +1,132 @@
+"""Local windows of the outlier guard: the keyframes, factors and loops near a batch of new loops.
+
+A new loop ``(q, m)`` is checked, and if need be judged by GNC, on a window of the graph: the keyframes
+within ``guard_window`` positions (in insertion order) of ``q`` and of ``m`` (and of the ends of any factor
+the check finds inconsistent). The local problem holds the prior and odometry factors inside the window,
+the odometry factors crossing its border, a prior at each border keyframe outside it (its current estimate,
+with its iSAM2 marginal covariance: what the rest of the graph says about it) and the loops with both ends
+inside. A window of 0, or one that covers the graph, is the whole graph: no border, the batch problem.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import gtsam
+import numpy as np
+
+from loopgnn_ros.core.posegraph.gnc import GuardedLoop, factor_keys
+from loopgnn_ros.core.posegraph.noise import key as _key
+
+__all__ = ["GraphIndex", "LocalProblem", "border_prior", "loop_keys"]
+
+
+@dataclass
+class LocalProblem:
+    """The guard's problem on a window: known inlier factors, loops to judge, and the keys it holds."""
+
+    base_factors: list[Any] = field(default_factory=list)  # prior, odometry, border priors: inliers
+    loops: list[GuardedLoop] = field(default_factory=list)
+    keys: set[int] = field(default_factory=set)
+
+
+class GraphIndex:
+    """Keyframe order and the loops at each keyframe: what the guard's windows are cut from.
+
+    ``base_factors[p]`` (kept by :class:`~.isam.LoopSolver`) is the prior or odometry factor that brought in
+    the variable at position ``p``; an odometry factor ties positions ``p - 1`` and ``p``.
+    """
+
+    def __init__(self) -> None:
+        self.keys: list[int] = []
+        self._position: dict[int, int] = {}
+        self._loops_at: dict[int, list[GuardedLoop]] = {}
+        self._order: dict[int, int] = {}  # id(loop) -> insertion number
+
+    def add_variable(self, key: int) -> None:
+        """Append a variable (a keyframe's camera pose)."""
+        self._position[key] = len(self.keys)
+        self.keys.append(key)
+
+    def add_loop(self, loop: GuardedLoop) -> None:
+        """Index a loop under both of its keyframes."""
+        self._order[id(loop)] = len(self._order)
+        for key in loop_keys(loop):
+            self._loops_at.setdefault(key, []).append(loop)
+
+    def window(self, keys: Iterable[int], width: int) -> set[int]:
+        """Return the positions within ``width`` of the given variables' (all positions for width 0)."""
+        n = len(self.keys)
+        if width <= 0:
+            return set(range(n))
+        out: set[int] = set()
+        for key in keys:
+            p = self._position.get(key)
+            if p is not None:
+                out.update(range(max(0, p - width), min(n, p + width + 1)))
+        return out
+
+    def loops_touching(self, positions: Iterable[int]) -> list[GuardedLoop]:
+        """Return the loops with at least one end at ``positions``, in insertion order."""
+        found: dict[int, GuardedLoop] = {}
+        for p in positions:
+            for loop in self._loops_at.get(self.keys[p], ()):
+                found[id(loop)] = loop
+        return sorted(found.values(), key=lambda lp: self._order[id(lp)])
+
+    def border(self, positions: set[int]) -> list[int]:
+        """Return the keys just outside ``positions`` that odometry ties to them (a window's border)."""
+        n, out = len(self.keys), set[int]()
+        for p in positions:
+            out.update(b for b in (p - 1, p + 1) if 0 <= b < n and b not in positions)
+        return [self.keys[b] for b in sorted(out)]
+
+    def local_problem(
+        self,
+        positions: set[int],
+        base_factors: Sequence[Any],
+        anchor: Callable[[int], Any],
+    ) -> LocalProblem:
+        """Return the guard's problem on ``positions`` (live loops only; ``anchor(key)`` holds a border)."""
+        problem = LocalProblem()
+        border: set[int] = set()
+        n = len(self.keys)
+        for p in sorted(positions):
+            problem.base_factors.append(base_factors[p])
+            problem.keys.add(self.keys[p])
+            if p > 0 and p - 1 not in positions and _is_between(base_factors[p]):
+                border.add(p - 1)
+            if p + 1 < n and p + 1 not in positions and _is_between(base_factors[p + 1]):
+                problem.base_factors.append(base_factors[p + 1])
+                border.add(p + 1)
+        for p in sorted(border):
+            problem.base_factors.append(anchor(self.keys[p]))
+            problem.keys.add(self.keys[p])
+        inside = {self.keys[p] for p in positions}
+        problem.loops = [
+            loop
+            for loop in self.loops_touching(positions)
+            if not loop.failed and all(k in inside for k in loop_keys(loop))
+        ]
+        return problem
+
+
+def loop_keys(loop: GuardedLoop) -> tuple[int, int]:
+    """Return the gtsam keys of a loop's query and match camera poses."""
+    return _key(loop.closure.query_id), _key(loop.closure.match_id)
+
+
+def _is_between(factor: Any) -> bool:
+    return len(factor_keys(factor)) == 2
+
+
+def border_prior(key: int, pose: gtsam.Pose3, covariance: np.ndarray | None) -> Any:
+    """Return the prior anchoring a border keyframe at its estimate (its marginal, else a tight one)."""
+    if covariance is not None and np.all(np.isfinite(covariance)):
+        try:
+            return gtsam.PriorFactorPose3(key, pose, gtsam.noiseModel.Gaussian.Covariance(covariance))
+        except RuntimeError:
+            pass
+    return gtsam.PriorFactorPose3(key, pose, gtsam.noiseModel.Isotropic.Sigma(6, 1e-6))
