@@ -229,6 +229,15 @@ def test_shipped_checkpoint_path() -> None:
         shipped_checkpoint_path("calc")
 
 
+def test_shipped_nclt_checkpoint_loads_as_a_fine_tuned_loopgnn() -> None:
+    scorer = load_scorer(shipped_checkpoint_path("loopgnn_nclt"))
+    shipped = load_scorer(shipped_checkpoint_path("loopgnn"))
+    assert scorer.info.extractor == shipped.info.extractor == "xfeat"
+    assert scorer.model.config == shipped.model.config  # fine-tuned: the same architecture, other weights
+    first = next(iter(scorer.model.state_dict()))
+    assert not torch.equal(scorer.model.state_dict()[first], shipped.model.state_dict()[first])
+
+
 def test_message_passing_uses_the_clique() -> None:
     model = _model()
     x, s = _clique(5, 32)

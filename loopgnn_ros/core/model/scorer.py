@@ -16,8 +16,8 @@ from loopgnn_ros.core.vlad import descriptor_matrix
 
 __all__ = ["CHECKPOINT_NAMES", "GnnScorer", "load_scorer", "shipped_checkpoint_path"]
 
-#: Names of the checkpoints shipped in ``loopgnn_ros/weights/``.
-CHECKPOINT_NAMES = ("loopgnn", "pair-netvlad")
+#: Names of the checkpoints shipped in ``loopgnn_ros/weights/`` (``loopgnn_nclt``: fine-tuned on synthetic NCLT).
+CHECKPOINT_NAMES = ("loopgnn", "pair-netvlad", "loopgnn_nclt")
 
 FloatArray = npt.NDArray[np.float32]
 
