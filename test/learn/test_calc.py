@@ -166,29 +166,52 @@ def test_shipped_whole_image_models_are_small_and_invariant_to_small_warps(
     assert np.all(np.argmax(sim, axis=1) == np.arange(len(places))), sim.round(3)
 
 
-def test_calc_row_through_the_evaluator(tmp_path: Path) -> None:
-    """``calc`` is a row of ``loopgnn evaluate`` under both protocols, with the JSON contract of every row."""
+@pytest.mark.parametrize("model", ["calc", "loopcnn"])
+def test_whole_image_rows_through_the_evaluator(model: str, tmp_path: Path) -> None:
+    """Both rows of ``loopgnn evaluate``, under both protocols, with the JSON contract of every row."""
     from test_evaluate import _check_metrics, make_loop_sequence
 
     from loopgnn_ros.learn.evaluate import CLOSURE_KEYS, evaluate
     from loopgnn_ros.learn.methods import EvalSettings, create_method
 
     sequence = make_loop_sequence()
-    sets = [ImageSet.from_frames("loop", ((sequence.image(i), None) for i in range(len(sequence))))]
-    config = CalcTrainConfig(epochs=2, batch_size=8, network=CalcConfig(conv1=16, conv2=32, hidden=64))
-    path = tmp_path / "calc.pt"
-    torch.save(train_calc(sets, [], config, progress=False).to_checkpoint(), path)
     for protocol in ("online", "paper"):
-        settings = EvalSettings(protocol=protocol, checkpoints=(("calc", path),), progress=False)
-        result = evaluate([sequence], [create_method("calc"), create_method("vlad")], settings)
+        settings = EvalSettings(protocol=protocol, progress=False)  # the shipped checkpoint
+        result = evaluate([sequence], [create_method(model), create_method("vlad")], settings)
         runs = result.sequences[0].runs  # the same VLAD-retrieved pairs, ranked by another score
-        assert runs["calc"].pairs.keys() == runs["vlad"].pairs.keys()
+        assert runs[model].pairs.keys() == runs["vlad"].pairs.keys()
         data = result.to_json()
-        row = data["sequences"][sequence.name]["calc"]
+        row = data["sequences"][sequence.name][model]
         _check_metrics(row)
         assert row["pairs_scored"] > 0 and row["pairs_verified"] == 0 and row["rpe_deg"] is None
         assert all(row[k] is None for k in CLOSURE_KEYS)
         json.dumps(data, allow_nan=False)
-    missing = EvalSettings(checkpoints=(("calc", tmp_path / "nope.pt"),), progress=False)
-    skipped = evaluate([sequence], [create_method("calc")], missing).to_json()["skipped"]
-    assert "loopgnn train --model calc" in skipped[sequence.name]["calc"]
+    missing = EvalSettings(checkpoints=((model, tmp_path / "nope.pt"),), progress=False)
+    skipped = evaluate([sequence], [create_method(model)], missing).to_json()["skipped"]
+    assert f"loopgnn train --model {model}" in skipped[sequence.name][model]
+
+
+def test_train_command_writes_a_calc_checkpoint_the_evaluator_loads(tmp_path: Path) -> None:
+    """``loopgnn train --model calc`` on a short synthetic world: a checkpoint ``--calc-checkpoint`` takes."""
+    from loopgnn_ros.cli import main
+
+    out = tmp_path / "calc.pt"
+    args = ["train", "--model", "calc", "--synthetic", "td2", "--frames", "120", "--train-seeds", "0"]
+    args += [
+        "--val-seeds",
+        "100",
+        "--epochs",
+        "1",
+        "--cache-dir",
+        str(tmp_path),
+        "--no-progress",
+        "--out",
+        str(out),
+    ]
+    assert main(args) == 0
+    describer = load_describer(out)
+    assert isinstance(describer, CalcDescriber) and describer.meta["epochs_run"] == 1
+    assert (
+        describer.meta["train_sequences"] == ["synth-td2-train-0-120"] and describer.meta["train_images"] > 10
+    )
+    assert list(tmp_path.glob("synth-td2-train-0-120-images160.npz"))  # the keyframes were cached
