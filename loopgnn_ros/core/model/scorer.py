@@ -16,7 +16,7 @@ from loopgnn_ros.core.vlad import descriptor_matrix
 
 __all__ = ["CHECKPOINT_NAMES", "GnnScorer", "load_scorer", "shipped_checkpoint_path"]
 
-#: Names of the checkpoints shipped in ``loopgnn_ros/weights/`` (``loopgnn_nclt``: fine-tuned on synthetic NCLT).
+#: Names of the checkpoints shipped in ``loopgnn_ros/weights/`` (``loopgnn_nclt``: fine-tuned on NCLT worlds).
 CHECKPOINT_NAMES = ("loopgnn", "pair-netvlad", "loopgnn_nclt")
 
 FloatArray = npt.NDArray[np.float32]
