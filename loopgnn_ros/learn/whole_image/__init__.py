@@ -52,13 +52,11 @@ def load_describer(path: Path, *, device: str = "cpu") -> Describer:
         ValueError: if the file is not a whole-image checkpoint.
         OSError: if it cannot be read.
     """
-    import pickle
-
     import torch
 
     try:
         checkpoint = torch.load(path, map_location=device, weights_only=True)
-    except (RuntimeError, EOFError, pickle.UnpicklingError) as exc:  # a truncated or foreign file
+    except Exception as exc:  # the weights-only unpickler raises many types on damaged files
         raise ValueError(f"{path} is not a readable checkpoint: {exc}") from exc
     model = checkpoint.get("model") if isinstance(checkpoint, dict) else None
     if model == "calc":
