@@ -62,21 +62,29 @@ class WholeImageMethod:
                 raise MethodUnavailableError(f"cannot load {self.model} from {path}: {exc}") from exc
         return data.memo[key]
 
+    @staticmethod
+    def inputs(data: SequenceData) -> np.ndarray:
+        """Return ``N x 120 x 160 x 3`` keyframes at the networks' size, decoded once for both rows."""
+        from loopgnn_ros.learn.image_sets import INPUT_SIZE, resize_for_network
+
+        key = ("whole-image-inputs",)
+        if key not in data.memo:
+            images = [
+                resize_for_network(data.sequence.image(i))
+                for i in data.progress(range(len(data)), "whole-image keyframes")
+            ]
+            w, h = INPUT_SIZE
+            data.memo[key] = np.stack(images) if images else np.zeros((0, h, w, 3), dtype=np.uint8)
+        result: np.ndarray = data.memo[key]
+        return result
+
     def descriptors(self, data: SequenceData) -> np.ndarray:
         """Return ``N x D`` L2-normalised descriptors of the sequence's keyframes (computed once)."""
-        from loopgnn_ros.learn.image_sets import resize_for_network
-
         describer = self._describer(data)
         key = ("whole-image-descriptors", self.model, id(describer))
         if key not in data.memo:
-            batch, parts = [], []
-            for i in data.progress(range(len(data)), f"{self.name} descriptors"):
-                batch.append(resize_for_network(data.sequence.image(i)))
-                if len(batch) == 64:
-                    parts.append(describer.describe(np.stack(batch)))
-                    batch = []
-            if batch:
-                parts.append(describer.describe(np.stack(batch)))
+            images = self.inputs(data)
+            parts = [describer.describe(images[i : i + 64]) for i in range(0, len(images), 64)]
             data.memo[key] = np.concatenate(parts) if parts else np.zeros((0, 1), dtype=np.float32)
         result: np.ndarray = data.memo[key]
         return result
