@@ -271,3 +271,40 @@ def test_appearance_free_model_scores_the_similarity_structure_only(tmp_path: Pa
     save_checkpoint(path, model, half=True)
     _, info = load_checkpoint(path)
     assert info.model.appearance is False
+
+
+def _reference_gat_layer(
+    layer: torch.nn.Module, x: torch.Tensor, edges: torch.Tensor, mask: torch.Tensor
+) -> torch.Tensor:
+    """The layer written out node by node: a_ij = softmax_j LeakyReLU(a_dst.h_i + a_src.h_j + w.e_ij)."""
+    b, m, dim = x.shape
+    heads = layer.heads
+    out = torch.empty_like(x)
+    u = layer.edge_value.weight.view(heads, -1, edges.shape[-1])
+    for bi in range(b):
+        h = layer.proj(layer.norm(x[bi])).view(m, heads, -1)
+        for i in range(m):
+            message = torch.zeros(heads, dim // heads)
+            for k in range(heads):
+                logit = (h[i, k] * layer.att_dst[k]).sum() + (h[:, k] * layer.att_src[k]).sum(-1)
+                logit = torch.nn.functional.leaky_relu(logit + edges[bi, i] @ layer.att_edge.weight[k], 0.2)
+                a = torch.softmax(logit.masked_fill(~mask[bi], float("-inf")), dim=0)
+                message[k] = a @ h[:, k] + u[k] @ (a @ edges[bi, i])
+            out[bi, i] = x[bi, i] + layer.gate * torch.nn.functional.elu(message.reshape(-1))
+    return out
+
+
+def test_gat_layer_matches_the_per_node_formula() -> None:
+    from loopgnn_ros.core.model.gat import GATLayer
+
+    torch.manual_seed(3)
+    layer = GATLayer(dim=32, edge_dim=8, heads=4, dropout=0.0).eval()
+    with torch.no_grad():
+        layer.gate.fill_(0.7)
+        x = torch.randn(2, 9, 32)
+        edges = torch.rand(2, 9, 9, 8)
+        mask = torch.ones(2, 9, dtype=torch.bool)
+        mask[1, 6:] = False  # a padded clique takes the masked path
+        fast = layer(x, edges, mask)
+        ref = _reference_gat_layer(layer, x, edges, mask)
+    assert torch.allclose(fast, ref, atol=1e-5)
