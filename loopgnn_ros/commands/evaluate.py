@@ -16,7 +16,7 @@ from loopgnn_ros.commands.sources import (
     cache_dir_of,
     iter_sequences,
 )
-from loopgnn_ros.core.index import RetrievalConfig
+from loopgnn_ros.core.index import RAW_DTYPES, SEARCHES, RetrievalConfig
 from loopgnn_ros.core.loop_rule import VERIFIED_SCORES, LoopRule
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
 
@@ -109,6 +109,24 @@ def _add_retrieval_arguments(parser: argparse.ArgumentParser, retrieval: Retriev
         type=int,
         default=retrieval.exclude_recent,
         help="keyframes either side of a query that are never candidates (default %(default)s)",
+    )
+    parser.add_argument(
+        "--search",
+        choices=SEARCHES,
+        default=retrieval.search,
+        help="exact raw-VLAD search, or faiss in the vocabulary's PCA space (default %(default)s)",
+    )
+    parser.add_argument(
+        "--rerank",
+        type=int,
+        default=retrieval.rerank,
+        help="PCA shortlist re-ranked by the exact raw cosine (0 = rank by PCA cosine; default %(default)s)",
+    )
+    parser.add_argument(
+        "--raw-dtype",
+        choices=RAW_DTYPES,
+        default=retrieval.raw_dtype,
+        help="precision of the raw VLAD rows the detector keeps (float16 needs a PCA search)",
     )
 
 
@@ -267,6 +285,9 @@ def _settings(args: argparse.Namespace) -> EvalSettings:
             min_neighbours=args.min_neighbours,
             max_neighbours=args.neighbours,
             exclude_recent=args.exclude_recent,
+            search=args.search,
+            rerank=args.rerank,
+            raw_dtype=args.raw_dtype,
         ),
         extractor=args.extractor,
         max_keypoints=args.max_keypoints,

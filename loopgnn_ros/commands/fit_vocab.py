@@ -5,6 +5,12 @@ Examples::
     loopgnn fit-vocab train.bag other_train_folder/ --extractor xfeat --out vocab.npz
     loopgnn fit-vocab --synthetic td2 --seeds 0 1 --frames 300 --out loopgnn_ros/weights/vlad_xfeat.npz
     loopgnn fit-vocab --bow --synthetic td2 --seeds 0 1 --frames 600 --stride 2 --out bow_orb.npz
+    loopgnn fit-vocab --keep-centres loopgnn_ros/weights/vlad_xfeat.npz --synthetic td2 --seeds 0 1 2 3 \
+        --frames 600 --stride 2 --pca-dim 256 --out loopgnn_ros/weights/vlad_xfeat.npz
+
+A VLAD vocabulary is saved with the PCA of its fit frames' VLAD descriptors (``--pca-dim``, ``--whiten``),
+the space ``retrieval.search`` flat / sq16 / hnsw searches. ``--keep-centres`` fits only the projection
+and keeps the centres of an existing vocabulary (so maps, caches and checkpoints tied to them stay valid).
 """
 
 from __future__ import annotations
@@ -13,6 +19,7 @@ import argparse
 import logging
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -55,6 +62,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--frames", type=int, default=300, help="frames per synthetic sequence (default: 300)"
     )
+    parser.add_argument(
+        "--pca-dim",
+        type=int,
+        default=256,
+        help="PCA dimension stored with the vocabulary (0 = none; default 256)",
+    )
+    parser.add_argument(
+        "--whiten", action="store_true", help="whiten the PCA (divide by the component scale)"
+    )
+    parser.add_argument(
+        "--keep-centres",
+        type=Path,
+        default=None,
+        metavar="VOCAB",
+        help="keep this vocabulary's centres and fit only its PCA on the inputs",
+    )
 
 
 def _synthetic_images(dataset: str, seeds: list[int], n_frames: int, stride: int) -> Iterator[np.ndarray]:
@@ -92,7 +115,6 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from loopgnn_ros.core.features import create_extractor
-    from loopgnn_ros.core.vlad import VladVocabulary
 
     if not args.inputs and not args.synthetic:
         _LOG.error("nothing to fit on: give INPUT sequences and/or --synthetic DATASET")
@@ -138,14 +160,9 @@ def run(args: argparse.Namespace) -> int:
             n_descriptors,
         )
         return 0
-    vocabulary = VladVocabulary.fit(
-        descriptors,
-        n_clusters=args.clusters,
-        metric=extractor.metric,
-        extractor=extractor.name,
-        seed=args.seed,
-        max_descriptors=args.max_descriptors,
-    )
+    vocabulary = _fit_vlad(args, extractor, descriptors)
+    if vocabulary is None:
+        return 2
     vocabulary.save(args.out)
     _LOG.info(
         "wrote %s: %d x %d %s centres from %d images (%d descriptors)",
@@ -157,3 +174,40 @@ def run(args: argparse.Namespace) -> int:
         sum(len(d) for d in descriptors),
     )
     return 0
+
+
+def _fit_vlad(args: argparse.Namespace, extractor: Any, descriptors: list[np.ndarray]) -> Any:
+    """Return the vocabulary (fitted, or ``--keep-centres``) with its PCA; None on a bad command line."""
+    from loopgnn_ros.core.projection import VladProjection
+    from loopgnn_ros.core.vlad import VladVocabulary
+
+    if args.keep_centres is not None:
+        vocabulary = VladVocabulary.load(args.keep_centres)
+        if vocabulary.extractor and vocabulary.extractor != extractor.name:
+            _LOG.error("%s was fitted on %s, not %s", args.keep_centres, vocabulary.extractor, extractor.name)
+            return None
+    else:
+        vocabulary = VladVocabulary.fit(
+            descriptors,
+            n_clusters=args.clusters,
+            metric=extractor.metric,
+            extractor=extractor.name,
+            seed=args.seed,
+            max_descriptors=args.max_descriptors,
+        )
+    if args.pca_dim <= 0:
+        return vocabulary.with_projection(None)
+    if args.pca_dim >= len(descriptors):
+        _LOG.error("--pca-dim %d needs more than %d fit images", args.pca_dim, len(descriptors))
+        return None
+    vlads = vocabulary.encode_batch(descriptors)
+    projection = VladProjection.fit(vlads, args.pca_dim, whiten=args.whiten)
+    kept = float(projection.eigenvalues.sum() / max(np.var(vlads, axis=0, ddof=1).sum(), 1e-12))
+    _LOG.info(
+        "PCA %d -> %d (whiten %s) keeps %.1f %% of the variance",
+        vocabulary.dim,
+        args.pca_dim,
+        args.whiten,
+        100 * kept,
+    )
+    return vocabulary.with_projection(projection)

@@ -245,7 +245,7 @@ class LoopDetector:
         else:
             store.check_metadata(meta)
         self.store = store
-        self.index = VladIndex(vocabulary.dim, config.retrieval)
+        self.index = VladIndex(vocabulary.dim, config.retrieval, projection=vocabulary.projection)
         self._embeddings: dict[int, npt.NDArray[np.float32]] = {}
         self._last_stamp: int | None = None
         self.guide = SequenceGuide(config.sequence)
@@ -254,16 +254,27 @@ class LoopDetector:
         self._pair_verifier = pair_verifier
         self._reload()
 
-    def _reload(self) -> None:
+    def _reload(self, batch: int = 1024) -> None:
+        """Rebuild the index (raw rows, and the faiss index of a PCA search) and embeddings from the map."""
         count = 0
-        for keyframe_id, stamp_ns, vlad in self.store.vlad_descriptors():
-            self.index.add(keyframe_id, stamp_ns, vlad)
-            self._last_stamp = stamp_ns
-            count += 1
+        rows: list[tuple[int, int, npt.NDArray[np.float32]]] = []
+        for row in self.store.vlad_descriptors():
+            rows.append(row)
+            if len(rows) == batch:
+                self._add_rows(rows)
+                count, rows = count + len(rows), []
+        self._add_rows(rows)
+        count += len(rows)
         for keyframe_id, embedding in self.store.embeddings():
             self._embeddings[keyframe_id] = embedding
         if count:
             _LOG.info("loaded %d keyframes from the map; new ids start at %d", count, self.next_id)
+
+    def _add_rows(self, rows: list[tuple[int, int, npt.NDArray[np.float32]]]) -> None:
+        if rows:
+            ids, stamps, vlads = zip(*rows, strict=True)
+            self.index.extend(list(ids), list(stamps), np.stack(vlads))
+            self._last_stamp = int(stamps[-1])
 
     def restart_clock(self) -> None:
         """Accept keyframes stamped before the last one from now on (the clock jumped back).

@@ -1,24 +1,38 @@
 """Incremental global-descriptor database with top-k% cosine retrieval and a recent-keyframe window.
 
-Exact brute force on a preallocated float32 matrix: one matrix-vector product and ``np.argpartition``
-per query. Measured on the project's 2-core CPU, numpy matches ``faiss.IndexFlatIP`` for single
-queries (both are memory bound: 50k x 4096 float32 is 800 MB read per query), so no faiss dependency
-is taken. For very large maps ``coarse_dim`` enables a two-stage search: a seeded random orthonormal
-projection (Johnson-Lindenstrauss) scans a small matrix for a shortlist, which is re-ranked with the
-exact cosine, so the returned similarities are always exact.
+``RetrievalConfig.search`` chooses where neighbours are searched:
+
+- ``exact`` (default): brute force on the raw VLAD rows, one matrix-vector product and
+  ``np.argpartition`` per query. Memory bound: 50k x 4096 float32 is 800 MB read per query.
+- ``flat`` | ``sq16`` | ``hnsw``: faiss in the vocabulary's PCA space
+  (:mod:`loopgnn_ros.core.reduced_search`), 256-D instead of 4096-D. With ``rerank > 0`` a shortlist
+  of that many is re-ranked by the exact raw cosine, so the returned similarities are exact.
+
+The raw rows are always kept (the GNN's edge input is their cosine, :meth:`VladIndex.descriptors`), as
+float32 or, with a PCA search, float16 (``raw_dtype``: half the RAM).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.settings import setting, validate
 
-__all__ = ["DEFAULT_RETRIEVAL", "RetrievalConfig", "VladIndex", "neighbourhood"]
+if TYPE_CHECKING:
+    from loopgnn_ros.core.projection import VladProjection
+    from loopgnn_ros.core.reduced_search import ReducedSearch
+
+__all__ = ["DEFAULT_RETRIEVAL", "SEARCHES", "RetrievalConfig", "VladIndex", "neighbourhood"]
+
+#: values of ``RetrievalConfig.raw_dtype``
+RAW_DTYPES = ("float32", "float16")
+#: values of ``RetrievalConfig.search``: the exact raw search, then the faiss kinds in PCA space
+SEARCHES = ("exact", "flat", "sq16", "hnsw")
 
 I64 = npt.NDArray[np.int64]
 F32 = npt.NDArray[np.float32]
@@ -36,6 +50,10 @@ class RetrievalConfig:
         max_neighbours: cap on the number retrieved (the reference implementation caps at 100).
         exclude_recent: the keyframes just added before the query (by count) are never candidates.
         exclude_recent_s: nor are keyframes within this many seconds before the query stamp.
+        search: ``exact`` raw-VLAD brute force, or a faiss index kind in the vocabulary's PCA space.
+        rerank: with a PCA search, re-rank a shortlist of this many by the exact raw cosine (0 = rank by
+            the PCA cosine; at least ``K`` are always shortlisted).
+        raw_dtype: precision of the raw rows kept in RAM (``float16`` needs a PCA search).
     """
 
     retrieval_ratio: float = setting(0.01, "VLAD neighbourhood as a fraction of the map", low=0.0, high=1.0)
@@ -48,8 +66,18 @@ class RetrievalConfig:
         0.0, "seconds before the query whose keyframes are never candidates", low=0.0, high=1e9
     )
 
+    search: str = setting("exact", "exact raw-VLAD search, or faiss in the PCA space", choices=SEARCHES)
+    rerank: int = setting(
+        0, "PCA shortlist re-ranked by the exact raw cosine (0 = rank by PCA cosine)", low=0, high=100000
+    )
+    raw_dtype: str = setting(
+        "float32", "precision of the raw VLAD rows in RAM (float16 needs a PCA search)", choices=RAW_DTYPES
+    )
+
     def __post_init__(self) -> None:
         validate(self)
+        if self.raw_dtype != "float32" and self.search == "exact":
+            raise ValueError("raw_dtype float16 needs a PCA search (search flat, sq16 or hnsw)")
         if self.max_neighbours < self.min_neighbours:
             raise ValueError(
                 f"need min_neighbours <= max_neighbours, got {self.min_neighbours} and {self.max_neighbours}"
@@ -121,7 +149,17 @@ DEFAULT_RETRIEVAL = RetrievalConfig()
 
 
 class VladIndex:
-    """Incremental database of L2-normalised global descriptors, queried by cosine similarity."""
+    """Incremental database of L2-normalised global descriptors, queried by cosine similarity.
+
+    Args:
+        dim: descriptor dimension (4096 for 64 x 64 VLAD).
+        config: retrieval parameters (``search``, ``rerank`` and ``raw_dtype`` included).
+        initial_capacity: preallocated raw rows (the matrix doubles when full).
+        projection: the vocabulary's PCA; required by a PCA search.
+
+    Raises:
+        ValueError: if the dimension is not positive or a PCA search has no (matching) projection.
+    """
 
     def __init__(
         self,
@@ -129,38 +167,29 @@ class VladIndex:
         config: RetrievalConfig = DEFAULT_RETRIEVAL,
         initial_capacity: int = 1024,
         *,
-        coarse_dim: int = 0,
-        shortlist: int = 2000,
-        seed: int = 0,
+        projection: VladProjection | None = None,
     ):
-        """Create an empty index.
-
-        Args:
-            dim: descriptor dimension (4096 for 64 x 64 VLAD).
-            config: retrieval parameters.
-            initial_capacity: preallocated rows (the matrix doubles when full).
-            coarse_dim: 0 = exact brute force; else the projected dimension of a two-stage search.
-            shortlist: candidates kept by the coarse stage (at least 10 x K) before exact re-ranking.
-            seed: seed of the coarse projection.
-        """
         if dim <= 0:
             raise ValueError(f"descriptor dimension must be positive, got {dim}")
-        if coarse_dim < 0 or shortlist < 1:
-            raise ValueError(f"coarse_dim must be >= 0 and shortlist >= 1, got {coarse_dim}, {shortlist}")
         self.dim = int(dim)
         self.config = config
         capacity = max(int(initial_capacity), 1)
-        self._matrix = np.zeros((capacity, self.dim), np.float32)
+        self._dtype = np.dtype(config.raw_dtype)
+        self._matrix = np.zeros((capacity, self.dim), self._dtype)
         self._ids = np.zeros(capacity, np.int64)
         self._stamps = np.zeros(capacity, np.int64)
         self._size = 0
-        self._shortlist = int(shortlist)
-        self._projection: F32 | None = None
-        self._coarse = np.zeros((capacity, 0), np.float32)
-        if 0 < coarse_dim < self.dim:
-            gaussian = np.random.default_rng(seed).standard_normal((self.dim, coarse_dim))
-            self._projection = np.linalg.qr(gaussian)[0].astype(np.float32)
-            self._coarse = np.zeros((capacity, coarse_dim), np.float32)
+        self._reduced: ReducedSearch | None = None
+        if config.search != "exact":
+            if projection is None or projection.input_dim != self.dim:
+                raise ValueError(
+                    f"retrieval.search={config.search} searches the vocabulary's PCA space, but the "
+                    "vocabulary has no projection for these descriptors: fit one with `loopgnn fit-vocab "
+                    "--pca-dim 256` or use search=exact"
+                )
+            from loopgnn_ros.core.reduced_search import ReducedSearch
+
+            self._reduced = ReducedSearch(projection, config.search)
 
     def __len__(self) -> int:
         """Return the number of keyframes in the index."""
@@ -176,37 +205,46 @@ class VladIndex:
         """Return the keyframe stamps in insertion order."""
         return self._stamps[: self._size].copy()
 
-    def _grow(self) -> None:
-        """Double the capacity (amortised O(1) appends)."""
-        capacity = 2 * len(self._ids)
-        matrix = np.zeros((capacity, self.dim), np.float32)
+    def _reserve(self, extra: int) -> None:
+        """Grow the capacity (doubling: amortised O(1) appends) to hold ``extra`` more rows."""
+        capacity = len(self._ids)
+        if self._size + extra <= capacity:
+            return
+        while capacity < self._size + extra:
+            capacity *= 2
+        matrix = np.zeros((capacity, self.dim), self._dtype)
         matrix[: self._size] = self._matrix[: self._size]
         ids = np.zeros(capacity, np.int64)
         ids[: self._size] = self._ids[: self._size]
         stamps = np.zeros(capacity, np.int64)
         stamps[: self._size] = self._stamps[: self._size]
         self._matrix, self._ids, self._stamps = matrix, ids, stamps
-        coarse = np.zeros((capacity, self._coarse.shape[1]), np.float32)
-        coarse[: self._size] = self._coarse[: self._size]
-        self._coarse = coarse
 
     def add(self, keyframe_id: int, stamp_ns: int, descriptor: np.ndarray) -> None:
         """Append one keyframe's descriptor; ids must be strictly increasing."""
-        vec = np.asarray(descriptor, dtype=np.float32).reshape(-1)
-        if vec.shape[0] != self.dim:
-            raise ValueError(f"descriptor has dimension {vec.shape[0]}, the index holds {self.dim}")
-        if self._size and keyframe_id <= self._ids[self._size - 1]:
-            raise ValueError(
-                f"keyframe ids must be strictly increasing: {keyframe_id} after {self._ids[self._size - 1]}"
-            )
-        if self._size == len(self._ids):
-            self._grow()
-        self._matrix[self._size] = vec
-        if self._projection is not None:
-            self._coarse[self._size] = vec @ self._projection
-        self._ids[self._size] = keyframe_id
-        self._stamps[self._size] = stamp_ns
-        self._size += 1
+        vec = np.asarray(descriptor, dtype=np.float32).reshape(1, -1)
+        self.extend([keyframe_id], [stamp_ns], vec)
+
+    def extend(self, keyframe_ids: Sequence[int], stamps_ns: Sequence[int], descriptors: np.ndarray) -> None:
+        """Append several keyframes at once (a map reload); ids must be strictly increasing."""
+        rows = np.asarray(descriptors, dtype=np.float32).reshape(len(keyframe_ids), -1)
+        ids = np.asarray(keyframe_ids, dtype=np.int64).reshape(-1)
+        if rows.shape[1] != self.dim:
+            raise ValueError(f"descriptor has dimension {rows.shape[1]}, the index holds {self.dim}")
+        if not ids.size:
+            return
+        chain = np.r_[self._ids[self._size - 1 : self._size], ids]  # the last stored id, then the new ones
+        if np.any(chain[1:] <= chain[:-1]):
+            bad = int(np.flatnonzero(chain[1:] <= chain[:-1])[0])
+            raise ValueError(f"keyframe ids must be strictly increasing: {chain[bad + 1]} after {chain[bad]}")
+        self._reserve(len(ids))
+        end = self._size + len(ids)
+        self._matrix[self._size : end] = rows
+        self._ids[self._size : end] = ids
+        self._stamps[self._size : end] = np.asarray(stamps_ns, dtype=np.int64).reshape(-1)
+        if self._reduced is not None:
+            self._reduced.add(rows)
+        self._size = end
 
     def _eligible(self, stamp_ns: int | None) -> BOOL:
         """Return the mask of stored keyframes outside the recent window of a query added next."""
@@ -221,7 +259,8 @@ class VladIndex:
         Keyframes inside the recent window (:meth:`RetrievalConfig.eligible`: the last ``exclude_recent``
         added, and those within ``exclude_recent_s`` seconds of ``stamp_ns``) are never returned.
         ``K = RetrievalConfig.neighbour_count(len)`` unless ``k`` is given; fewer are returned when fewer
-        are eligible.
+        are eligible. The similarities are raw cosines, except for a PCA search without ``rerank``
+        (then PCA cosines, the order searched).
         """
         vec = np.asarray(descriptor, dtype=np.float32).reshape(-1)
         if vec.shape[0] != self.dim:
@@ -233,26 +272,27 @@ class VladIndex:
         if count <= 0:
             return np.zeros(0, np.int64), np.zeros(0, np.float32)
         rows, sims = self._candidates(vec, eligible, count)
+        count = min(count, len(rows))
         top = np.argpartition(-sims, count - 1)[:count] if count < len(rows) else np.arange(len(rows))
         # best first; ties broken by the older keyframe
         top = top[np.lexsort((rows[top], -sims[top]))]
         return self._ids[rows[top]].copy(), sims[top].astype(np.float32)
 
     def _candidates(self, vec: F32, eligible: BOOL, count: int) -> tuple[I64, F32]:
-        """Return eligible candidate rows and their exact cosine similarities.
+        """Return eligible candidate rows and their similarities (raw or PCA cosine, see :meth:`query`).
 
         The recent window is a suffix of the map when stamps increase, so the scan stops at the last
         eligible row.
         """
         end = int(np.flatnonzero(eligible)[-1]) + 1
-        rows = np.flatnonzero(eligible[:end]).astype(np.int64)
-        shortlist = max(self._shortlist, 10 * count)
-        if self._projection is None or rows.size <= shortlist:
+        if self._reduced is None:
+            rows = np.flatnonzero(eligible[:end]).astype(np.int64)
             sims = self._matrix[:end] @ vec
             return rows, sims[rows] if rows.size < end else sims
-        coarse = (self._coarse[:end] @ (vec @ self._projection))[rows]
-        rows = np.sort(rows[np.argpartition(-coarse, shortlist - 1)[:shortlist]]).astype(np.int64)
-        return rows, self._matrix[rows] @ vec
+        rows, sims = self._reduced.search(vec, end, eligible, max(count, self.config.rerank))
+        if self.config.rerank:
+            sims = self._matrix[rows].astype(np.float32) @ vec
+        return rows, sims
 
     def _rows(self, ids: Sequence[int]) -> I64:
         """Return the matrix rows of keyframe ids (ids are sorted, so a binary search finds them)."""
@@ -267,10 +307,10 @@ class VladIndex:
         return rows.astype(np.int64)
 
     def descriptors(self, ids: Sequence[int]) -> F32:
-        """Return the ``[K x dim]`` descriptors of the given keyframe ids."""
-        return self._matrix[self._rows(ids)].copy()
+        """Return the ``[K x dim]`` raw float32 descriptors of the given keyframe ids."""
+        return self._matrix[self._rows(ids)].astype(np.float32)
 
     def similarity_matrix(self, ids: Sequence[int]) -> F32:
-        """Return the ``[K x K]`` cosine similarities of the given keyframes."""
-        d = self._matrix[self._rows(ids)]
+        """Return the ``[K x K]`` raw cosine similarities of the given keyframes."""
+        d = self._matrix[self._rows(ids)].astype(np.float32)
         return (d @ d.T).astype(np.float32)

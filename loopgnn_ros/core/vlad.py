@@ -16,11 +16,13 @@ import logging
 import os
 import zipfile
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
+
+from loopgnn_ros.core.projection import VladProjection
 
 __all__ = ["FORMAT_VERSION", "VladVocabulary", "descriptor_matrix", "shipped_vocabulary_path"]
 
@@ -104,18 +106,30 @@ class VladVocabulary:
         metric: ``"cosine"`` (spherical k-means) or ``"euclidean"`` (k-means; ORB bits included).
         extractor: name of the extractor whose descriptors were clustered.
         binary: descriptors are packed uint8 bit strings, unpacked to ``{0, 1}`` before use (ORB).
+        projection: PCA of the VLAD rows the reduced-space retrieval searches (None: not fitted; a
+            vocabulary file without one loads with None). Not part of :func:`vocabulary_sha`: the map
+            stores raw VLAD rows and the index is rebuilt from them with whatever projection is loaded.
     """
 
     centers: F32
     metric: str
     extractor: str
     binary: bool = False
+    projection: VladProjection | None = None
 
     def __post_init__(self) -> None:
         if self.metric not in ("cosine", "euclidean"):
             raise ValueError(f"vocabulary metric must be 'cosine' or 'euclidean', got {self.metric!r}")
         if self.centers.ndim != 2 or self.centers.shape[0] < 1:
             raise ValueError(f"centres must be a non-empty C x D matrix, got shape {self.centers.shape}")
+        if self.projection is not None and self.projection.input_dim != self.dim:
+            raise ValueError(
+                f"projection expects {self.projection.input_dim}-D rows, the VLAD vectors are {self.dim}-D"
+            )
+
+    def with_projection(self, projection: VladProjection | None) -> VladVocabulary:
+        """Return this vocabulary (same centres) with ``projection``."""
+        return replace(self, projection=projection)
 
     @property
     def n_clusters(self) -> int:
@@ -228,17 +242,19 @@ class VladVocabulary:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp")
         with open(tmp, "wb") as fh:
-            np.savez(
-                fh,
-                magic=np.array(_MAGIC),
-                format_version=np.array(FORMAT_VERSION, np.int64),
-                centers=self.centers.astype(np.float32),
-                metric=np.array(self.metric),
-                extractor=np.array(self.extractor),
-                binary=np.array(self.binary),
-                n_clusters=np.array(self.n_clusters, np.int64),
-                descriptor_dim=np.array(self.descriptor_dim, np.int64),
-            )
+            arrays: dict[str, np.ndarray] = {
+                "magic": np.array(_MAGIC),
+                "format_version": np.array(FORMAT_VERSION, np.int64),
+                "centers": self.centers.astype(np.float32),
+                "metric": np.array(self.metric),
+                "extractor": np.array(self.extractor),
+                "binary": np.array(self.binary),
+                "n_clusters": np.array(self.n_clusters, np.int64),
+                "descriptor_dim": np.array(self.descriptor_dim, np.int64),
+            }
+            if self.projection is not None:  # optional arrays: older readers ignore them
+                arrays.update(self.projection.arrays())
+            np.savez(fh, **arrays)  # type: ignore[arg-type]
         os.replace(tmp, path)
 
     @classmethod
@@ -269,6 +285,7 @@ class VladVocabulary:
                 binary = bool(data["binary"])
                 n_clusters = int(data["n_clusters"])
                 descriptor_dim = int(data["descriptor_dim"])
+                projection = VladProjection.from_arrays(data)
         except ValueError as exc:
             if str(path) in str(exc):
                 raise
@@ -279,4 +296,6 @@ class VladVocabulary:
             ) from exc
         if centers.shape != (n_clusters, descriptor_dim) or not np.all(np.isfinite(centers)):
             raise ValueError(f"{path} has inconsistent or non-finite centres {centers.shape}: {hint}")
-        return cls(centers, metric, extractor, binary)
+        if projection is not None and projection.input_dim != n_clusters * descriptor_dim:
+            raise ValueError(f"{path} has a projection of {projection.input_dim}-D rows: {hint}")
+        return cls(centers, metric, extractor, binary, projection)

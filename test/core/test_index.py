@@ -1,7 +1,10 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from loopgnn_ros.core.index import RetrievalConfig, VladIndex
+from loopgnn_ros.core.projection import VladProjection
 
 
 def _unit(rng, n, d):
@@ -99,24 +102,77 @@ def test_growth_keeps_content():
     assert ids[0] == 500 and len(ids) == 10
 
 
-def test_coarse_two_stage_finds_planted_neighbours_with_exact_sims():
-    rng = np.random.default_rng(4)
-    d, n = 512, 3000
+def _pca_index(d: int, n: int, cfg: RetrievalConfig, seed: int = 4):
+    """Return rows, the fitted projection and an index of them under ``cfg``."""
+    rng = np.random.default_rng(seed)
     x = _unit(rng, n, d)
-    # plant 8 near-duplicates of the query among random entries
-    query = x[0]
-    planted = np.arange(100, 2900, 350)
-    noisy = query[None] + 0.8 * _unit(rng, len(planted), d)
-    x[planted] = noisy / np.linalg.norm(noisy, axis=1, keepdims=True)
-    cfg = RetrievalConfig(exclude_recent=0, min_neighbours=8, max_neighbours=8)
-    exact, coarse = VladIndex(d, cfg), VladIndex(d, cfg, coarse_dim=64, shortlist=100)
-    for i in range(1, n):
+    projection = VladProjection.fit(x[:200], 48)
+    index = VladIndex(d, cfg, initial_capacity=7, projection=projection)
+    for i in range(n):
+        index.add(i, i * 10**9, x[i])
+    return x, projection, index
+
+
+@pytest.mark.parametrize("search", ["flat", "sq16", "hnsw"])
+def test_faiss_search_equals_exact_numpy_search_in_the_pca_space(search):
+    d, n = 64, 600
+    cfg = RetrievalConfig(exclude_recent=15, min_neighbours=25, max_neighbours=25, search=search)
+    x, projection, index = _pca_index(d, n, cfg)
+    y = projection.transform(x)
+    for q in (3, 41, 599):
+        query = x[q] + 0.1 * np.random.default_rng(q).standard_normal(d).astype(np.float32)
+        ids, sims = index.query(query)
+        # the known answer: numpy brute force on the projected rows outside the recent window
+        exact = y[: n - 15] @ projection.transform(query)
+        order = np.lexsort((np.arange(n - 15), -exact))[:25]
+        if search == "sq16":  # float16 rows: near-ties may swap, the similarities agree to 1e-3
+            np.testing.assert_allclose(sims, exact[ids], atol=1e-3)
+            np.testing.assert_allclose(sims, exact[order], atol=1e-3)
+        else:
+            np.testing.assert_array_equal(ids, order)
+            np.testing.assert_allclose(sims, exact[order], atol=1e-5)
+
+
+def test_rerank_returns_the_exact_raw_top_k_with_raw_similarities():
+    d, n = 64, 600
+    cfg = RetrievalConfig(exclude_recent=5, min_neighbours=10, max_neighbours=10)
+    x, projection, _ = _pca_index(d, n, cfg)
+    exact = VladIndex(d, cfg)
+    full = VladIndex(d, replace(cfg, search="flat", rerank=600), projection=projection)
+    half = VladIndex(d, replace(cfg, search="flat", rerank=600, raw_dtype="float16"), projection=projection)
+    for i in range(n):
         exact.add(i, i, x[i])
-        coarse.add(i, i, x[i])
-    ids_e, sims_e = exact.query(query)
-    ids_c, sims_c = coarse.query(query)
-    np.testing.assert_array_equal(np.sort(ids_e), planted)
-    np.testing.assert_array_equal(ids_c, ids_e)
-    np.testing.assert_allclose(sims_c, sims_e, atol=1e-6)
-    with pytest.raises(ValueError):
-        VladIndex(d, cfg, coarse_dim=-1)
+        full.add(i, i, x[i])
+        half.add(i, i, x[i])
+    for q in (0, 77):
+        ids_e, sims_e = exact.query(x[q])
+        ids_f, sims_f = full.query(x[q])  # a shortlist of the whole map: re-ranking is the exact search
+        np.testing.assert_array_equal(ids_f, ids_e)
+        np.testing.assert_allclose(sims_f, sims_e, atol=1e-6)
+        ids_h, sims_h = half.query(x[q])  # float16 raw rows: the same similarities to 1e-3
+        np.testing.assert_allclose(sims_h, sims_e, atol=1e-3)
+        np.testing.assert_allclose(sims_h, x[ids_h] @ x[q], atol=1e-3)
+    np.testing.assert_allclose(half.descriptors([5, 9]), x[[5, 9]], atol=1e-3)
+    assert half.descriptors([5]).dtype == np.float32
+
+
+def test_index_built_in_batches_equals_the_incremental_one():
+    d, n = 64, 300
+    cfg = RetrievalConfig(exclude_recent=5, min_neighbours=10, max_neighbours=10, search="flat")
+    x, projection, one_by_one = _pca_index(d, n, cfg)
+    batched = VladIndex(d, cfg, projection=projection)
+    batched.extend(list(range(150)), [i * 10**9 for i in range(150)], x[:150])
+    batched.extend(list(range(150, n)), [i * 10**9 for i in range(150, n)], x[150:])
+    for q in range(0, n, 37):
+        (ids_a, sims_a), (ids_b, sims_b) = one_by_one.query(x[q]), batched.query(x[q])
+        np.testing.assert_array_equal(ids_a, ids_b)
+        np.testing.assert_allclose(sims_a, sims_b, atol=1e-6)  # gemm vs gemv rounding
+    with pytest.raises(ValueError, match="strictly increasing"):
+        batched.extend([n + 1, n], [0, 0], x[:2])
+
+
+def test_pca_search_needs_a_projection_and_float16_a_pca_search():
+    with pytest.raises(ValueError, match="projection"):
+        VladIndex(16, RetrievalConfig(search="flat"))
+    with pytest.raises(ValueError, match="float16"):
+        RetrievalConfig(raw_dtype="float16")

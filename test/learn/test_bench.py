@@ -111,7 +111,9 @@ def test_quick_bench_writes_the_json_schema(tmp_path: Path) -> None:
         assert entry["memory"]["rss_loaded_mb"] > 0
         assert 50 < entry["disk"]["map_per_keyframe_kb"] < 1000  # features on disk: ~0.3 MB per entry
         assert entry["disk"]["map_bytes"] > int(size) * 50_000
-        assert set(entry["retrieval_only_ms"]) >= {"exact", "two_stage", "two_stage_recall_of_exact"}
+        only = entry["retrieval_only_ms"]
+        assert set(only) >= {"search", "searched", "exact", "recall_of_exact"}
+        assert only["search"] == "flat" and 0.0 <= only["recall_of_exact"] <= 1.0
     assert [t["name"] for t in results["targets"]] == [t.name for t in TARGETS]
     assert {t["status"] for t in results["targets"]} <= {"pass", "miss", "not measured"}
     assert not list((tmp_path / "work").glob("*.db"))  # maps removed unless --keep-maps

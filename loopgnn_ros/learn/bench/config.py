@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from loopgnn_ros.core.index import RetrievalConfig
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
 from loopgnn_ros.core.store import DESCRIPTOR_DTYPES
 from loopgnn_ros.nodes.detector_config import DetectorNodeConfig
@@ -35,8 +36,11 @@ class BenchConfig:
         pool_size: entries with their own augmented features; later ones perturb a pooled entry.
         vlad_noise: per-dimension noise on a pooled VLAD descriptor (0.0075: cosine about 0.9).
         exact_retrieval_queries: extra retrieval-only queries timed per size (exact and two-stage).
-        coarse_dim: projected dimension of the two-stage retrieval compared with the exact one.
-        shortlist: shortlist of the two-stage retrieval.
+        search: the detector's ``retrieval.search`` (``exact`` raw brute force or a faiss kind in the
+            shipped vocabulary's PCA space); retrieval alone is also timed with the exact raw search and
+            the recall of its top-K reported.
+        rerank: the detector's ``retrieval.rerank``.
+        raw_dtype: the detector's ``retrieval.raw_dtype``.
         sequence_depth: the detector's ``sequence.depth`` (following confirmed loops; 0 = off).
         verification_threads: the detector's ``verification_threads``.
         descriptor_dtype: precision of the map's local descriptors (the node's default: float32).
@@ -62,8 +66,9 @@ class BenchConfig:
     pool_size: int = 4000
     vlad_noise: float = 0.0075
     exact_retrieval_queries: int = 50
-    coarse_dim: int = 256
-    shortlist: int = 1000
+    search: str = "flat"
+    rerank: int = 0
+    raw_dtype: str = "float16"
     sequence_depth: int = SequenceGuideConfig().depth
     verification_threads: int = 1
     descriptor_dtype: str = DetectorNodeConfig().map_descriptor_dtype
@@ -85,6 +90,7 @@ class BenchConfig:
             raise ValueError(
                 f"descriptor_dtype must be one of {DESCRIPTOR_DTYPES}, got {self.descriptor_dtype}"
             )
+        RetrievalConfig(search=self.search, rerank=self.rerank, raw_dtype=self.raw_dtype)  # checks them
         lo, hi = self.keep_fraction
         if not 0.0 < lo <= hi <= 1.0:
             raise ValueError(f"keep_fraction must satisfy 0 < low <= high <= 1, got {self.keep_fraction}")

@@ -80,11 +80,12 @@ def format_report(results: dict[str, Any]) -> str:
             lines.append(
                 f"{size:>7} {stage:<20} {stats['p50']:>9.2f} {stats['p95']:>9.2f} {stats['max']:>9.2f}"
             )
-        for kind in ("exact", "two_stage"):
-            stats = entry["retrieval_only_ms"][kind]
+        only = entry["retrieval_only_ms"]
+        for kind in ("searched", "exact"):
+            stats = only[kind]
+            label = "retrieval " + (only["search"] if kind == "searched" else "exact raw")
             lines.append(
-                f"{size:>7} {'retrieval ' + kind:<20} {stats['p50']:>9.2f} {stats['p95']:>9.2f} "
-                f"{stats['max']:>9.2f}"
+                f"{size:>7} {label:<20} {stats['p50']:>9.2f} {stats['p95']:>9.2f} {stats['max']:>9.2f}"
             )
         lines.append(
             f"{size:>7} verified/kf {entry['pairs_verified_per_keyframe']:.2f}, "
@@ -93,7 +94,7 @@ def format_report(results: dict[str, Any]) -> str:
             f"disk {entry['disk']['map_per_keyframe_kb']:.1f} KB/kf "
             f"(map entries, {entry['features_stored']}), "
             f"{entry['disk']['real_keyframe_kb']:.1f} KB/kf (real keyframes), "
-            f"two-stage recall {entry['retrieval_only_ms']['two_stage_recall_of_exact']:.3f}"
+            f"{only['search']} recall of the exact raw top-K {only['recall_of_exact']:.3f}"
         )
         lines.append("")
     live = results.get("live")

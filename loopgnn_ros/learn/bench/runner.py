@@ -23,7 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.detector import STAGES, DetectorConfig, LoopDetector
-from loopgnn_ros.core.index import VladIndex
+from loopgnn_ros.core.index import RetrievalConfig, VladIndex
 from loopgnn_ros.core.scoring import CliqueScorer
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
 from loopgnn_ros.core.store import MapStore
@@ -91,42 +91,56 @@ def _map_file_bytes(path: Path | None) -> int:
     return total
 
 
+def _recall(found: npt.NDArray[np.int64], truth: npt.NDArray[np.int64]) -> float:
+    return len(set(found.tolist()) & set(truth.tolist())) / max(len(truth), 1)
+
+
 def _retrieval_comparison(
     store: MapStore,
     detector: LoopDetector,
     queries: npt.NDArray[np.float32],
-    config: BenchConfig,
 ) -> dict[str, Any]:
-    """Time retrieval alone, exact (the detector's index) and two-stage (a coarse projection)."""
-    exact = []
+    """Time retrieval alone: the detector's search, and the exact raw search (whose top-K it recalls).
+
+    With an approximate search (``hnsw``) the recall of the exact top-K of the PCA space (``flat``) is
+    reported too.
+    """
+    searched = []
     for vec in queries:
         tic = time.perf_counter()
         detector.index.query(vec)
-        exact.append((time.perf_counter() - tic) * 1e3)
-    two_stage_index = VladIndex(
-        detector.index.dim,
-        detector.config.retrieval,
-        initial_capacity=len(store),
-        coarse_dim=config.coarse_dim,
-        shortlist=config.shortlist,
-    )
-    for kf_id, stamp, vlad in store.vlad_descriptors():
-        two_stage_index.add(kf_id, stamp, vlad)
-    coarse, recall = [], []
-    for vec in queries:
-        tic = time.perf_counter()
-        ids, _ = two_stage_index.query(vec)
-        coarse.append((time.perf_counter() - tic) * 1e3)
-        truth, _ = detector.index.query(vec)
-        recall.append(len(set(ids.tolist()) & set(truth.tolist())) / max(len(truth), 1))
-    del two_stage_index
-    return {
-        "exact": latency_stats(exact),
-        "two_stage": latency_stats(coarse),
-        "two_stage_coarse_dim": config.coarse_dim,
-        "two_stage_shortlist": config.shortlist,
-        "two_stage_recall_of_exact": round(float(np.mean(recall)), 4) if recall else 0.0,
+        searched.append((time.perf_counter() - tic) * 1e3)
+    retrieval = detector.config.retrieval
+    references = {"exact": dataclasses.replace(retrieval, search="exact", rerank=0, raw_dtype="float32")}
+    if retrieval.search == "hnsw":
+        references["flat"] = dataclasses.replace(retrieval, search="flat")
+    out: dict[str, Any] = {
+        "search": retrieval.search,
+        "rerank": retrieval.rerank,
+        "searched": latency_stats(searched),
     }
+    for name, reference in references.items():
+        index = VladIndex(
+            detector.index.dim,
+            reference,
+            initial_capacity=len(store),
+            projection=detector.vocabulary.projection,
+        )
+        rows = list(store.vlad_descriptors())
+        for start in range(0, len(rows), 4096):
+            ids, stamps, vlads = zip(*rows[start : start + 4096], strict=True)
+            index.extend(list(ids), list(stamps), np.stack(vlads))
+        del rows
+        times, recall = [], []
+        for vec in queries:
+            tic = time.perf_counter()
+            truth, _ = index.query(vec)
+            times.append((time.perf_counter() - tic) * 1e3)
+            recall.append(_recall(detector.index.query(vec)[0], truth))
+        del index
+        out[name] = latency_stats(times)
+        out[f"recall_of_{name}"] = round(float(np.mean(recall)), 4) if recall else 0.0
+    return out
 
 
 def _bench_size(  # noqa: PLR0917 - internal
@@ -170,7 +184,7 @@ def _bench_size(  # noqa: PLR0917 - internal
     n_total = len(store)
     queries = np.asarray(query_vlads, dtype=np.float32)
     reps = max(1, math.ceil(config.exact_retrieval_queries / len(queries)))
-    retrieval = _retrieval_comparison(store, detector, np.tile(queries, (reps, 1)), config)
+    retrieval = _retrieval_comparison(store, detector, np.tile(queries, (reps, 1)))
     store.close()
     del detector
     if not config.keep_maps:
@@ -246,6 +260,7 @@ def run_bench(config: BenchConfig, live: LiveConfig | None = None) -> dict[str, 
     source = render_source(config, extractor, live_frames=live.frames if live else 0)
     detector_config = DetectorConfig(
         extractor=config.extractor,
+        retrieval=RetrievalConfig(search=config.search, rerank=config.rerank, raw_dtype=config.raw_dtype),
         max_keypoints=config.max_keypoints,
         scorer=scorer.name,
         sequence=dataclasses.replace(SequenceGuideConfig(), depth=config.sequence_depth),

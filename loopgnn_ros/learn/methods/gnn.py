@@ -8,6 +8,7 @@ query's edge, once as the candidate's).
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -115,12 +116,10 @@ class GnnMethod:
         if self.retrieval_ratio is None:
             return cfg
         scale = self.retrieval_ratio / cfg.retrieval_ratio if cfg.retrieval_ratio > 0 else 1.0
-        return RetrievalConfig(
+        return dataclasses.replace(
+            cfg,
             retrieval_ratio=self.retrieval_ratio,
             min_neighbours=min(cfg.max_neighbours, round(cfg.min_neighbours * scale)),
-            max_neighbours=cfg.max_neighbours,
-            exclude_recent=cfg.exclude_recent,
-            exclude_recent_s=cfg.exclude_recent_s,
         )
 
     def run(self, data: SequenceData) -> PairScores:
