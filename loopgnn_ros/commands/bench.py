@@ -7,6 +7,7 @@ import json
 import logging
 from pathlib import Path
 
+from loopgnn_ros.core.index import RAW_DTYPES, SEARCHES
 from loopgnn_ros.core.store import DESCRIPTOR_DTYPES
 
 __all__ = ["QUICK_SIZES", "add_arguments", "run"]
@@ -71,6 +72,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "default %(default)s)",
     )
     parser.add_argument(
+        "--search",
+        choices=SEARCHES,
+        default=defaults.search,
+        help="the detector's retrieval.search (default %(default)s; retrieval alone is also timed exact)",
+    )
+    parser.add_argument("--rerank", type=int, default=defaults.rerank, help="the detector's retrieval.rerank")
+    parser.add_argument(
+        "--raw-dtype",
+        choices=RAW_DTYPES,
+        default=defaults.raw_dtype,
+        help="the detector's retrieval.raw_dtype",
+    )
+    parser.add_argument(
         "--live", action=argparse.BooleanOptionalAction, default=True, help="run the live replay benchmark"
     )
     parser.add_argument("--live-frames", type=int, default=None, help="frames of the live replay bag")
@@ -116,6 +130,9 @@ def run(args: argparse.Namespace) -> int:
             sequence_depth=args.sequence_depth,
             verification_threads=args.verification_threads,
             descriptor_dtype=args.map_descriptor_dtype,
+            search=args.search,
+            rerank=args.rerank,
+            raw_dtype=args.raw_dtype,
             workdir=args.workdir,
             keep_maps=args.keep_maps,
             progress=not args.no_progress,

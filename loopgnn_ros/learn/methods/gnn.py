@@ -143,7 +143,7 @@ class GnnMethod:
     def _paper(self, data: SequenceData, scorer: Any, ext: str, retrieval: RetrievalConfig) -> PairScores:
         sim = data.similarity(ext)
         feats = data.features(ext)
-        neighbourhoods = data.neighbourhoods(sim, retrieval)
+        neighbourhoods = data.vlad_neighbourhoods(ext, retrieval)
         tic = time.perf_counter()
         embeddings = None
         if scorer.needs_embedding:

@@ -11,6 +11,7 @@ import hashlib
 import logging
 from collections.abc import Iterable, Sequence
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -241,6 +242,40 @@ class SequenceData:
             neighbourhood(similarity[q], q, cfg, stamps_ns=self.stamps, causal=causal)
             for q in range(len(self))
         ]
+
+    def vlad_neighbourhoods(
+        self, extractor: str, config: RetrievalConfig | None = None
+    ) -> list[npt.NDArray[np.int64]]:
+        """Return the VLAD neighbourhoods (:meth:`neighbourhoods`) in the space ``config.search`` searches.
+
+        ``exact``: the raw VLAD cosine; else the vocabulary's PCA cosine (searched exactly, as the
+        detector's ``flat``), the ``rerank`` best of it re-ranked by the raw cosine.
+
+        Raises:
+            MethodUnavailableError: if a PCA search is asked for and the vocabulary has no projection.
+        """
+        cfg = config or self.settings.retrieval
+        raw = self.similarity(extractor)
+        if cfg.search == "exact":
+            return self.neighbourhoods(raw, cfg)
+        projection = self.vocabulary(extractor).projection
+        if projection is None:
+            raise MethodUnavailableError(f"retrieval.search={cfg.search} needs a vocabulary with a PCA")
+        key = ("pca-similarity", extractor)
+        if key not in self.memo:
+            reduced = projection.transform(self.vlad(extractor))
+            self.memo[key] = reduced @ reduced.T
+        hoods = self.neighbourhoods(self.memo[key], cfg)
+        if not cfg.rerank:
+            return hoods
+        wide = min(cfg.rerank, 10000)
+        shortlist = replace(cfg, min_neighbours=wide, max_neighbours=wide)
+        out = []
+        for q, (hood, short) in enumerate(
+            zip(hoods, self.neighbourhoods(self.memo[key], shortlist), strict=True)
+        ):
+            out.append(short[np.lexsort((short, -raw[q, short]))][: len(hood)])
+        return out
 
     # -------------------------------------------------------------------------------- verification
     def verifications(self, extractor: str) -> VerificationCache:

@@ -37,7 +37,7 @@ class VladMethod:
         sim = data.similarity(ext)
         tic = time.perf_counter()
         pairs = cliques_to_pairs(
-            data, data.neighbourhoods(sim), lambda q, c: np.clip(sim[q, c], 0.0, 1.0), self.name
+            data, data.vlad_neighbourhoods(ext), lambda q, c: np.clip(sim[q, c], 0.0, 1.0), self.name
         )
         pairs.seconds = time.perf_counter() - tic
         return pairs

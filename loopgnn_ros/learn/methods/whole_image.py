@@ -92,7 +92,7 @@ class WholeImageMethod:
     def run(self, data: SequenceData) -> PairScores:
         """Score the VLAD-retrieved pairs of one sequence."""
         descriptors = self.descriptors(data)
-        neighbourhoods = data.neighbourhoods(data.similarity(data.settings.extractor))
+        neighbourhoods = data.vlad_neighbourhoods(data.settings.extractor)
         tic = time.perf_counter()
         sim = np.clip((1.0 + descriptors @ descriptors.T) / 2.0, 0.0, 1.0)
         pairs = cliques_to_pairs(data, neighbourhoods, lambda q, c: sim[q, c], self.name)

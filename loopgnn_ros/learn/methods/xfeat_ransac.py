@@ -31,8 +31,7 @@ class XFeatRansacMethod:
         ext = data.settings.extractor
         if data.settings.protocol == "online":
             return run_detector(data, VerifyAllScorer(), extractor=ext, mode="verify-all", desc=self.name)
-        sim = data.similarity(ext)
-        neighbourhoods = data.neighbourhoods(sim)
+        neighbourhoods = data.vlad_neighbourhoods(ext)
         tic = time.perf_counter()
         keys = sorted(
             {(max(q, int(c)), min(q, int(c))) for q, cands in enumerate(neighbourhoods) for c in cands}
