@@ -245,7 +245,14 @@ class LoopDetector:
         else:
             store.check_metadata(meta)
         self.store = store
-        self.index = VladIndex(vocabulary.dim, config.retrieval, projection=vocabulary.projection)
+        retrieval = config.retrieval.for_projection(vocabulary.projection)
+        if retrieval is not config.retrieval:
+            _LOG.warning(
+                "retrieval.search=%s searches the vocabulary's PCA, but this vocabulary has none: searching "
+                "the raw VLAD exactly (refit it with `loopgnn fit-vocab --pca-dim 256`)",
+                config.retrieval.search,
+            )
+        self.index = VladIndex(vocabulary.dim, retrieval, projection=vocabulary.projection)
         self._embeddings: dict[int, npt.NDArray[np.float32]] = {}
         self._last_stamp: int | None = None
         self.guide = SequenceGuide(config.sequence)

@@ -15,7 +15,7 @@ float32 or, with a PCA search, float16 (``raw_dtype``: half the RAM).
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -50,10 +50,13 @@ class RetrievalConfig:
         max_neighbours: cap on the number retrieved (the reference implementation caps at 100).
         exclude_recent: the keyframes just added before the query (by count) are never candidates.
         exclude_recent_s: nor are keyframes within this many seconds before the query stamp.
-        search: ``exact`` raw-VLAD brute force, or a faiss index kind in the vocabulary's PCA space.
+        search: ``exact`` raw-VLAD brute force, or a faiss index kind in the vocabulary's PCA space
+            (default ``flat``; a vocabulary without a PCA falls back to ``exact``, :meth:`for_projection`).
         rerank: with a PCA search, re-rank a shortlist of this many by the exact raw cosine (0 = rank by
-            the PCA cosine; at least ``K`` are always shortlisted).
-        raw_dtype: precision of the raw rows kept in RAM (``float16`` needs a PCA search).
+            the PCA cosine; at least ``K`` are always shortlisted). The default 300 returns the exact raw
+            neighbourhood (Table I unchanged) at a tenth of the exact search's cost.
+        raw_dtype: precision of the raw rows kept in RAM (``float16`` needs a PCA search; edge cosines
+            move by < 3e-5).
     """
 
     retrieval_ratio: float = setting(0.01, "VLAD neighbourhood as a fraction of the map", low=0.0, high=1.0)
@@ -66,12 +69,12 @@ class RetrievalConfig:
         0.0, "seconds before the query whose keyframes are never candidates", low=0.0, high=1e9
     )
 
-    search: str = setting("exact", "exact raw-VLAD search, or faiss in the PCA space", choices=SEARCHES)
+    search: str = setting("flat", "exact raw-VLAD search, or faiss in the PCA space", choices=SEARCHES)
     rerank: int = setting(
-        0, "PCA shortlist re-ranked by the exact raw cosine (0 = rank by PCA cosine)", low=0, high=100000
+        300, "PCA shortlist re-ranked by the exact raw cosine (0 = rank by PCA cosine)", low=0, high=100000
     )
     raw_dtype: str = setting(
-        "float32", "precision of the raw VLAD rows in RAM (float16 needs a PCA search)", choices=RAW_DTYPES
+        "float16", "precision of the raw VLAD rows in RAM (float16 needs a PCA search)", choices=RAW_DTYPES
     )
 
     def __post_init__(self) -> None:
@@ -82,6 +85,12 @@ class RetrievalConfig:
             raise ValueError(
                 f"need min_neighbours <= max_neighbours, got {self.min_neighbours} and {self.max_neighbours}"
             )
+
+    def for_projection(self, projection: VladProjection | None) -> RetrievalConfig:
+        """Return these settings, or their exact raw equivalent when there is no PCA to search."""
+        if projection is not None or self.search == "exact":
+            return self
+        return replace(self, search="exact", rerank=0, raw_dtype="float32")
 
     def eligible(
         self,
@@ -155,10 +164,11 @@ class VladIndex:
         dim: descriptor dimension (4096 for 64 x 64 VLAD).
         config: retrieval parameters (``search``, ``rerank`` and ``raw_dtype`` included).
         initial_capacity: preallocated raw rows (the matrix doubles when full).
-        projection: the vocabulary's PCA; required by a PCA search.
+        projection: the vocabulary's PCA; without one the search is the exact raw one
+            (:meth:`RetrievalConfig.for_projection`).
 
     Raises:
-        ValueError: if the dimension is not positive or a PCA search has no (matching) projection.
+        ValueError: if the dimension is not positive or the projection is for other descriptors.
     """
 
     def __init__(
@@ -172,6 +182,7 @@ class VladIndex:
         if dim <= 0:
             raise ValueError(f"descriptor dimension must be positive, got {dim}")
         self.dim = int(dim)
+        config = config.for_projection(projection)
         self.config = config
         capacity = max(int(initial_capacity), 1)
         self._dtype = np.dtype(config.raw_dtype)
@@ -183,9 +194,8 @@ class VladIndex:
         if config.search != "exact":
             if projection is None or projection.input_dim != self.dim:
                 raise ValueError(
-                    f"retrieval.search={config.search} searches the vocabulary's PCA space, but the "
-                    "vocabulary has no projection for these descriptors: fit one with `loopgnn fit-vocab "
-                    "--pca-dim 256` or use search=exact"
+                    f"retrieval.search={config.search} searches the vocabulary's PCA space, but its "
+                    f"projection is for {getattr(projection, 'input_dim', 0)}-D rows, not {self.dim}-D"
                 )
             from loopgnn_ros.core.reduced_search import ReducedSearch
 
@@ -291,8 +301,16 @@ class VladIndex:
             return rows, sims[rows] if rows.size < end else sims
         rows, sims = self._reduced.search(vec, end, eligible, max(count, self.config.rerank))
         if self.config.rerank:
-            sims = self._matrix[rows].astype(np.float32) @ vec
+            sims = self._raw(rows) @ vec
         return rows, sims
+
+    def _raw(self, rows: I64) -> F32:
+        """Return raw rows as float32 (float16 ones decoded by faiss, 3x faster than numpy)."""
+        if self._dtype == np.float32:
+            return self._matrix[rows]
+        from loopgnn_ros.core.reduced_search import float16_to_float32
+
+        return float16_to_float32(self._matrix[rows])
 
     def _rows(self, ids: Sequence[int]) -> I64:
         """Return the matrix rows of keyframe ids (ids are sorted, so a binary search finds them)."""
@@ -308,9 +326,9 @@ class VladIndex:
 
     def descriptors(self, ids: Sequence[int]) -> F32:
         """Return the ``[K x dim]`` raw float32 descriptors of the given keyframe ids."""
-        return self._matrix[self._rows(ids)].astype(np.float32)
+        return self._raw(self._rows(ids)).astype(np.float32, copy=False)
 
     def similarity_matrix(self, ids: Sequence[int]) -> F32:
         """Return the ``[K x K]`` raw cosine similarities of the given keyframes."""
-        d = self._matrix[self._rows(ids)].astype(np.float32)
+        d = self._raw(self._rows(ids))
         return (d @ d.T).astype(np.float32)

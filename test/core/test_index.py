@@ -116,7 +116,7 @@ def _pca_index(d: int, n: int, cfg: RetrievalConfig, seed: int = 4):
 @pytest.mark.parametrize("search", ["flat", "sq16", "hnsw"])
 def test_faiss_search_equals_exact_numpy_search_in_the_pca_space(search):
     d, n = 64, 600
-    cfg = RetrievalConfig(exclude_recent=15, min_neighbours=25, max_neighbours=25, search=search)
+    cfg = RetrievalConfig(exclude_recent=15, min_neighbours=25, max_neighbours=25, search=search, rerank=0)
     x, projection, index = _pca_index(d, n, cfg)
     y = projection.transform(x)
     for q in (3, 41, 599):
@@ -135,7 +135,9 @@ def test_faiss_search_equals_exact_numpy_search_in_the_pca_space(search):
 
 def test_rerank_returns_the_exact_raw_top_k_with_raw_similarities():
     d, n = 64, 600
-    cfg = RetrievalConfig(exclude_recent=5, min_neighbours=10, max_neighbours=10)
+    cfg = RetrievalConfig(
+        exclude_recent=5, min_neighbours=10, max_neighbours=10, search="exact", rerank=0, raw_dtype="float32"
+    )
     x, projection, _ = _pca_index(d, n, cfg)
     exact = VladIndex(d, cfg)
     full = VladIndex(d, replace(cfg, search="flat", rerank=600), projection=projection)
@@ -153,6 +155,8 @@ def test_rerank_returns_the_exact_raw_top_k_with_raw_similarities():
         np.testing.assert_allclose(sims_h, sims_e, atol=1e-3)
         np.testing.assert_allclose(sims_h, x[ids_h] @ x[q], atol=1e-3)
     np.testing.assert_allclose(half.descriptors([5, 9]), x[[5, 9]], atol=1e-3)
+    # faiss' fp16 decoder is bit-exact with numpy's conversion
+    np.testing.assert_array_equal(half.descriptors([5, 9]), x[[5, 9]].astype(np.float16).astype(np.float32))
     assert half.descriptors([5]).dtype == np.float32
 
 
@@ -171,8 +175,10 @@ def test_index_built_in_batches_equals_the_incremental_one():
         batched.extend([n + 1, n], [0, 0], x[:2])
 
 
-def test_pca_search_needs_a_projection_and_float16_a_pca_search():
+def test_pca_search_without_a_projection_is_the_exact_one_and_float16_needs_a_pca_search():
+    fallback = VladIndex(16, RetrievalConfig(search="flat", rerank=300, raw_dtype="float16"))
+    assert fallback.config == RetrievalConfig(search="exact", rerank=0, raw_dtype="float32")
     with pytest.raises(ValueError, match="projection"):
-        VladIndex(16, RetrievalConfig(search="flat"))
+        VladIndex(16, RetrievalConfig(search="flat"), projection=VladProjection.fit(np.eye(40, 20), 4))
     with pytest.raises(ValueError, match="float16"):
-        RetrievalConfig(raw_dtype="float16")
+        RetrievalConfig(search="exact", raw_dtype="float16")

@@ -66,9 +66,9 @@ class BenchConfig:
     pool_size: int = 4000
     vlad_noise: float = 0.0075
     exact_retrieval_queries: int = 50
-    search: str = "flat"
-    rerank: int = 0
-    raw_dtype: str = "float16"
+    search: str = RetrievalConfig().search
+    rerank: int = RetrievalConfig().rerank
+    raw_dtype: str = RetrievalConfig().raw_dtype
     sequence_depth: int = SequenceGuideConfig().depth
     verification_threads: int = 1
     descriptor_dtype: str = DetectorNodeConfig().map_descriptor_dtype

@@ -248,19 +248,14 @@ class SequenceData:
     ) -> list[npt.NDArray[np.int64]]:
         """Return the VLAD neighbourhoods (:meth:`neighbourhoods`) in the space ``config.search`` searches.
 
-        ``exact``: the raw VLAD cosine; else the vocabulary's PCA cosine (searched exactly, as the
-        detector's ``flat``), the ``rerank`` best of it re-ranked by the raw cosine.
-
-        Raises:
-            MethodUnavailableError: if a PCA search is asked for and the vocabulary has no projection.
+        ``exact`` (or a vocabulary without a PCA): the raw VLAD cosine; else the vocabulary's PCA cosine
+        (searched exactly, as the detector's ``flat``), the ``rerank`` best of it re-ranked by the raw cosine.
         """
-        cfg = config or self.settings.retrieval
-        raw = self.similarity(extractor)
-        if cfg.search == "exact":
-            return self.neighbourhoods(raw, cfg)
         projection = self.vocabulary(extractor).projection
-        if projection is None:
-            raise MethodUnavailableError(f"retrieval.search={cfg.search} needs a vocabulary with a PCA")
+        cfg = (config or self.settings.retrieval).for_projection(projection)
+        raw = self.similarity(extractor)
+        if cfg.search == "exact" or projection is None:  # no PCA: the detector's fallback, exact raw
+            return self.neighbourhoods(raw, cfg)
         key = ("pca-similarity", extractor)
         if key not in self.memo:
             reduced = projection.transform(self.vlad(extractor))
