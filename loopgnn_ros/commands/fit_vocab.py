@@ -198,8 +198,12 @@ def _fit_vlad(args: argparse.Namespace, extractor: Any, descriptors: list[np.nda
     if args.pca_dim <= 0:
         return vocabulary.with_projection(None)
     if args.pca_dim >= len(descriptors):
-        _LOG.error("--pca-dim %d needs more than %d fit images", args.pca_dim, len(descriptors))
-        return None
+        _LOG.warning(
+            "no PCA saved: --pca-dim %d needs more than %d fit images (retrieval searches the raw VLAD)",
+            args.pca_dim,
+            len(descriptors),
+        )
+        return vocabulary.with_projection(None)
     vlads = vocabulary.encode_batch(descriptors)
     projection = VladProjection.fit(vlads, args.pca_dim, whiten=args.whiten)
     kept = float(projection.eigenvalues.sum() / max(np.var(vlads, axis=0, ddof=1).sum(), 1e-12))

@@ -58,3 +58,29 @@ def test_fit_vocab_bow_writes_a_tree_the_bow_baseline_loads(tmp_path):
     descriptors = create_extractor("orb", max_keypoints=500).extract(image).descriptors
     words = tree.transform_batch([descriptors])
     assert words.shape == (1, tree.n_words) and np.isclose(np.linalg.norm(words[0], ord=1), 1.0)
+
+
+def test_fit_vocab_saves_a_pca_and_keep_centres_refits_only_it(tmp_path):
+    from loopgnn_ros.core.detector import vocabulary_sha
+
+    _write_images(tmp_path / "imgs", n=8)
+    first, second = tmp_path / "v.npz", tmp_path / "w.npz"
+    argv = ["fit-vocab", str(tmp_path / "imgs"), "--extractor", "orb", "--clusters", "4"]
+    assert main([*argv, "--pca-dim", "3", "--out", str(first)]) == 0
+    vocab = VladVocabulary.load(first)
+    assert vocab.projection is not None and vocab.projection.dim == 3 and not vocab.projection.whiten
+    assert vocab.projection.input_dim == vocab.dim == 4 * 256
+    # refit only the projection (whitened, 5-D) on the same frames: the centres and their sha stay
+    assert (
+        main([*argv, "--keep-centres", str(first), "--pca-dim", "5", "--whiten", "--out", str(second)]) == 0
+    )
+    kept = VladVocabulary.load(second)
+    np.testing.assert_array_equal(kept.centers, vocab.centers)
+    assert vocabulary_sha(kept) == vocabulary_sha(vocab)
+    assert kept.projection is not None and kept.projection.dim == 5 and kept.projection.whiten
+    # the leading directions of the same data agree up to sign and whitening scale
+    cos = np.abs(np.sum(kept.projection.components[:, :3] * vocab.projection.components, axis=0))
+    cos /= np.linalg.norm(kept.projection.components[:, :3], axis=0) * np.linalg.norm(
+        vocab.projection.components, axis=0
+    )
+    np.testing.assert_allclose(cos, 1.0, atol=1e-3)
