@@ -18,8 +18,8 @@ detector:
       exclude_recent: 20  # keyframes just before the query that are never candidates [0, 1e+06]
       exclude_recent_s: 0.0  # seconds before the query whose keyframes are never candidates [0, 1e+09]
       search: flat  # exact raw-VLAD search, or faiss in the PCA space (exact | flat | sq16 | hnsw)
-      rerank: 300  # PCA shortlist re-ranked by the exact raw cosine (0 = rank by PCA cosine) [0, 100000]
-      raw_dtype: float16  # precision of the raw VLAD rows in RAM (float16 needs a PCA search) (float32 | float16)
+      rerank: 1000  # PCA shortlist re-ranked by the exact raw cosine (0 = rank by PCA cosine) [0, 100000]
+      raw_dtype: float16  # precision of the raw VLAD rows in RAM with a PCA search (exact: float32) (float32 | float16)
     verification:
       method: magsac  # robust estimator of the fundamental matrix (magsac | ransac)
       threshold_px: 3.0  # RANSAC inlier threshold (px) [0.1, 100]

@@ -53,10 +53,10 @@ class RetrievalConfig:
         search: ``exact`` raw-VLAD brute force, or a faiss index kind in the vocabulary's PCA space
             (default ``flat``; a vocabulary without a PCA falls back to ``exact``, :meth:`for_projection`).
         rerank: with a PCA search, re-rank a shortlist of this many by the exact raw cosine (0 = rank by
-            the PCA cosine; at least ``K`` are always shortlisted). The default 300 returns the exact raw
-            neighbourhood (Table I unchanged) at a tenth of the exact search's cost.
-        raw_dtype: precision of the raw rows kept in RAM (``float16`` needs a PCA search; edge cosines
-            move by < 3e-5).
+            the PCA cosine; at least ``K`` are always shortlisted). The default 1000 recalls 0.999 of the
+            exact raw neighbourhood on a 4.5k-keyframe map of real features (300: 0.97; PCA alone: 0.54).
+        raw_dtype: precision of the raw rows kept in RAM with a PCA search (edge cosines move by < 3e-5
+            in float16); the exact search keeps float32 rows (its scan is a float32 product).
     """
 
     retrieval_ratio: float = setting(0.01, "VLAD neighbourhood as a fraction of the map", low=0.0, high=1.0)
@@ -71,16 +71,16 @@ class RetrievalConfig:
 
     search: str = setting("flat", "exact raw-VLAD search, or faiss in the PCA space", choices=SEARCHES)
     rerank: int = setting(
-        300, "PCA shortlist re-ranked by the exact raw cosine (0 = rank by PCA cosine)", low=0, high=100000
+        1000, "PCA shortlist re-ranked by the exact raw cosine (0 = rank by PCA cosine)", low=0, high=100000
     )
     raw_dtype: str = setting(
-        "float16", "precision of the raw VLAD rows in RAM (float16 needs a PCA search)", choices=RAW_DTYPES
+        "float16",
+        "precision of the raw VLAD rows in RAM with a PCA search (exact: float32)",
+        choices=RAW_DTYPES,
     )
 
     def __post_init__(self) -> None:
         validate(self)
-        if self.raw_dtype != "float32" and self.search == "exact":
-            raise ValueError("raw_dtype float16 needs a PCA search (search flat, sq16 or hnsw)")
         if self.max_neighbours < self.min_neighbours:
             raise ValueError(
                 f"need min_neighbours <= max_neighbours, got {self.min_neighbours} and {self.max_neighbours}"
@@ -90,7 +90,7 @@ class RetrievalConfig:
         """Return these settings, or their exact raw equivalent when there is no PCA to search."""
         if projection is not None or self.search == "exact":
             return self
-        return replace(self, search="exact", rerank=0, raw_dtype="float32")
+        return replace(self, search="exact", rerank=0)
 
     def eligible(
         self,
@@ -185,7 +185,7 @@ class VladIndex:
         config = config.for_projection(projection)
         self.config = config
         capacity = max(int(initial_capacity), 1)
-        self._dtype = np.dtype(config.raw_dtype)
+        self._dtype = np.dtype(np.float32 if config.search == "exact" else config.raw_dtype)
         self._matrix = np.zeros((capacity, self.dim), self._dtype)
         self._ids = np.zeros(capacity, np.int64)
         self._stamps = np.zeros(capacity, np.int64)

@@ -175,10 +175,10 @@ def test_index_built_in_batches_equals_the_incremental_one():
         batched.extend([n + 1, n], [0, 0], x[:2])
 
 
-def test_pca_search_without_a_projection_is_the_exact_one_and_float16_needs_a_pca_search():
+def test_pca_search_without_a_projection_is_the_exact_one_on_float32_rows():
     fallback = VladIndex(16, RetrievalConfig(search="flat", rerank=300, raw_dtype="float16"))
-    assert fallback.config == RetrievalConfig(search="exact", rerank=0, raw_dtype="float32")
+    assert fallback.config == RetrievalConfig(search="exact", rerank=0, raw_dtype="float16")
+    fallback.add(0, 0, np.ones(16) / 4)
+    assert fallback.descriptors([0]).dtype == np.float32 and fallback._matrix.dtype == np.float32
     with pytest.raises(ValueError, match="projection"):
         VladIndex(16, RetrievalConfig(search="flat"), projection=VladProjection.fit(np.eye(40, 20), 4))
-    with pytest.raises(ValueError, match="float16"):
-        RetrievalConfig(search="exact", raw_dtype="float16")
