@@ -245,14 +245,7 @@ class LoopDetector:
         else:
             store.check_metadata(meta)
         self.store = store
-        retrieval = config.retrieval.for_projection(vocabulary.projection)
-        if retrieval is not config.retrieval:
-            _LOG.warning(
-                "retrieval.search=%s searches the vocabulary's PCA, but this vocabulary has none: searching "
-                "the raw VLAD exactly (refit it with `loopgnn fit-vocab --pca-dim 256`)",
-                config.retrieval.search,
-            )
-        self.index = VladIndex(vocabulary.dim, retrieval, projection=vocabulary.projection)
+        self.index = VladIndex(vocabulary.dim, config.retrieval, projection=vocabulary.projection)
         self._embeddings: dict[int, npt.NDArray[np.float32]] = {}
         self._last_stamp: int | None = None
         self.guide = SequenceGuide(config.sequence)
@@ -261,27 +254,15 @@ class LoopDetector:
         self._pair_verifier = pair_verifier
         self._reload()
 
-    def _reload(self, batch: int = 1024) -> None:
+    def _reload(self) -> None:
         """Rebuild the index (raw rows, and the faiss index of a PCA search) and embeddings from the map."""
-        count = 0
-        rows: list[tuple[int, int, npt.NDArray[np.float32]]] = []
-        for row in self.store.vlad_descriptors():
-            rows.append(row)
-            if len(rows) == batch:
-                self._add_rows(rows)
-                count, rows = count + len(rows), []
-        self._add_rows(rows)
-        count += len(rows)
+        count, last_stamp = self.index.extend_from(self.store.vlad_descriptors())
+        if count:
+            self._last_stamp = last_stamp
         for keyframe_id, embedding in self.store.embeddings():
             self._embeddings[keyframe_id] = embedding
         if count:
             _LOG.info("loaded %d keyframes from the map; new ids start at %d", count, self.next_id)
-
-    def _add_rows(self, rows: list[tuple[int, int, npt.NDArray[np.float32]]]) -> None:
-        if rows:
-            ids, stamps, vlads = zip(*rows, strict=True)
-            self.index.extend(list(ids), list(stamps), np.stack(vlads))
-            self._last_stamp = int(stamps[-1])
 
     def restart_clock(self) -> None:
         """Accept keyframes stamped before the last one from now on (the clock jumped back).

@@ -14,7 +14,9 @@ float32 or, with a PCA search, float16 (``raw_dtype``: half the RAM).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import itertools
+import logging
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
@@ -26,6 +28,8 @@ from loopgnn_ros.core.settings import setting, validate
 if TYPE_CHECKING:
     from loopgnn_ros.core.projection import VladProjection
     from loopgnn_ros.core.reduced_search import ReducedSearch
+
+_LOG = logging.getLogger(__name__)
 
 __all__ = ["DEFAULT_RETRIEVAL", "SEARCHES", "RetrievalConfig", "VladIndex", "neighbourhood"]
 
@@ -182,7 +186,13 @@ class VladIndex:
         if dim <= 0:
             raise ValueError(f"descriptor dimension must be positive, got {dim}")
         self.dim = int(dim)
-        config = config.for_projection(projection)
+        if config.for_projection(projection) is not config:
+            _LOG.warning(
+                "retrieval.search=%s searches the vocabulary's PCA, but this vocabulary has none: searching "
+                "the raw VLAD exactly (refit it with `loopgnn fit-vocab --pca-dim 256`)",
+                config.search,
+            )
+            config = config.for_projection(projection)
         self.config = config
         capacity = max(int(initial_capacity), 1)
         self._dtype = np.dtype(np.float32 if config.search == "exact" else config.raw_dtype)
@@ -255,6 +265,22 @@ class VladIndex:
         if self._reduced is not None:
             self._reduced.add(rows)
         self._size = end
+
+    def extend_from(self, rows: Iterable[tuple[int, int, np.ndarray]], batch: int = 1024) -> tuple[int, int]:
+        """Append ``(keyframe_id, stamp_ns, descriptor)`` rows in batches (a map reload).
+
+        Returns:
+            the number of rows added and the last one's stamp (0 when none).
+        """
+        count, last_stamp, chunk = 0, 0, []
+        for row in itertools.chain(rows, [None]):
+            if row is not None:
+                chunk.append(row)
+            if chunk and (row is None or len(chunk) == batch):
+                ids, stamps, vectors = zip(*chunk, strict=True)
+                self.extend(list(ids), list(stamps), np.stack(vectors))
+                count, last_stamp, chunk = count + len(chunk), int(stamps[-1]), []
+        return count, last_stamp
 
     def _eligible(self, stamp_ns: int | None) -> BOOL:
         """Return the mask of stored keyframes outside the recent window of a query added next."""
