@@ -245,7 +245,7 @@ class LoopDetector:
         else:
             store.check_metadata(meta)
         self.store = store
-        self.index = VladIndex(vocabulary.dim, config.retrieval)
+        self.index = VladIndex(vocabulary.dim, config.retrieval, projection=vocabulary.projection)
         self._embeddings: dict[int, npt.NDArray[np.float32]] = {}
         self._last_stamp: int | None = None
         self.guide = SequenceGuide(config.sequence)
@@ -255,11 +255,10 @@ class LoopDetector:
         self._reload()
 
     def _reload(self) -> None:
-        count = 0
-        for keyframe_id, stamp_ns, vlad in self.store.vlad_descriptors():
-            self.index.add(keyframe_id, stamp_ns, vlad)
-            self._last_stamp = stamp_ns
-            count += 1
+        """Rebuild the index (raw rows, and the faiss index of a PCA search) and embeddings from the map."""
+        count, last_stamp = self.index.extend_from(self.store.vlad_descriptors())
+        if count:
+            self._last_stamp = last_stamp
         for keyframe_id, embedding in self.store.embeddings():
             self._embeddings[keyframe_id] = embedding
         if count:
