@@ -19,6 +19,7 @@ from loopgnn_ros.commands.sources import (
 from loopgnn_ros.core.index import RetrievalConfig
 from loopgnn_ros.core.loop_rule import VERIFIED_SCORES, LoopRule
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
+from loopgnn_ros.core.verify import VerificationConfig
 
 if TYPE_CHECKING:
     from loopgnn_ros.data.sequence import KeyframeSequence
@@ -218,6 +219,7 @@ def _add_verification_arguments(parser: argparse.ArgumentParser, defaults: EvalS
         help="threads the xfeat-ransac and loopgnn-ransac rows verify on (same outcome; the time column "
         "is then wall time on that many threads)",
     )
+    _add_verify_arguments(parser)
     _add_sequence_arguments(parser, defaults)
 
 
@@ -288,11 +290,32 @@ def _settings(args: argparse.Namespace) -> EvalSettings:
         sequence=SequenceGuideConfig(
             args.sequence_depth, args.sequence_width, args.sequence_min_inlier_ratio
         ),
+        verification=VerificationConfig(
+            max_keypoints=args.verify_keypoints, ratio_iterations=args.verify_ratio_iterations
+        ),
         verification_threads=args.verification_threads,
         allow_fit=not args.no_fit and args.experiment != "extractor",
         device=args.device,
         progress=not args.no_progress,
         cache_dir=cache_dir_of(args),
+    )
+
+
+def _add_verify_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add the verification settings (core.verify.VerificationConfig) the evaluation exposes."""
+    verification = VerificationConfig()
+    parser.add_argument(
+        "--verify-keypoints",
+        type=int,
+        default=verification.max_keypoints,
+        help="match only each image's this many highest-scoring keypoints in verification "
+        "(0 = all; default %(default)s)",
+    )
+    parser.add_argument(
+        "--verify-ratio-iterations",
+        action=argparse.BooleanOptionalAction,
+        default=verification.ratio_iterations,
+        help="cap RANSAC iterations at what a pair at the accepting inlier ratio needs (default %(default)s)",
     )
 
 

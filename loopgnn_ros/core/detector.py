@@ -30,7 +30,7 @@ from loopgnn_ros.core.sequence_guide import SequenceGuide, SequenceGuideConfig
 from loopgnn_ros.core.settings import setting, validate
 from loopgnn_ros.core.store import MapMetadata, MapStore
 from loopgnn_ros.core.types import CameraIntrinsics, Features, Keyframe, LoopClosure
-from loopgnn_ros.core.verify import Verification, VerificationConfig, verify_pair
+from loopgnn_ros.core.verify import Verification, VerificationConfig, verify_many
 from loopgnn_ros.core.vlad import VladVocabulary
 
 __all__ = [
@@ -374,29 +374,23 @@ class LoopDetector:
         return scores
 
     def _verify_all(self, query_id: int, features: Features, match_ids: list[int]) -> list[Verification]:
-        """Verify the query against each match (on ``verification_threads`` threads), in order."""
+        """Verify the query against each match, in order.
+
+        The candidates are matched together (one product); each pair's geometry runs on
+        ``verification_threads`` threads.
+        """
         cfg = self.config
-        verify: Callable[[Any], Verification]
-        items: list[Any]
+        map_fn: Any = map
+        if cfg.verification_threads > 1 and len(match_ids) > 1:
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(cfg.verification_threads, thread_name_prefix="loopgnn-verify")
+            map_fn = self._pool.map
         if self._pair_verifier is not None:
             pair_verifier = self._pair_verifier
-            items = list(match_ids)
-
-            def verify(match_id: int) -> Verification:
-                return pair_verifier(query_id, match_id)
-
-        else:
-            K = self.intrinsics.matrix
-            items = [self.store.features(m) for m in match_ids]  # SQLite reads stay on this thread
-
-            def verify(match: Features) -> Verification:
-                return verify_pair(features, match, K, K, self.metric, cfg.verification)
-
-        if cfg.verification_threads == 1 or len(items) < 2:
-            return [verify(item) for item in items]
-        if self._pool is None:
-            self._pool = ThreadPoolExecutor(cfg.verification_threads, thread_name_prefix="loopgnn-verify")
-        return list(self._pool.map(verify, items))
+            return list(map_fn(lambda m: pair_verifier(query_id, m), match_ids))
+        matches = [self.store.features(m) for m in match_ids]  # SQLite reads stay on this thread
+        K = self.intrinsics.matrix
+        return verify_many(features, matches, K, K, self.metric, cfg.verification, map_fn=map_fn)
 
     def close(self) -> None:
         """Stop the verification threads (a later keyframe starts them again)."""

@@ -1,7 +1,11 @@
 """Geometric verification of a loop candidate: mutual matching, fundamental matrix, relative pose.
 
-``verify_pair`` matches the query's and the candidate's descriptors (mutual nearest neighbours),
-fits a fundamental matrix with USAC_MAGSAC (or RANSAC) and scores the pair by its inlier ratio.
+``verify_pair`` matches the query's and the candidate's descriptors (mutual nearest neighbours, optionally
+of each image's ``max_keypoints`` highest-scoring keypoints only), fits a fundamental matrix with
+USAC_MAGSAC (or RANSAC) and scores the pair by its inlier ratio. ``verify_many`` verifies a keyframe's
+candidates together: the query's descriptors are normalised once and matched against all candidates in one
+product, computed in blocks of query rows that stay in the CPU cache; the outcome of each pair is the one
+``verify_pair`` gives.
 An accepted pair gets its relative camera pose from the essential matrix ``E = K_q^T F K_m`` and
 ``cv2.recoverPose``: ``T_query_match`` maps match-camera points into the query camera
 (``p_query = R p_match + t``), with ``t`` a unit direction (monocular: scale unknown).
@@ -11,7 +15,9 @@ Degenerate inputs never raise: they come back rejected, with the reason.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+import math
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -20,7 +26,16 @@ import numpy.typing as npt
 from loopgnn_ros.core.settings import setting, validate
 from loopgnn_ros.core.types import Features
 
-__all__ = ["VERIFY_METHODS", "Verification", "VerificationConfig", "mutual_matches", "verify_pair"]
+__all__ = [
+    "VERIFY_METHODS",
+    "Verification",
+    "VerificationConfig",
+    "estimator_iterations",
+    "mutual_matches",
+    "top_keypoints",
+    "verify_many",
+    "verify_pair",
+]
 
 _LOG = logging.getLogger(__name__)
 
@@ -31,6 +46,11 @@ _MIN_POSE_POINTS = 5  # fewest inliers in front of both cameras for a pose
 #: inliers the cheirality test of ``recoverPose`` sees (evenly spread over all of them): it only picks one of
 #: the four decompositions of E, which is fitted on every inlier, so more points cost time and change nothing
 _MAX_POSE_POINTS = 512
+_SAMPLE_F = 7  # minimal sample of the fundamental matrix (7-point solver)
+#: bytes of one block of the query x candidates score matrix, whose row and column maxima are taken before
+#: the next block: measured, 4 MB blocks cost ~20 % less CPU than whole 2048 x 2048 matrices (16 MB each),
+#: blocks below 1 MB more (per-block overhead)
+_BLOCK_BYTES = 1 << 22
 
 
 @dataclass(frozen=True)
@@ -50,6 +70,11 @@ class VerificationConfig:
         ratio_threshold: Lowe ratio for Euclidean descriptors (0 = off).
         hamming_threshold: ORB matches need a Hamming distance at most this.
         min_inlier_ratio: a pair is accepted when inliers / matches reaches this.
+        max_keypoints: match only each image's this many highest-scoring keypoints (0 = all of them).
+        ratio_iterations: cap the estimator's iterations at the number that draws, with ``confidence``,
+            one all-inlier 7-point sample from a pair at ``min_inlier_ratio`` (881 at 0.5 and 0.999): a
+            pair that could be accepted is found within it, a hopeless pair stops there
+            (:func:`estimator_iterations`).
     """
 
     method: str = setting("magsac", "robust estimator of the fundamental matrix", choices=VERIFY_METHODS)
@@ -63,6 +88,12 @@ class VerificationConfig:
     ratio_threshold: float = setting(0.0, "Lowe ratio for euclidean descriptors (0 = off)", low=0.0, high=1.0)
     hamming_threshold: int = setting(64, "largest Hamming distance of an ORB match", low=0, high=256)
     min_inlier_ratio: float = setting(0.5, "inlier ratio a verified loop needs", low=0.0, high=1.0)
+    max_keypoints: int = setting(
+        0, "highest-scoring keypoints per image that are matched (0 = all)", low=0, high=1_000_000
+    )
+    ratio_iterations: bool = setting(
+        False, "cap RANSAC iterations at what a pair at min_inlier_ratio needs at the confidence"
+    )
 
     def __post_init__(self) -> None:
         validate(self)
@@ -90,12 +121,75 @@ class Verification:
     reason: str
 
 
-def _mutual_best(scores: np.ndarray) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
-    """Return the mutual maxima ``(i, j)`` of a score matrix: row i's best is j and column j's best is i.
+def top_keypoints(features: Features, k: int) -> Features:
+    """Return the ``k`` highest-scoring keypoints of ``features``, best first (all of them when ``k <= 0``).
 
-    One product and a column-wise ``max`` (vectorised, unlike a strided column ``argmax``); exact ties
+    Extractors that return their keypoints best first (XFeat, ORB here) cost a slice; ties keep the
+    earlier keypoint.
+    """
+    n = len(features)
+    if k <= 0 or n <= k:
+        return features
+    scores = np.asarray(features.scores)
+    if scores.shape[0] != n:
+        raise ValueError(f"{scores.shape[0]} scores for {n} keypoints")
+    if bool(np.all(scores[:-1] >= scores[1:])):
+        keep: slice | npt.NDArray[np.int64] = slice(0, k)
+    else:
+        keep = np.argsort(-scores, kind="stable")[:k]
+    return replace(
+        features,
+        keypoints=features.keypoints[keep],
+        descriptors=features.descriptors[keep],
+        scores=features.scores[keep],
+    )
+
+
+def _unit_rows(desc: np.ndarray) -> npt.NDArray[np.float32]:
+    """Return float32 rows scaled to unit length (zero rows stay zero)."""
+    f = np.asarray(desc, dtype=np.float32)
+    return np.ascontiguousarray(f / np.maximum(np.linalg.norm(f, axis=1, keepdims=True), 1e-12))
+
+
+def _cosine_mutual(
+    query: npt.NDArray[np.float32], candidates: Sequence[npt.NDArray[np.float32]], threshold: float
+) -> list[npt.NDArray[np.int64]]:
+    """Return the mutual best matches above ``threshold`` of unit ``query`` rows with each candidate.
+
+    The candidates (all of one length) are stacked into one product with the query, computed in blocks
+    of query rows of at most ``_BLOCK_BYTES`` whose row and column maxima are taken while the block is in
+    cache. Row ``i``'s best ``j`` is kept when no row of the candidate scores higher at ``j``; exact ties
     in a column keep the first row, as ``argmax`` would.
     """
+    width, count = len(candidates[0]), len(candidates)
+    stacked = candidates[0] if count == 1 else np.vstack(candidates)
+    n = len(query)
+    rows = max(8, _BLOCK_BYTES // (4 * count * width))
+    best = np.empty((n, count), np.int64)
+    best_score = np.empty((n, count), np.float32)
+    col_max = np.full(count * width, -np.inf, np.float32)
+    buf = np.empty((min(rows, n), count * width), np.float32)
+    for start in range(0, n, rows):
+        stop = min(start + rows, n)
+        block = np.matmul(query[start:stop], stacked.T, out=buf[: stop - start])
+        per = block.reshape(stop - start, count, width)
+        idx = per.argmax(axis=2)
+        best[start:stop] = idx
+        best_score[start:stop] = np.take_along_axis(per, idx[:, :, None], axis=2)[:, :, 0]
+        np.maximum(col_max, block.max(axis=0), out=col_max)
+    col_max_c = col_max.reshape(count, width)
+    found = []
+    for c in range(count):
+        j, v = best[:, c], best_score[:, c]
+        ia = np.flatnonzero((v >= col_max_c[c, j]) & (v > threshold))
+        jb, first = np.unique(j[ia], return_index=True)
+        order = np.argsort(ia[first], kind="stable")
+        found.append(np.stack([ia[first][order], jb[order]], axis=1).astype(np.int64))
+    return found
+
+
+def _mutual_best(scores: np.ndarray) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
+    """Return the mutual maxima ``(i, j)`` of a score matrix: row i's best is j and column j's best is i."""
     best_ab = np.argmax(scores, axis=1)
     rows = np.arange(scores.shape[0])
     ia = rows[scores[rows, best_ab] >= scores.max(axis=0)[best_ab]]
@@ -107,20 +201,50 @@ def _empty_matches() -> npt.NDArray[np.int64]:
     return np.zeros((0, 2), np.int64)
 
 
+def _check_pair(a: np.ndarray, b: np.ndarray) -> bool:
+    """Return whether two descriptor arrays can be matched (raise if their dimensions differ)."""
+    if a.ndim != 2 or b.ndim != 2 or len(a) == 0 or len(b) == 0:
+        return False
+    if a.shape[1] != b.shape[1]:
+        raise ValueError(f"descriptor dimensions differ: {a.shape[1]} vs {b.shape[1]}")
+    return True
+
+
+def _matches_many(
+    desc_q: np.ndarray, descs: Sequence[np.ndarray], metric: str, config: VerificationConfig
+) -> list[npt.NDArray[np.int64]]:
+    """Return :func:`mutual_matches` of ``desc_q`` with each of ``descs``; cosine in shared products."""
+    q = np.asarray(desc_q)
+    if metric != "cosine" or q.ndim != 2 or len(q) == 0:
+        return [mutual_matches(q, d, metric, config) for d in descs]
+    out: list[npt.NDArray[np.int64] | None] = [None] * len(descs)
+    groups: dict[int, list[int]] = {}
+    for i, d in enumerate(descs):
+        if _check_pair(q, np.asarray(d)):
+            groups.setdefault(len(d), []).append(i)
+        else:
+            out[i] = _empty_matches()
+    if groups:
+        unit_q = _unit_rows(q)
+        for members in groups.values():
+            found = _cosine_mutual(unit_q, [_unit_rows(descs[i]) for i in members], config.cosine_threshold)
+            for i, m in zip(members, found, strict=True):
+                out[i] = m
+    return [m if m is not None else _empty_matches() for m in out]
+
+
 def mutual_matches(
     desc_a: np.ndarray, desc_b: np.ndarray, metric: str, config: VerificationConfig = VerificationConfig()
 ) -> npt.NDArray[np.int64]:
-    """Return mutual nearest-neighbour matches ``[M x 2]`` (index in a, index in b).
+    """Return mutual nearest-neighbour matches ``[M x 2]`` (index in a, index in b), ordered by a.
 
     ``cosine``: highest dot product of unit descriptors, kept above ``cosine_threshold``;
     ``euclidean``: smallest L2 distance, with an optional Lowe ratio test; ``hamming``: packed uint8
     binary descriptors, OpenCV brute force with cross check, kept at most ``hamming_threshold``.
     """
     a, b = np.asarray(desc_a), np.asarray(desc_b)
-    if a.ndim != 2 or b.ndim != 2 or len(a) == 0 or len(b) == 0:
+    if not _check_pair(a, b):
         return _empty_matches()
-    if a.shape[1] != b.shape[1]:
-        raise ValueError(f"descriptor dimensions differ: {a.shape[1]} vs {b.shape[1]}")
     if metric == "hamming":
         if a.dtype != np.uint8 or b.dtype != np.uint8:
             raise ValueError("hamming matching needs packed uint8 descriptors (ORB)")
@@ -129,26 +253,36 @@ def mutual_matches(
         if not found:
             return _empty_matches()
         return np.array([(m.queryIdx, m.trainIdx) for m in found], np.int64).reshape(-1, 2)
-    fa, fb = a.astype(np.float32, copy=False), b.astype(np.float32, copy=False)
     if metric == "cosine":
-        fa = fa / np.maximum(np.linalg.norm(fa, axis=1, keepdims=True), 1e-12)
-        fb = fb / np.maximum(np.linalg.norm(fb, axis=1, keepdims=True), 1e-12)
-        sims = fa @ fb.T
-        ia, jb = _mutual_best(sims)
-        keep = sims[ia, jb] > config.cosine_threshold
-        ia, jb = ia[keep], jb[keep]
-    elif metric == "euclidean":
-        d2 = (fa * fa).sum(1)[:, None] - 2.0 * (fa @ fb.T) + (fb * fb).sum(1)[None, :]
-        np.maximum(d2, 0.0, out=d2)
-        ia, jb = _mutual_best(-d2)
-        if config.ratio_threshold > 0.0 and d2.shape[1] >= 2:
-            two = np.partition(d2[ia], 1, axis=1)[:, :2]
-            keep = np.sqrt(two[:, 0]) < config.ratio_threshold * np.sqrt(two[:, 1])
-            ia, jb = ia[keep], jb[keep]
-    else:
+        return _cosine_mutual(_unit_rows(a), [_unit_rows(b)], config.cosine_threshold)[0]
+    if metric != "euclidean":
         raise ValueError(f"unknown descriptor metric {metric!r}: expected cosine, euclidean or hamming")
+    fa, fb = a.astype(np.float32, copy=False), b.astype(np.float32, copy=False)
+    d2 = (fa * fa).sum(1)[:, None] - 2.0 * (fa @ fb.T) + (fb * fb).sum(1)[None, :]
+    np.maximum(d2, 0.0, out=d2)
+    ia, jb = _mutual_best(-d2)
+    if config.ratio_threshold > 0.0 and d2.shape[1] >= 2:
+        two = np.partition(d2[ia], 1, axis=1)[:, :2]
+        keep = np.sqrt(two[:, 0]) < config.ratio_threshold * np.sqrt(two[:, 1])
+        ia, jb = ia[keep], jb[keep]
     order = np.argsort(ia, kind="stable")
     return np.stack([ia[order], jb[order]], axis=1).astype(np.int64)
+
+
+def estimator_iterations(config: VerificationConfig) -> int:
+    """Return the estimator's iteration cap.
+
+    ``max_iterations``, or with ``ratio_iterations`` at most ``ceil(log(1 - confidence) / log(1 - r^7))``
+    for ``r = min_inlier_ratio``. Within that many 7-point samples a pair whose inlier ratio reaches ``r``
+    draws an all-inlier sample with probability ``confidence``; a pair failing beyond it cannot be accepted.
+    """
+    if not config.ratio_iterations or config.min_inlier_ratio <= 0.0:
+        return config.max_iterations
+    p_good = config.min_inlier_ratio**_SAMPLE_F
+    if p_good >= 1.0:
+        return 1
+    needed = math.ceil(math.log(1.0 - config.confidence) / math.log1p(-p_good))
+    return max(1, min(config.max_iterations, needed))
 
 
 def _normalized(points: np.ndarray, K: np.ndarray) -> npt.NDArray[np.float64]:
@@ -192,9 +326,45 @@ def verify_pair(  # noqa: PLR0917 - the contract signature
         metric: descriptor metric of the extractor (``cosine``, ``euclidean`` or ``hamming``).
         config: matching and estimator parameters.
     """
+    return verify_many(query, [match], K_query, K_match, metric, config)[0]
+
+
+def verify_many(  # noqa: PLR0917 - verify_pair's signature with several candidates
+    query: Features,
+    matches: Sequence[Features],
+    K_query: np.ndarray,
+    K_match: np.ndarray | None,
+    metric: str,
+    config: VerificationConfig = VerificationConfig(),
+    map_fn: Callable[[Callable[[int], Verification], Iterable[int]], Iterable[Verification]] = map,
+) -> list[Verification]:
+    """Verify the query against each candidate (:func:`verify_pair` of each, in order).
+
+    Matching is shared: the query's top keypoints and normalised descriptors are computed once and
+    matched against every candidate in one blocked product. ``map_fn`` runs the per-pair geometry
+    (e.g. a thread pool's ``map``); ``K_match`` is every candidate's intrinsics (None = ``K_query``).
+    """
     Kq = np.asarray(K_query, dtype=np.float64).reshape(3, 3)
     Km = Kq if K_match is None else np.asarray(K_match, dtype=np.float64).reshape(3, 3)
-    pairs = mutual_matches(query.descriptors, match.descriptors, metric, config)
+    q = top_keypoints(query, config.max_keypoints)
+    ms = [top_keypoints(m, config.max_keypoints) for m in matches]
+    found = _matches_many(q.descriptors, [m.descriptors for m in ms], metric, config)
+
+    def geometry(i: int) -> Verification:
+        return _verify_matches(q, ms[i], found[i], Kq, Km, config)
+
+    return list(map_fn(geometry, range(len(ms))))
+
+
+def _verify_matches(  # noqa: PLR0917
+    query: Features,
+    match: Features,
+    pairs: npt.NDArray[np.int64],
+    Kq: npt.NDArray[np.float64],
+    Km: npt.NDArray[np.float64],
+    config: VerificationConfig,
+) -> Verification:
+    """Fit the fundamental matrix of one pair's matches, score it and recover the pose if accepted."""
     n = len(pairs)
     if n < max(config.min_matches, _MIN_POINTS_F):
         return _reject(f"too few matches ({n} < {max(config.min_matches, _MIN_POINTS_F)})", n)
@@ -208,24 +378,36 @@ def verify_pair(  # noqa: PLR0917 - the contract signature
             VERIFY_METHODS[config.method],
             config.threshold_px,
             config.confidence,
-            config.max_iterations,
+            estimator_iterations(config),
         )
     except cv2.error as exc:
         return _reject(f"fundamental matrix estimation failed ({exc.err})", n)
     if F is None or mask is None or F.shape[0] < 3 or not np.all(np.isfinite(F[:3])):
         return _reject("fundamental matrix not found", n)
-    F = F[:3]
     inlier_mask = mask.reshape(-1).astype(bool)
     inliers = int(inlier_mask.sum())
     ratio = inliers / n
     if ratio < config.min_inlier_ratio:
         return _reject(f"inlier ratio {ratio:.2f} < {config.min_inlier_ratio:.2f}", n, inliers, ratio)
-    F = _refit_fundamental(pts_m[inlier_mask], pts_q[inlier_mask], F)
+    F = _refit_fundamental(pts_m[inlier_mask], pts_q[inlier_mask], F[:3])
+    return _pose(F, pts_m[inlier_mask], pts_q[inlier_mask], Kq, Km, (n, inliers, ratio))
+
+
+def _pose(  # noqa: PLR0917
+    F: npt.NDArray[np.float64],
+    pts_m: np.ndarray,
+    pts_q: np.ndarray,
+    Kq: npt.NDArray[np.float64],
+    Km: npt.NDArray[np.float64],
+    counts: tuple[int, int, float],
+) -> Verification:
+    """Return the accepted pair's pose from ``F`` and its inliers (or the rejection if it is degenerate)."""
+    n, inliers, ratio = counts
     E = Kq.T @ F @ Km
     norm = float(np.linalg.norm(E))
     if norm < 1e-12 or np.linalg.matrix_rank(E / norm, tol=1e-6) < 2:
         return _reject("degenerate essential matrix", n, inliers, ratio)
-    pose_points = np.flatnonzero(inlier_mask)
+    pose_points = np.arange(len(pts_m))
     if len(pose_points) > _MAX_POSE_POINTS:
         pose_points = pose_points[np.linspace(0, len(pose_points) - 1, _MAX_POSE_POINTS).astype(np.int64)]
     n_m = _normalized(pts_m[pose_points], Km)

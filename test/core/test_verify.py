@@ -1,10 +1,19 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 from loopgnn_ros.core.geometry import rotation_error_deg
 from loopgnn_ros.core.types import Features
-from loopgnn_ros.core.verify import VerificationConfig, mutual_matches, verify_pair
+from loopgnn_ros.core.verify import (
+    VerificationConfig,
+    estimator_iterations,
+    mutual_matches,
+    top_keypoints,
+    verify_many,
+    verify_pair,
+)
 
 K = np.array([[400.0, 0.0, 256.0], [0.0, 400.0, 256.0], [0.0, 0.0, 1.0]])
 R_TRUE = Rotation.from_euler("xyz", [4.0, 15.0, -3.0], degrees=True).as_matrix()
@@ -157,3 +166,125 @@ def test_mutual_matches_euclidean_ratio_and_hamming():
     assert sorted(map(tuple, got.tolist())) == [(i, i) for i in range(30)]
     with pytest.raises(ValueError, match="metric"):
         mutual_matches(a, b, "manhattan")
+
+
+def _shuffled(features, seed):
+    """The same features with distinct random scores, in a random order."""
+    rng = np.random.default_rng(seed)
+    perm = rng.permutation(len(features))
+    scores = rng.permutation(len(features)).astype(np.float32)
+    return Features(features.keypoints[perm], features.descriptors[perm], scores, features.image_size)
+
+
+def test_top_keypoints_keeps_the_highest_scores_best_first():
+    query, _, _, _ = _scene(0)
+    shuffled = _shuffled(query, 1)
+    top = top_keypoints(shuffled, 100)
+    assert len(top) == 100
+    np.testing.assert_array_equal(top.scores, np.sort(shuffled.scores)[::-1][:100])
+    rows = {tuple(np.r_[k, d]) for k, d in zip(shuffled.keypoints, shuffled.descriptors, strict=True)}
+    assert all(tuple(np.r_[k, d]) in rows for k, d in zip(top.keypoints, top.descriptors, strict=True))
+    # a row keeps its keypoint, descriptor and score together
+    where = {float(s): i for i, s in enumerate(shuffled.scores)}
+    for k, d, s in zip(top.keypoints, top.descriptors, top.scores, strict=True):
+        np.testing.assert_array_equal(shuffled.keypoints[where[float(s)]], k)
+        np.testing.assert_array_equal(shuffled.descriptors[where[float(s)]], d)
+    # sorted input (XFeat's order) takes the first k; 0 or more than there are keeps all
+    np.testing.assert_array_equal(top_keypoints(top, 10).keypoints, top.keypoints[:10])
+    assert top_keypoints(shuffled, 0) is shuffled and top_keypoints(shuffled, 10**6) is shuffled
+
+
+def _reference_mutual(a, b, threshold):
+    """Mutual best cosine matches from the whole score matrix (the matcher before blocking)."""
+    s = a @ b.T
+    best = s.argmax(axis=1)
+    rows = np.arange(len(a))
+    ia = rows[(s[rows, best] >= s.max(axis=0)[best]) & (s[rows, best] > threshold)]
+    jb, first = np.unique(best[ia], return_index=True)
+    return sorted(zip(ia[first].tolist(), jb.tolist(), strict=True))
+
+
+@pytest.mark.parametrize("block_bytes", [64, 1 << 22])
+def test_blocked_and_stacked_matching_equals_the_whole_matrix(monkeypatch, block_bytes):
+    from loopgnn_ros.core import verify
+
+    monkeypatch.setattr(verify, "_BLOCK_BYTES", block_bytes)  # 64 bytes: blocks of 8 query rows
+    rng = np.random.default_rng(3)
+    base = rng.normal(size=(300, 16)).astype(np.float32)
+    query = base + 0.3 * rng.normal(size=base.shape).astype(np.float32)
+    cands = [
+        base[rng.permutation(300)] + 0.3 * rng.normal(size=base.shape).astype(np.float32) for _ in range(3)
+    ]
+    cands.append(base[:120])  # another length: a group of its own
+    unit = [c / np.linalg.norm(c, axis=1, keepdims=True) for c in [query, *cands]]
+    got = verify._matches_many(query, cands, "cosine", VerificationConfig(cosine_threshold=0.5))
+    for c, found in zip(unit[1:], got, strict=True):
+        want = _reference_mutual(unit[0], c, 0.5)
+        assert len(want) > 20
+        assert sorted(map(tuple, found.tolist())) == want
+        assert (
+            sorted(
+                map(
+                    tuple,
+                    mutual_matches(query, c, "cosine", VerificationConfig(cosine_threshold=0.5)).tolist(),
+                )
+            )
+            == want
+        )
+
+
+def _assert_same(a, b):
+    assert (a.accepted, a.inliers, a.matches, a.reason) == (b.accepted, b.inliers, b.matches, b.reason)
+    assert a.inlier_ratio == b.inlier_ratio
+    if a.T_query_match is None:
+        assert b.T_query_match is None
+    else:
+        np.testing.assert_allclose(a.T_query_match, b.T_query_match, atol=1e-12)
+
+
+@pytest.mark.parametrize("config", [VerificationConfig(), VerificationConfig(max_keypoints=300)])
+def test_verify_many_gives_each_pair_the_outcome_of_verify_pair(config):
+    from concurrent.futures import ThreadPoolExecutor
+
+    query, match, _, _ = _scene(0)
+    _, other, _, _ = _scene(1)  # another scene: a false candidate
+    _, hard, _, _ = _scene(0, outlier_fraction=0.7)
+    empty = Features(
+        np.zeros((0, 2), np.float32), np.zeros((0, 64), np.float32), np.zeros(0, np.float32), (512, 512)
+    )
+    query = _shuffled(query, 2)  # scores in no order: the top keypoints are picked, not sliced
+    candidates = [_shuffled(match, 3), other, empty, hard, match]
+    single = [verify_pair(query, c, K, None, "cosine", config) for c in candidates]
+    assert single[0].accepted and single[-1].accepted and not single[1].accepted and not single[2].accepted
+    for v, s in zip(verify_many(query, candidates, K, None, "cosine", config), single, strict=True):
+        _assert_same(v, s)
+    with ThreadPoolExecutor(2) as pool:
+        threaded = verify_many(query, candidates, K, None, "cosine", config, map_fn=pool.map)
+    for v, s in zip(threaded, single, strict=True):
+        _assert_same(v, s)
+
+
+def test_ratio_iterations_follow_the_accepting_ratio():
+    assert estimator_iterations(VerificationConfig()) == 2000
+    capped = VerificationConfig(ratio_iterations=True)
+    assert estimator_iterations(capped) == 881  # log(0.001) / log(1 - 0.5^7)
+    assert estimator_iterations(replace(capped, min_inlier_ratio=0.3)) == 2000  # max_iterations still caps
+    assert estimator_iterations(replace(capped, min_inlier_ratio=1.0)) == 1
+    assert estimator_iterations(replace(capped, min_inlier_ratio=0.0)) == 2000
+
+
+@pytest.mark.parametrize("method", ["magsac", "ransac"])
+@pytest.mark.parametrize("outliers", [0.2, 0.4, 0.45, 0.7])
+def test_ratio_iterations_reject_no_pair_the_full_cap_accepts(method, outliers):
+    """Down to 55 % inliers (just above the accepting 50 %), the capped estimator accepts what 2000
+    iterations accept, with the same model; a hopeless pair is rejected by both."""
+    for seed in range(4):
+        query, match, n_in, _ = _scene(10 + seed, outlier_fraction=outliers)
+        full = verify_pair(query, match, K, None, "cosine", VerificationConfig(method=method))
+        fast = verify_pair(
+            query, match, K, None, "cosine", VerificationConfig(method=method, ratio_iterations=True)
+        )
+        assert fast.accepted == full.accepted == (outliers < 0.5), (fast.reason, full.reason)
+        if full.accepted:
+            assert fast.inliers >= 0.97 * n_in and abs(fast.inliers - full.inliers) <= 0.02 * n_in
+            assert rotation_error_deg(full.T_query_match[:3, :3], fast.T_query_match[:3, :3]) < 0.5

@@ -4,7 +4,9 @@ RANSAC dominates an evaluation's time: xfeat-ransac verifies every retrieved pai
 protocol, rule or checkpoint verifies a subset of the same pairs again. Outcomes are stored per
 ``(query, match)`` keyframe index pair, keyed (in the file name) by the keyframes' stamps, the extractor,
 its keypoint budget, the intrinsics and every :class:`~loopgnn_ros.core.verify.VerificationConfig` field,
-so a changed setting never reads a stale outcome.
+so a changed setting never reads a stale outcome. Fields added after caches were first written enter the
+key only away from the value that reproduces the earlier behaviour (:data:`NEUTRAL_FIELDS`), so the
+outcomes cached before they existed stay valid.
 """
 
 from __future__ import annotations
@@ -20,9 +22,12 @@ import numpy.typing as npt
 from loopgnn_ros.core.verify import VerificationConfig
 from loopgnn_ros.learn.methods.scores import Verified
 
-__all__ = ["VerificationCache", "verification_key"]
+__all__ = ["NEUTRAL_FIELDS", "VerificationCache", "verification_key"]
 
 _LOG = logging.getLogger(__name__)
+
+#: VerificationConfig fields added later, with the value that verifies as before they existed
+NEUTRAL_FIELDS: dict[str, object] = {"max_keypoints": 0, "ratio_iterations": False}
 
 
 def verification_key(
@@ -34,7 +39,12 @@ def verification_key(
 ) -> str:
     """Return a short digest of everything a verification outcome depends on besides the pair."""
     digest = hashlib.sha1(np.ascontiguousarray(stamps, dtype=np.int64).tobytes())
-    digest.update(f"{extractor}|{max_keypoints}|{sorted(dataclasses.asdict(config).items())}".encode())
+    fields = {
+        name: value
+        for name, value in dataclasses.asdict(config).items()
+        if name not in NEUTRAL_FIELDS or value != NEUTRAL_FIELDS[name]
+    }
+    digest.update(f"{extractor}|{max_keypoints}|{sorted(fields.items())}".encode())
     digest.update(np.ascontiguousarray(intrinsics, dtype=np.float64).tobytes())
     return digest.hexdigest()[:12]
 
