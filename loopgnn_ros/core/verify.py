@@ -45,7 +45,8 @@ _MIN_POINTS_F = 8  # fewest correspondences a fundamental matrix needs
 _MIN_POSE_POINTS = 5  # fewest inliers in front of both cameras for a pose
 #: inliers the cheirality test of ``recoverPose`` sees (evenly spread over all of them): it only picks one of
 #: the four decompositions of E, which is fitted on every inlier, so more points cost time and change nothing
-_MAX_POSE_POINTS = 512
+#: (128 instead of 512: 0.65 instead of 1.8 ms of CPU, the same pose on 40 of 40 true XFeat pairs)
+_MAX_POSE_POINTS = 128
 _SAMPLE_F = 7  # minimal sample of the fundamental matrix (7-point solver)
 #: bytes of one block of the query x candidates score matrix, whose row and column maxima are taken before
 #: the next block: measured, 4 MB blocks cost ~20 % less CPU than whole 2048 x 2048 matrices (16 MB each),
