@@ -65,7 +65,8 @@ class VerificationConfig:
         max_iterations: estimator iteration cap. 2000 loses no pair that can be accepted: at the
             accepting inlier ratio 0.5 a 7-point sample is all inliers with p = 1/128, so 2000 samples
             miss every such sample with probability (1 - 1/128)^2000 < 2e-7, while a hopeless pair
-            (mostly outliers) no longer runs to 10,000 iterations.
+            (mostly outliers) no longer runs to 10,000 iterations. ``ratio_iterations`` lowers it to
+            the 881 samples that miss with probability 1 - confidence.
         min_matches: fewest mutual matches to attempt verification.
         cosine_threshold: mutual matches of cosine descriptors need a similarity above this.
         ratio_threshold: Lowe ratio for Euclidean descriptors (0 = off).
@@ -75,7 +76,8 @@ class VerificationConfig:
         ratio_iterations: cap the estimator's iterations at the number that draws, with ``confidence``,
             one all-inlier 7-point sample from a pair at ``min_inlier_ratio`` (881 at 0.5 and 0.999): a
             pair that could be accepted is found within it, a hopeless pair stops there
-            (:func:`estimator_iterations`).
+            (:func:`estimator_iterations`; on by default: chosen on the validation world, where it
+            cost 0.04 AP and saved ~15 % of a false pair's CPU).
     """
 
     method: str = setting("magsac", "robust estimator of the fundamental matrix", choices=VERIFY_METHODS)
@@ -93,7 +95,7 @@ class VerificationConfig:
         0, "highest-scoring keypoints per image that are matched (0 = all)", low=0, high=1_000_000
     )
     ratio_iterations: bool = setting(
-        False, "cap RANSAC iterations at what a pair at min_inlier_ratio needs at the confidence"
+        True, "cap RANSAC iterations at what a pair at min_inlier_ratio needs at the confidence"
     )
 
     def __post_init__(self) -> None:

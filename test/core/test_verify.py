@@ -265,8 +265,9 @@ def test_verify_many_gives_each_pair_the_outcome_of_verify_pair(config):
 
 
 def test_ratio_iterations_follow_the_accepting_ratio():
-    assert estimator_iterations(VerificationConfig()) == 2000
-    capped = VerificationConfig(ratio_iterations=True)
+    assert estimator_iterations(VerificationConfig(ratio_iterations=False)) == 2000
+    capped = VerificationConfig()
+    assert capped.ratio_iterations
     assert estimator_iterations(capped) == 881  # log(0.001) / log(1 - 0.5^7)
     assert estimator_iterations(replace(capped, min_inlier_ratio=0.3)) == 2000  # max_iterations still caps
     assert estimator_iterations(replace(capped, min_inlier_ratio=1.0)) == 1
@@ -280,7 +281,9 @@ def test_ratio_iterations_reject_no_pair_the_full_cap_accepts(method, outliers):
     iterations accept, with the same model; a hopeless pair is rejected by both."""
     for seed in range(4):
         query, match, n_in, _ = _scene(10 + seed, outlier_fraction=outliers)
-        full = verify_pair(query, match, K, None, "cosine", VerificationConfig(method=method))
+        full = verify_pair(
+            query, match, K, None, "cosine", VerificationConfig(method, ratio_iterations=False)
+        )
         fast = verify_pair(
             query, match, K, None, "cosine", VerificationConfig(method=method, ratio_iterations=True)
         )

@@ -20,8 +20,8 @@ def test_key_changes_with_every_verification_setting():
     changed = [
         dataclasses.replace(base, max_keypoints=1024),
         dataclasses.replace(base, max_keypoints=768),
-        dataclasses.replace(base, ratio_iterations=True),
-        dataclasses.replace(base, max_keypoints=1024, ratio_iterations=True),
+        dataclasses.replace(base, ratio_iterations=not base.ratio_iterations),
+        dataclasses.replace(base, max_keypoints=1024, ratio_iterations=False),
         dataclasses.replace(base, min_inlier_ratio=0.6),
         dataclasses.replace(base, max_iterations=1000),
     ]
@@ -32,7 +32,7 @@ def test_key_changes_with_every_verification_setting():
 
 def test_key_of_the_neutral_new_fields_is_the_key_before_they_existed():
     """Outcomes cached before max_keypoints / ratio_iterations existed are still found (same verification)."""
-    config = VerificationConfig()
+    config = VerificationConfig(ratio_iterations=False)
     old_fields = {k: v for k, v in dataclasses.asdict(config).items() if k not in NEUTRAL_FIELDS}
     digest = hashlib.sha1(STAMPS.tobytes())
     digest.update(f"xfeat|2048|{sorted(old_fields.items())}".encode())
