@@ -27,6 +27,8 @@ detector:
       ratio_threshold: 0.0  # Lowe ratio for euclidean descriptors (0 = off) [0, 1]
       hamming_threshold: 64  # largest Hamming distance of an ORB match [0, 256]
       min_inlier_ratio: 0.5  # inlier ratio a verified loop needs [0, 1]
+      max_keypoints: 0  # highest-scoring keypoints per image that are matched (0 = all) [0, 1e+06]
+      ratio_iterations: true  # cap RANSAC iterations at what a pair at min_inlier_ratio needs at the confidence
     scorer: loopgnn  # clique scorer (loopgnn | pair-netvlad | xfeat-ransac | vlad)
     score_threshold: 0.9  # candidates scoring at least this are verified [0, inf)
     max_verifications: 10  # most candidates verified per keyframe, followed loops included (0 = no limit) [0, 10000]
