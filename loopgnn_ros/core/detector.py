@@ -56,7 +56,8 @@ class DetectorConfig:
     Attributes:
         extractor: local feature extractor name.
         max_keypoints: keypoints per image.
-        image_width, image_height: size of the prepared images the features are extracted from.
+        image_width, image_height: size of the prepared images the features are extracted from; one of them
+            0 takes that side from the camera's aspect ratio (`loopgnn_ros.core.image.prepared_size`).
         retrieval: VLAD neighbourhood settings.
         verification: mutual matching and RANSAC settings.
         scorer: ``loopgnn`` | ``pair-netvlad`` | ``xfeat-ransac`` | ``vlad``.
@@ -83,8 +84,15 @@ class DetectorConfig:
 
     extractor: str = setting("xfeat", "local feature extractor", choices=EXTRACTOR_NAMES)
     max_keypoints: int = setting(2048, "keypoints per image", low=16, high=16384)
-    image_width: int = setting(512, "width images are resized to before extraction (px)", low=32, high=4096)
-    image_height: int = setting(512, "height images are resized to before extraction (px)", low=32, high=4096)
+    image_width: int = setting(
+        512, "width images are resized to before extraction (px; 0 = from the aspect ratio)", low=0, high=4096
+    )
+    image_height: int = setting(
+        512,
+        "height images are resized to before extraction (px; 0 = from the aspect ratio)",
+        low=0,
+        high=4096,
+    )
     retrieval: RetrievalConfig = field(default_factory=RetrievalConfig)
     verification: VerificationConfig = field(default_factory=VerificationConfig)
     scorer: str = setting("loopgnn", "clique scorer", choices=SCORER_NAMES)
@@ -129,6 +137,9 @@ class DetectorConfig:
 
     def __post_init__(self) -> None:
         validate(self)
+        sides = (self.image_width, self.image_height)
+        if not any(sides) or any(0 < side < 32 for side in sides):
+            raise ValueError(f"image_width and image_height must be >= 32, one of them may be 0: got {sides}")
 
     @property
     def rule(self) -> LoopRule:

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from loopgnn_ros.core.image import prepare_image
+from loopgnn_ros.core.image import prepare_image, prepared_intrinsics
 from loopgnn_ros.core.keyframes import KeyframeSelector
 from loopgnn_ros.core.sync import ApproximateTimePairer, PairerStats
 from loopgnn_ros.core.types import CameraIntrinsics, Keyframe, StampedPose
@@ -246,7 +246,7 @@ class BagKeyframeReader:
     @property
     def intrinsics(self) -> CameraIntrinsics:
         """Return the intrinsics of the prepared images."""
-        return self.raw_intrinsics.scaled(self.config.prepare_width, self.config.prepare_height)
+        return prepared_intrinsics(self.raw_intrinsics, self.config.prepare_width, self.config.prepare_height)
 
     def _read_intrinsics(self) -> CameraIntrinsics:
         """Return the first camera_info's intrinsics, else the config's."""

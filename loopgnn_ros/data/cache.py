@@ -37,6 +37,7 @@ from loopgnn_ros.data.sequence import KeyframeRecord, KeyframeSequence
 __all__ = [
     "CACHE_FORMAT",
     "CACHE_VERSION",
+    "LEGACY_PREPARED_SIZE",
     "CachedImages",
     "KeyframeCache",
     "default_cache_dir",
@@ -50,6 +51,9 @@ CACHE_VERSION = 1
 _META = "meta.json"
 _ARRAYS = "keyframes.npz"
 _IMAGES = "images"
+#: the prepared size of every cache entry (and feature file) of a bag or keyframe folder made before the
+#: size entered the key: other sizes are keyed by it, this one keeps the old keys
+LEGACY_PREPARED_SIZE = (512, 512)
 
 
 def default_cache_dir() -> Path:

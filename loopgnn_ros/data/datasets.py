@@ -15,6 +15,7 @@ import numpy.typing as npt
 import yaml
 from scipy.spatial.transform import Rotation
 
+from loopgnn_ros.core.image import prepared_size
 from loopgnn_ros.core.types import CameraIntrinsics
 
 __all__ = [
@@ -92,7 +93,8 @@ class DatasetConfig:
         valid_rows: rows at or below this index are blanked (a vehicle hood); ``height`` = none.
         intrinsics: pinhole intrinsics at ``width x height``.
         body_t_camera: 4x4 pose of the camera optical frame in the body frame.
-        prepare_width, prepare_height: size the images are resized to before extraction.
+        prepare_width, prepare_height: size the images are resized to before extraction; a 0 takes that
+            side from the aspect ratio (`loopgnn_ros.core.image.prepared_size`).
         frame_rate_hz: camera rate the synthetic preset writes.
         keyframe_distance_m: path length between keyframes.
         pairing_tolerance_ns: image / odometry stamps closer than this are paired.
@@ -142,9 +144,14 @@ class DatasetConfig:
         )
 
     @property
+    def prepared_size(self) -> tuple[int, int]:
+        """Return the ``(width, height)`` of the prepared images (a 0 prepare side resolved)."""
+        return prepared_size(self.width, self.height, self.prepare_width, self.prepare_height)
+
+    @property
     def prepared_intrinsics(self) -> CameraIntrinsics:
         """Return the intrinsics of images after resizing to the prepare size."""
-        return self.intrinsics.scaled(self.prepare_width, self.prepare_height)
+        return self.intrinsics.scaled(*self.prepared_size)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> DatasetConfig:
@@ -206,6 +213,7 @@ class DatasetConfig:
             raise ValueError(f"synthetic_scale must be in (0, 1], got {config.synthetic_scale}")
         if not 0 < config.valid_rows <= config.height:
             raise ValueError(f"valid_rows must be in (0, {config.height}], got {config.valid_rows}")
+        config.prepared_size  # noqa: B018 - raises ValueError for an impossible prepare size
         if config.keyframe_distance_m <= 0 or not 0 < config.retrieval_ratio <= 1:
             raise ValueError("keyframe_distance_m must be > 0 and retrieval_ratio in (0, 1]")
         return config

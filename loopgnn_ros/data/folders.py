@@ -174,7 +174,12 @@ def is_keyframe_folder(path: Path) -> bool:
     return path.is_dir() and any(path.glob(f"*{_GT}"))
 
 
-def _detect_keyframe_dataset(path: Path) -> str:
+def detect_keyframe_dataset(path: Path) -> str:
+    """Return the dataset name a keyframe folder's image names tell.
+
+    Raises:
+        FolderError: if they tell none or several.
+    """
     found = [name for suffix, name in _DETECTED.items() if any(path.glob(f"*{suffix}"))]
     if len(found) != 1:
         raise FolderError(
@@ -191,7 +196,7 @@ def load_keyframe_folder(path: Path, *, dataset: str | None = None) -> KeyframeS
         FolderError: if files are missing or unpaired.
     """
     path = Path(path)
-    name = dataset or _detect_keyframe_dataset(path)
+    name = dataset or detect_keyframe_dataset(path)
     config = load_dataset_config(name)
     suffix = KEYFRAME_IMAGE_SUFFIXES.get(config.name, KEYFRAME_IMAGE_SUFFIXES["td2"])
     images = sorted(path.glob(f"*{suffix}"), key=lambda p: natural_key(p.name))
@@ -326,7 +331,7 @@ def _folder_camera(
     """Return the intrinsics of the prepared images and their size (see the module docstring)."""
     if config is not None:
         if size is None:
-            return config.prepared_intrinsics, config.prepare_width, config.prepare_height
+            return config.prepared_intrinsics, *config.prepared_size
         width, height = size.resolve(config.width, config.height)
         return config.intrinsics.scaled(width, height), width, height
     h, w = read_rgb(first).shape[:2]

@@ -34,7 +34,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.spatial.transform import Rotation
 
-from loopgnn_ros.core.image import prepare_image
+from loopgnn_ros.core.image import prepare_image, prepared_intrinsics
 from loopgnn_ros.core.keyframes import KeyframeSelector
 from loopgnn_ros.core.types import CameraIntrinsics, Keyframe
 from loopgnn_ros.data.datasets import DatasetConfig, load_dataset_config
@@ -417,7 +417,9 @@ class NcltSession:
     ) -> KeyframeSequence:
         return KeyframeSequence(
             name=self.name,
-            intrinsics=self.raw_intrinsics.scaled(self.config.prepare_width, self.config.prepare_height),
+            intrinsics=prepared_intrinsics(
+                self.raw_intrinsics, self.config.prepare_width, self.config.prepare_height
+            ),
             body_t_camera=self.body_t_camera.copy(),
             keyframes=keyframes,
             gt_poses=gt,

@@ -17,8 +17,9 @@ from pathlib import Path
 from typing import Any
 
 from loopgnn_ros.data import folders, nclt_raw
-from loopgnn_ros.data.bags import BagKeyframeReader, load_bag_sequence
-from loopgnn_ros.data.cache import KeyframeCache, fingerprint
+from loopgnn_ros.data.bags import BagKeyframeReader, bag_topics, detect_dataset, load_bag_sequence
+from loopgnn_ros.data.cache import LEGACY_PREPARED_SIZE, KeyframeCache, fingerprint
+from loopgnn_ros.data.datasets import DatasetConfig, load_dataset_config
 from loopgnn_ros.data.preparation import ImageSize
 from loopgnn_ros.data.sequence import KeyframeRecord, KeyframeSequence
 
@@ -59,11 +60,15 @@ class SourceSpec:
     camera: int | None = None
     date: str | None = None
 
-    def cache_parameters(self, source: Path) -> dict[str, Any]:
+    def cache_parameters(
+        self, source: Path, prepared: tuple[int, int] = LEGACY_PREPARED_SIZE
+    ) -> dict[str, Any]:
         """Return the parameters that select a keyframe-cache entry for ``source``.
 
         An image folder's entry also records its preparation (size, rim mask), so entries made before
-        image folders kept their aspect ratio are not reused; bag and keyframe-folder keys are unchanged.
+        image folders kept their aspect ratio are not reused. Other sources record the ``prepared``
+        ``(width, height)`` of their images unless it is `LEGACY_PREPARED_SIZE`, so the entries made
+        before (all at that size) keep their key and an entry at another size is never taken for one.
         """
         distance = self.keyframe_distance_m
         params: dict[str, Any] = {
@@ -77,6 +82,9 @@ class SourceSpec:
         elif _is_image_folder(Path(source)):
             size = "default" if self.image_size is None else str(self.image_size)
             params["image_folder"] = {"image_size": size, "rim_mask": self.rim_mask or "auto"}
+            return params
+        if tuple(prepared) != LEGACY_PREPARED_SIZE:
+            params["prepared_size"] = [int(prepared[0]), int(prepared[1])]
         return params
 
 
@@ -162,13 +170,25 @@ def load_cached(
     """Return the cached keyframes of ``source``, extracting them into ``cache`` first on a miss."""
     spec = spec or SourceSpec()
     source = Path(source)
-    params = spec.cache_parameters(source)
+    size = LEGACY_PREPARED_SIZE if _is_image_folder(source) else _dataset_of(source, spec).prepared_size
+    params = spec.cache_parameters(source, size)
     cached = cache.load(source, params)
     if cached is not None:
         _LOG.info("cache hit: %d keyframes of %s from %s", len(cached), source, cached.cache_path)
         return cached
     template, records = stream_source(source, spec=spec, progress=progress)
     return cache.store(source, params, template, records)
+
+
+def _dataset_of(source: Path, spec: SourceSpec) -> DatasetConfig:
+    """Return the dataset config a bag, keyframe folder or raw NCLT session is read with."""
+    if spec.dataset is not None:
+        return load_dataset_config(spec.dataset)
+    if is_bag(source):
+        return detect_dataset(bag_topics(source))
+    if nclt_raw.is_nclt_session(source):
+        return load_dataset_config(nclt_raw.DEFAULT_DATASET)
+    return load_dataset_config(folders.detect_keyframe_dataset(source))
 
 
 def stream_source(

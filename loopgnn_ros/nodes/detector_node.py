@@ -36,7 +36,7 @@ from visualization_msgs.msg import MarkerArray
 import msg_adapters as ma
 from loopgnn_ros.core.detector import STAGES, DetectionResult, DetectorConfig
 from loopgnn_ros.core.geometry import is_valid_pose
-from loopgnn_ros.core.image import prepare_image
+from loopgnn_ros.core.image import prepare_image, prepared_intrinsics
 from loopgnn_ros.core.keyframes import KeyframeSelector
 from loopgnn_ros.core.sessions import SessionTracker
 from loopgnn_ros.core.sync import ApproximateTimePairer
@@ -85,7 +85,10 @@ class DetectorNode(Node):
         self._raw_intrinsics: CameraIntrinsics | None = None
         if nc.fx > 0 and nc.fy > 0 and nc.width > 0 and nc.height > 0:
             self._raw_intrinsics = CameraIntrinsics(nc.fx, nc.fy, nc.cx, nc.cy, nc.width, nc.height)
-        placeholder = CameraIntrinsics(1.0, 1.0, 0.0, 0.0, self.config.image_width, self.config.image_height)
+        side = (
+            self.config.image_width or self.config.image_height
+        )  # a square stand-in until the camera is known
+        placeholder = CameraIntrinsics(1.0, 1.0, 0.0, 0.0, side, side)
         self.detector = build_detector(self.config, nc, self._prepared(placeholder))
         self._positions: dict[int, npt.NDArray[np.float64]] = {
             kf.id: kf.pose[:3, 3].copy() for kf in self.detector.store.keyframes()
@@ -155,7 +158,7 @@ class DetectorNode(Node):
 
     # --------------------------------------------------------------- intrinsics
     def _prepared(self, raw: CameraIntrinsics) -> CameraIntrinsics:
-        return raw.scaled(self.config.image_width, self.config.image_height)
+        return prepared_intrinsics(raw, self.config.image_width, self.config.image_height)
 
     def _on_camera_info(self, msg: CameraInfo) -> None:
         if self._raw_intrinsics is not None and self.node_config.fx > 0:

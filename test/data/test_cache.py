@@ -8,6 +8,7 @@ import pytest
 from loopgnn_ros.core.geometry import make_pose
 from loopgnn_ros.data import sources as sources_module
 from loopgnn_ros.data.cache import KeyframeCache, fingerprint
+from loopgnn_ros.data.datasets import config_dir
 from loopgnn_ros.data.folders import write_keyframe_folder, write_rgb
 from loopgnn_ros.data.sources import SourceSpec, load_cached, load_sequence
 
@@ -111,3 +112,50 @@ def test_bag_is_cached_streaming(tmp_path: Path, nclt_bag) -> None:
     assert np.array_equal(cached.image(len(cached) - 1), direct.image(len(direct) - 1))
     hit = load_sequence(nclt_bag.path, cache_dir=cache_dir)
     assert hit.cache_path == cached.cache_path
+
+
+def test_prepared_size_selects_the_entry(tmp_path: Path) -> None:
+    from loopgnn_ros.data.cache import LEGACY_PREPARED_SIZE
+
+    source = _folder(tmp_path, 3)
+    spec = SourceSpec()
+    assert LEGACY_PREPARED_SIZE == (512, 512)
+    assert spec.cache_parameters(source) == spec.cache_parameters(source, (512, 512))  # old keys kept
+    assert spec.cache_parameters(source, (512, 288))["prepared_size"] == [512, 288]
+    cache = KeyframeCache(tmp_path / "cache")
+    square = load_cached(cache, source)
+    # the same keyframes at TD2's aspect ratio: a dataset file whose prepare height is 0
+    text = (Path(config_dir()) / "datasets" / "td2.yaml").read_text()
+    aspect_yaml = tmp_path / "td2_aspect.yaml"
+    aspect_yaml.write_text(text.replace("  height: 512", "  height: 0"))
+    aspect = load_cached(cache, source, SourceSpec(dataset=str(aspect_yaml)))
+    assert aspect.cache_path != square.cache_path
+    assert json.loads((aspect.cache_path / "meta.json").read_text())["parameters"]["prepared_size"] == [512, 288]
+    assert square.image(0).shape == (512, 512, 3) and aspect.image(0).shape == (288, 512, 3)
+    assert (aspect.intrinsics.width, aspect.intrinsics.height) == (512, 288)
+    assert aspect.intrinsics.fx == pytest.approx(238.8) and aspect.intrinsics.cy == pytest.approx(144.0)
+    again = load_cached(cache, source, SourceSpec(dataset=str(aspect_yaml)))
+    assert again.cache_path == aspect.cache_path and again.image(0).shape == (288, 512, 3)
+
+
+def test_feature_file_names_carry_a_new_size(tmp_path: Path) -> None:
+    from loopgnn_ros.core.types import CameraIntrinsics
+    from loopgnn_ros.data.sequence import KeyframeSequence
+    from loopgnn_ros.learn.methods.sequence_data import SequenceData
+    from loopgnn_ros.learn.methods.settings import EvalSettings
+
+    names = []
+    for width, height in ((512, 512), (512, 288)):
+        seq = load_sequence(_folder(tmp_path / f"{height}", 2))
+        seq = KeyframeSequence(
+            name="s",
+            intrinsics=CameraIntrinsics(1.0, 1.0, 0.0, 0.0, width, height),
+            body_t_camera=seq.body_t_camera,
+            keyframes=seq.keyframes,
+            gt_poses=None,
+            loop_gt=None,
+        )
+        data = SequenceData(seq, EvalSettings(cache_dir=tmp_path / "c"), np.zeros((2, 2), bool))
+        names.append(data._cache_path("xfeat").name)
+    assert names[0].startswith("features_xfeat_2048_") and "512x" not in names[0]  # the old name
+    assert names[1].startswith("features_xfeat_2048_512x288_")

@@ -78,7 +78,7 @@ def render_source(config: BenchConfig, extractor: Any, *, live_frames: int = 0) 
     split = (2 * n_frames) // 3
     base_idx = np.linspace(0, split - 1, config.base_frames).round().astype(int)
     query_idx = np.linspace(split, n_frames - 1, config.queries).round().astype(int)
-    prepared = dataset.intrinsics.scaled(dataset.prepare_width, dataset.prepare_height)
+    prepared = dataset.prepared_intrinsics
 
     def prepare(image: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
         return prepare_image(image, dataset.prepare_width, dataset.prepare_height, dataset.valid_rows)

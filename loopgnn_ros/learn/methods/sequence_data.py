@@ -20,6 +20,7 @@ import numpy.typing as npt
 from loopgnn_ros.core.clique import cosine_similarity
 from loopgnn_ros.core.index import RetrievalConfig, neighbourhood
 from loopgnn_ros.core.types import CameraIntrinsics, Features, Keyframe
+from loopgnn_ros.data.cache import LEGACY_PREPARED_SIZE
 from loopgnn_ros.learn.methods.feature_cache import load_features, safe_name, save_features
 from loopgnn_ros.learn.methods.scores import Verified
 from loopgnn_ros.learn.methods.settings import EvalSettings
@@ -133,7 +134,9 @@ class SequenceData:
 
     def _cache_path(self, extractor: str) -> Path | None:
         digest = hashlib.sha1(self.stamps.tobytes()).hexdigest()[:10]
-        name = f"features_{extractor}_{self.settings.max_keypoints}_{digest}.npz"
+        size = (self.sequence.intrinsics.width, self.sequence.intrinsics.height)
+        at = "" if size == LEGACY_PREPARED_SIZE else f"_{size[0]}x{size[1]}"  # names before sizes: 512x512
+        name = f"features_{extractor}_{self.settings.max_keypoints}{at}_{digest}.npz"
         entry = getattr(self.sequence, "cache_path", None)  # DATA-IO's keyframe cache entry
         if entry is not None:
             return Path(entry) / name
