@@ -130,7 +130,8 @@ def test_prepared_size_selects_the_entry(tmp_path: Path) -> None:
     aspect_yaml.write_text(text.replace("  height: 512", "  height: 0"))
     aspect = load_cached(cache, source, SourceSpec(dataset=str(aspect_yaml)))
     assert aspect.cache_path != square.cache_path
-    assert json.loads((aspect.cache_path / "meta.json").read_text())["parameters"]["prepared_size"] == [512, 288]
+    meta = json.loads((aspect.cache_path / "meta.json").read_text())
+    assert meta["parameters"]["prepared_size"] == [512, 288]
     assert square.image(0).shape == (512, 512, 3) and aspect.image(0).shape == (288, 512, 3)
     assert (aspect.intrinsics.width, aspect.intrinsics.height) == (512, 288)
     assert aspect.intrinsics.fx == pytest.approx(238.8) and aspect.intrinsics.cy == pytest.approx(144.0)
