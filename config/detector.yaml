@@ -68,6 +68,7 @@ detector:
     pairing_queue_size: 100  # messages kept per stream while pairing [1, 100000]
     pairing_max_age_s: 1.0  # decide an image once it is this much older than the newest stamp (s) [0, 60]
     queue_size: 8  # keyframes waiting for the detector; the oldest is dropped when full [1, 100000]
+    pipeline: true  # extract keyframe k+1 on a second thread while keyframe k is scored and verified
     map_path: ''  # SQLite map file (empty = in memory); an existing map is reloaded
     map_min_free_mb: 100.0  # refuse to start when the map's file system has less free space than this (MB) [0, inf)
     map_max_keypoints: 16384  # a map entry claiming more keypoints is refused as corrupt before allocation [1, 1e+09]

@@ -92,6 +92,9 @@ class DetectorNodeConfig:
     queue_size: int = setting(
         8, "keyframes waiting for the detector; the oldest is dropped when full", low=1, high=100000
     )
+    pipeline: bool = setting(
+        True, "extract keyframe k+1 on a second thread while keyframe k is scored and verified"
+    )
     map_path: str = setting("", "SQLite map file (empty = in memory); an existing map is reloaded")
     map_min_free_mb: float = setting(
         100.0, "refuse to start when the map's file system has less free space than this (MB)", low=0.0

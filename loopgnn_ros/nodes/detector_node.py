@@ -2,17 +2,19 @@
 
 Subscribes to an image (raw or compressed), nav_msgs/Odometry and sensor_msgs/CameraInfo; pairs image
 and odometry by stamp; selects a keyframe every ``keyframe_distance_m`` of path; runs the detector off
-the callback thread through a bounded work queue; publishes ``~/keyframes``, ``~/loop_closures``,
-``~/loop_markers`` and ``/diagnostics``; serves ``~/save_map``. An odometry reset (a jump, a covariance reset,
-new frames) starts a new odometry session (:mod:`loopgnn_ros.core.sessions`) that the keyframes carry; a
-backwards jump of the node clock (``use_sim_time`` with a bag replayed in a loop) empties the pairing buffers
-and starts a new session too. The ROS-free parts live beside it:
+the callback thread through a bounded work queue, on two pipelined threads (keyframe k+1 is extracted while
+keyframe k is scored and verified, :mod:`loopgnn_ros.core.pipeline`); publishes ``~/keyframes``,
+``~/loop_closures``, ``~/loop_markers`` and ``/diagnostics``; serves ``~/save_map``. An odometry reset (a
+jump, a covariance reset, new frames) starts a new odometry session (:mod:`loopgnn_ros.core.sessions`)
+that the keyframes carry; a backwards jump of the node clock (``use_sim_time`` with a bag replayed in a
+loop) empties the pairing buffers and starts a new session too. The ROS-free parts live beside it:
 parameters in :mod:`~loopgnn_ros.nodes.detector_config`, loading in :mod:`~loopgnn_ros.nodes.detector_build`.
 """
 
 from __future__ import annotations
 
 import threading
+import time
 from collections import Counter, deque
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -38,9 +40,10 @@ from loopgnn_ros.core.detector import STAGES, DetectionResult, DetectorConfig
 from loopgnn_ros.core.geometry import is_valid_pose
 from loopgnn_ros.core.image import prepare_image
 from loopgnn_ros.core.keyframes import KeyframeSelector
+from loopgnn_ros.core.pipeline import Pipeline
 from loopgnn_ros.core.sessions import SessionTracker
 from loopgnn_ros.core.sync import ApproximateTimePairer
-from loopgnn_ros.core.types import CameraIntrinsics, Keyframe
+from loopgnn_ros.core.types import CameraIntrinsics, Features, Keyframe
 from loopgnn_ros.nodes.detector_build import build_detector
 from loopgnn_ros.nodes.detector_config import DetectorNodeConfig, detector_settings
 from loopgnn_ros.nodes.diagnostics import detector_diagnostics, diagnostic_array
@@ -62,6 +65,16 @@ class _Work:
     image_msg: Any
     session: int = 0
     epoch: int = 0  # counts backwards clock jumps: a new epoch restarts the detector's stamp order
+
+
+@dataclass(frozen=True)
+class _Prepared:
+    """A keyframe's work after the first pipeline stage: its features, ready for scoring."""
+
+    work: _Work
+    features: Features
+    intrinsics: CameraIntrinsics
+    extract_ms: float
 
 
 class DetectorNode(Node):
@@ -114,9 +127,9 @@ class DetectorNode(Node):
         self.latency: dict[str, deque[float]] = {s: deque(maxlen=1000) for s in STAGES}
         self._lock = threading.Lock()
         self._create_interfaces()
-        self._running = True
-        self._worker = threading.Thread(target=self._work_loop, name="detector-worker", daemon=True)
-        self._worker.start()
+        self.pipeline: Pipeline[_Work, _Prepared] = Pipeline(
+            self.queue, self._prepare, self._finish, self._on_error, pipelined=nc.pipeline, name="detector"
+        ).start()
         self._jump_handle = self.get_clock().create_jump_callback(
             JumpThreshold(
                 min_forward=None,
@@ -236,39 +249,46 @@ class DetectorNode(Node):
                 )
 
     # --------------------------------------------------------------- work
-    def _work_loop(self) -> None:
-        while self._running:
-            work = self.queue.get(timeout=0.2)
-            if work is None:
-                continue
-            try:
-                self._process(work)
-            except Exception as exc:  # keep the node alive whatever one keyframe does
-                if not self.context.ok():  # Ctrl-C shut the context under a busy worker: stop quietly
-                    return
-                self._skip("processing error", f"{type(exc).__name__}: {exc}")
+    def _on_error(self, exc: BaseException) -> bool:
+        """Count a keyframe's processing error and go on; False (stop quietly) once the context is shut."""
+        if not self.context.ok():  # Ctrl-C shut the context under a busy worker
+            return False
+        self._skip("processing error", f"{type(exc).__name__}: {exc}")
+        return True
 
-    def _process(self, work: _Work) -> None:
+    def _prepare(self, work: _Work) -> _Prepared | None:
+        """First stage: decode, prepare and extract the keyframe's image (None = skipped)."""
         if self._raw_intrinsics is None:
             self._skip("no camera intrinsics yet", "waiting for CameraInfo or fx/fy/cx/cy parameters")
-            return
+            return None
         try:
             image = ma.decode_image_msg(work.image_msg, max_pixels=self.node_config.max_image_pixels)
         except ValueError as exc:
             self._skip("bad image", str(exc))
-            return
+            return None
         raw = self._raw_intrinsics
         if self.node_config.width <= 0 and (image.shape[1], image.shape[0]) != (raw.width, raw.height):
             self._skip("image size differs from camera_info", f"{image.shape[1]}x{image.shape[0]}")
-            return
+            return None
         valid = self.node_config.valid_rows or None
         prepared = prepare_image(image, self.config.image_width, self.config.image_height, valid_rows=valid)
-        self.detector.intrinsics = self._prepared(raw)
+        extractor = self.detector.extractor
+        assert extractor is not None  # build_detector always gives the node an extractor
+        tic = time.perf_counter()
+        features = extractor.extract(prepared)
+        return _Prepared(work, features, self._prepared(raw), (time.perf_counter() - tic) * 1e3)
+
+    def _finish(self, item: _Prepared) -> None:
+        """Second stage: score and verify the keyframe against the map, add it, publish."""
+        work = item.work
+        self.detector.intrinsics = item.intrinsics
         if work.epoch != self._epoch_done:
             self.detector.restart_clock()
             self._epoch_done = work.epoch
         keyframe = Keyframe(self.detector.next_id, work.stamp_ns, work.pose, work.covariance, work.session)
-        result = self.detector.process(keyframe, prepared)
+        result = self.detector.process_features(keyframe, item.features)
+        result.timings_ms["extract"] = item.extract_ms
+        result.timings_ms["total"] += item.extract_ms
         self._frame_id = work.frame_id or self._frame_id
         self._publish(keyframe, work, result)
 
@@ -343,6 +363,8 @@ class DetectorNode(Node):
                 extra={
                     "session": str(self.sessions.session),
                     "clock_jumps_back": str(self.clock_jumps_back),
+                    "pipelined": str(self.pipeline.pipelined).lower(),
+                    "in_work": str(self.pipeline.in_flight),
                     "map_write_failures": str(self.detector.store.write_failures),
                     "map_keyframes_in_memory": str(self.detector.store.in_memory_keyframes),
                 },
@@ -354,14 +376,14 @@ class DetectorNode(Node):
         self.pub_diag.publish(diagnostic_array(name, self.diagnostics_values(), stamp))
 
     def shutdown(self) -> None:
-        """Finish (and publish) the keyframe in work, then flush and close the map.
+        """Finish (and publish) the keyframes in work, then flush and close the map.
 
-        Keyframes still queued were never acknowledged on ``~/keyframes``: they are dropped, and counted in
-        the log line.
+        In work are those being extracted, waiting in the pipeline's hand-off or being verified. Keyframes
+        still queued were never acknowledged on ``~/keyframes``: they are dropped, and counted in the log
+        line.
         """
-        self._running = False
+        self.pipeline.stop(timeout=60.0)  # before closing the queue: a closed queue still hands out items
         self.queue.close()
-        self._worker.join(timeout=60.0)
         self._wait_delivered()
         left = len(self.queue)
         store = self.detector.store
