@@ -11,5 +11,4 @@ detector:
       min_inlier_ratio: 0.88  # strict: raised from 0.8 until the demo bag gave no false loop (not a validated operating point) (default 0.5)
     max_rotation_deg: 30.0  # the ground-truth loop definition's rotation limit (default 0.0)
     max_closures: 1  # the nearest verified view only (most inliers) (default 3)
-    queue_size: 64  # the demo scores every keyframe: queue them rather than drop the oldest when behind (default 8)
     num_threads: 1  # one torch/BLAS thread: three processes share two cores (default 0)

@@ -6,16 +6,23 @@ import argparse
 import json
 import logging
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from loopgnn_ros.core.store import DESCRIPTOR_DTYPES
 
-__all__ = ["QUICK_SIZES", "add_arguments", "run"]
+if TYPE_CHECKING:
+    from loopgnn_ros.learn.bench.live import LiveConfig
+
+__all__ = ["LIVE_MODES", "LIVE_RATES", "QUICK_SIZES", "add_arguments", "run"]
 
 _LOG = logging.getLogger(__name__)
 
 #: map sizes of ``--quick`` (CI), with few frames and a short live run
 QUICK_SIZES = (200, 1000)
 _QUICK_BASE, _QUICK_QUERIES, _QUICK_EXACT_QUERIES, _QUICK_LIVE_FRAMES, _QUICK_LIVE_RUNS = 12, 6, 20, 10, 2
+#: offered keyframe rates (kf/s) and node modes of the full live run
+LIVE_RATES = (5.0, 10.0, 15.0, 20.0)
+LIVE_MODES = ("pipelined", "sequential")
 
 
 def _sizes(text: str) -> tuple[int, ...]:
@@ -26,6 +33,31 @@ def _sizes(text: str) -> tuple[int, ...]:
     if not sizes or min(sizes) < 1:
         raise argparse.ArgumentTypeError(f"--sizes must be positive, got {text!r}")
     return sizes
+
+
+def _rates(text: str) -> tuple[float, ...]:
+    try:
+        rates = tuple(float(part) for part in text.split(",") if part.strip())
+    except ValueError as exc:
+        message = f"--live-rates must be comma-separated numbers, got {text!r}"
+        raise argparse.ArgumentTypeError(message) from exc
+    if not rates or min(rates) <= 0:
+        raise argparse.ArgumentTypeError(f"--live-rates must be positive, got {text!r}")
+    return rates
+
+
+def _modes(text: str) -> tuple[str, ...]:
+    from loopgnn_ros.learn.bench.live import LiveMode
+
+    modes = tuple(part.strip() for part in text.split(",") if part.strip())
+    try:
+        for mode in modes:
+            LiveMode.parse(mode)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
+    if not modes:
+        raise argparse.ArgumentTypeError("--live-modes needs at least one mode")
+    return modes
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -70,10 +102,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="precision of the map's local descriptors (the node's map_descriptor_dtype; "
         "default %(default)s)",
     )
-    parser.add_argument(
-        "--live", action=argparse.BooleanOptionalAction, default=True, help="run the live replay benchmark"
-    )
-    parser.add_argument("--live-frames", type=int, default=None, help="frames of the live replay bag")
+    _add_live_arguments(parser)
     parser.add_argument("--workdir", type=Path, default=None, help="where map files go (default: a temp dir)")
     parser.add_argument("--keep-maps", action="store_true", help="keep the map files in --workdir")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
@@ -95,13 +124,36 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def _add_live_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--live", action=argparse.BooleanOptionalAction, default=True, help="run the live replay benchmark"
+    )
+    parser.add_argument(
+        "--live-frames", type=int, default=None, help="keyframes of the live replay bag (default 300)"
+    )
+    parser.add_argument(
+        "--live-rates",
+        type=_rates,
+        default=None,
+        help="offered keyframe rates of the live run, kf/s "
+        f"(default {','.join(f'{r:g}' for r in LIVE_RATES)}; --quick: adaptive)",
+    )
+    parser.add_argument(
+        "--live-modes",
+        type=_modes,
+        default=None,
+        help="detector modes run at every live rate, interleaved: pipelined | sequential, :N for N "
+        f"verification threads (default {','.join(LIVE_MODES)}; the first gives live.sustained_kf_per_s)",
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     """Run the benchmark, print the tables with the targets, optionally write JSON; return the exit code."""
-    from loopgnn_ros.learn.bench import BenchConfig, LiveConfig, format_report, run_bench
+    from loopgnn_ros.learn.bench import BenchConfig, format_report, run_bench
 
     if args.soak:
         return _soak(args)
-    defaults, live_defaults = BenchConfig(), LiveConfig()
+    defaults = BenchConfig()
     sizes = args.sizes or (QUICK_SIZES if args.quick else defaults.sizes)
     base_frames = args.base_frames or (_QUICK_BASE if args.quick else defaults.base_frames)
     queries = args.queries or (_QUICK_QUERIES if args.quick else defaults.queries)
@@ -124,13 +176,26 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         _LOG.error("%s", exc)
         return 2
-    live = None
-    if args.live:
-        frames = args.live_frames or (_QUICK_LIVE_FRAMES if args.quick else live_defaults.frames)
-        live = LiveConfig(frames=frames, max_runs=_QUICK_LIVE_RUNS if args.quick else live_defaults.max_runs)
+    live = _live_config(args) if args.live else None
     results = run_bench(config, live)
     _report(format_report(results), results, args.json)
     return 0
+
+
+def _live_config(args: argparse.Namespace) -> LiveConfig:
+    from loopgnn_ros.learn.bench import LiveConfig
+    from loopgnn_ros.learn.bench.live import LiveMode
+
+    defaults = LiveConfig()
+    quick = args.quick
+    modes = args.live_modes or (LIVE_MODES[:1] if quick else LIVE_MODES)
+    return LiveConfig(
+        frames=args.live_frames or (_QUICK_LIVE_FRAMES if quick else defaults.frames),
+        stride=1 if quick else defaults.stride,
+        rates=args.live_rates or (() if quick else LIVE_RATES),
+        modes=tuple(LiveMode.parse(mode) for mode in modes),
+        max_runs=_QUICK_LIVE_RUNS if quick else defaults.max_runs,
+    )
 
 
 def _soak(args: argparse.Namespace) -> int:

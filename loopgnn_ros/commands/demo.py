@@ -1,9 +1,10 @@
 """``loopgnn demo``: run ``detector`` and ``pose_graph`` on a synthetic TD2 bag over DDS and score them.
 
-Generates (or reuses) a synthetic td2 bag with a few laps, starts both nodes as separate processes in
-an isolated random ROS domain, replays the bag into them with ``replay``, collects keyframes, loop
-closures, diagnostics and the optimised path, and writes ``demo_output/``: ``summary.json``, the
-ground-truth, odometry and optimised trajectories as TUM files, ``loop_closures.csv`` and a plot.
+Generates (or reuses) a synthetic td2 bag with a few laps, its camera at TD2's rate (10 Hz), starts both
+nodes as separate processes in an isolated random ROS domain, replays the bag into them with ``replay``,
+collects keyframes, loop closures, diagnostics and the optimised path (a detector that falls behind drops
+the oldest queued keyframes, and the summary counts them), and writes ``demo_output/``: ``summary.json``,
+the ground-truth, odometry and optimised trajectories as TUM files, ``loop_closures.csv`` and a plot.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from pathlib import Path
 
 from loopgnn_ros.demo.evaluation import Evaluation, ate_m, evaluate_run, ground_truth_poses, nearest_poses
 from loopgnn_ros.demo.inputs import (
+    camera_rate_hz,
     default_cache,
     demo_sequence,
     params_file,
@@ -34,6 +36,7 @@ __all__ = [
     "NodeProcess",
     "add_arguments",
     "ate_m",
+    "camera_rate_hz",
     "console_script",
     "default_cache",
     "demo_sequence",
@@ -70,7 +73,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cache", type=Path, default=None, help="bag cache (default ~/.cache/loopgnn_ros)")
     parser.add_argument("--laps", type=float, default=DEMO_LAPS, help="laps of the synthetic course")
     parser.add_argument("--lap-length", type=float, default=None, help="lap length in m (default: td2's)")
-    parser.add_argument("--frame-rate", type=float, default=2.0, help="camera rate of the synthetic bag (Hz)")
+    parser.add_argument(
+        "--frame-rate",
+        type=float,
+        default=None,
+        help="camera rate of the synthetic bag (Hz; default td2's, 10 Hz)",
+    )
     parser.add_argument("--seed", type=int, default=DEMO_SEED, help="seed of the synthetic world")
     parser.add_argument("--rate", type=float, default=1.0, help="replay speed factor")
     parser.add_argument(
@@ -78,7 +86,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="loopgnn | pair-netvlad | xfeat-ransac | vlad (default: the parameter files')",
     )
-    parser.add_argument("--timeout", type=float, default=280.0, help="give up after this many seconds")
+    parser.add_argument(
+        "--timeout",
+        type=float,
+        default=280.0,
+        help="give up after this many seconds of the live run (the bag is written before, once)",
+    )
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bars")
 
 
@@ -92,9 +105,11 @@ def run(args: argparse.Namespace) -> int:
         from loopgnn_ros.commands.sources import disable_progress_bars
 
         disable_progress_bars()
+    frame_rate = args.frame_rate or camera_rate_hz()
     bag = synth_bag(
-        cache, seed=args.seed, laps=args.laps, frame_rate_hz=args.frame_rate, lap_length_m=args.lap_length
+        cache, seed=args.seed, laps=args.laps, frame_rate_hz=frame_rate, lap_length_m=args.lap_length
     )
+    started = time.monotonic()  # the timeout counts the live run, not the bag written once into the cache
     with_graph = pose_graph_available()
     if not with_graph:
         print("pose_graph is not built yet: the demo runs the detector alone (optimised = odometry)")
@@ -119,12 +134,15 @@ def run(args: argparse.Namespace) -> int:
             session.wait_for_path()
         live = session.snapshot()
     evaluation = evaluate_run(live, bag)
-    summary = write_outputs(out, live, evaluation)
+    summary = write_outputs(out, live, evaluation, frame_rate_hz=frame_rate)
     print(
         f"demo: {summary['keyframes']} keyframes, {summary['loop_closures']} loop closures "
         f"({summary['true_positives']} true, {summary['false_positives']} false); ATE odometry "
         f"{summary['ate_odometry_m']:.3f} m -> optimised {summary['ate_optimized_m']:.3f} m; latency p50 "
         f"{summary['latency_ms_p50']:.0f} ms, p95 {summary['latency_ms_p95']:.0f} ms; "
+        f"camera {frame_rate:g} Hz, "
+        f"{summary['dropped_keyframes']} of {summary['offered_keyframes']} keyframes dropped (queue full), "
+        f"{summary['unpaired_frames']} frames unpaired; "
         f"{time.monotonic() - started:.0f} s. Output in {out}/"
     )
     return 0

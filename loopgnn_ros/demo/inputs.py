@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 __all__ = [
+    "camera_rate_hz",
     "default_cache",
     "demo_sequence",
     "params_file",
@@ -38,13 +39,20 @@ def pose_graph_available() -> bool:
     return node_file.is_file() and "not built yet" not in node_file.read_text(encoding="utf-8")
 
 
+def camera_rate_hz() -> float:
+    """Return TD2's camera rate (10 Hz), the demo's default."""
+    from loopgnn_ros.data.datasets import load_dataset_config
+
+    return float(load_dataset_config("td2").frame_rate_hz)
+
+
 def demo_sequence(
-    *, seed: int, laps: float, frame_rate_hz: float = 2.0, lap_length_m: float | None = None
+    *, seed: int, laps: float, frame_rate_hz: float = 10.0, lap_length_m: float | None = None
 ) -> Any:
     """Return the demo's synthetic sequence: ``laps`` laps of the td2 figure-8, camera at ``frame_rate_hz``.
 
-    The camera rate is lowered from the preset's 10 Hz so that a few laps render and run within minutes
-    (frames are then about 2 m apart, every frame a keyframe); ``lap_length_m`` shortens the course.
+    At TD2's 10 Hz frames are 0.4 m apart and every other one is a keyframe (``keyframe_distance_m``
+    0.5 m); ``lap_length_m`` shortens the course.
     """
     from dataclasses import replace
 
@@ -69,7 +77,7 @@ def demo_sequence(
 
 
 def synth_bag(
-    cache: Path, *, seed: int, laps: float, frame_rate_hz: float = 2.0, lap_length_m: float | None = None
+    cache: Path, *, seed: int, laps: float, frame_rate_hz: float = 10.0, lap_length_m: float | None = None
 ) -> Path:
     """Return a cached synthetic td2 bag (ROS 1) of the demo sequence, writing it on first use."""
     from loopgnn_ros.data.synth.bagwriter import write_synth_bag

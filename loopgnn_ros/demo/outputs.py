@@ -76,8 +76,10 @@ def plot_run(path: Path, evaluation: Evaluation, live: LiveRun) -> None:
     plt.close(fig)
 
 
-def write_outputs(out: Path, live: LiveRun, ev: Evaluation) -> dict[str, Any]:
-    """Write the demo's files and return the summary."""
+def write_outputs(
+    out: Path, live: LiveRun, ev: Evaluation, *, frame_rate_hz: float | None = None
+) -> dict[str, Any]:
+    """Write the demo's files and return the summary (drops: keyframes the full work queue dropped)."""
     out.mkdir(parents=True, exist_ok=True)
     write_tum(out / "ground_truth.tum", ev.stamps, ev.gt)
     write_tum(out / "odometry.tum", ev.stamps, ev.odometry)
@@ -120,7 +122,13 @@ def write_outputs(out: Path, live: LiveRun, ev: Evaluation) -> dict[str, Any]:
         "ate_optimized_m": round(ev.ate_optimized_m, 4),
         "latency_ms_p50": float(diag.get("latency_total_ms_p50", "nan")),
         "latency_ms_p95": float(diag.get("latency_total_ms_p95", "nan")),
+        "latency_in_node_ms_p50": float(diag.get("latency_in_node_ms_p50", "nan")),
+        "latency_in_node_ms_p95": float(diag.get("latency_in_node_ms_p95", "nan")),
+        "camera_rate_hz": frame_rate_hz,
+        "offered_keyframes": len(ev.ids) + int(diag.get("dropped_keyframes", "0")),
         "dropped_keyframes": int(diag.get("dropped_keyframes", "0")),
+        "unpaired_frames": int(diag.get("pairing_unmatched", "0")),
+        "skipped_inputs": int(diag.get("skipped_total", "0")),
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     return summary

@@ -17,7 +17,7 @@ import threading
 import time
 from collections import Counter, deque
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -65,6 +65,7 @@ class _Work:
     image_msg: Any
     session: int = 0
     epoch: int = 0  # counts backwards clock jumps: a new epoch restarts the detector's stamp order
+    queued_at: float = field(default_factory=time.monotonic)  # when it entered the work queue
 
 
 @dataclass(frozen=True)
@@ -124,7 +125,8 @@ class DetectorNode(Node):
         self.skipped: Counter[str] = Counter()
         self.keyframes_done = 0
         self.closures_done = len(self._edges)
-        self.latency: dict[str, deque[float]] = {s: deque(maxlen=1000) for s in STAGES}
+        # per stage, and "in_node": from the work queue to publication (queue and hand-off waits included)
+        self.latency: dict[str, deque[float]] = {s: deque(maxlen=1000) for s in (*STAGES, "in_node")}
         self._lock = threading.Lock()
         self._create_interfaces()
         self.pipeline: Pipeline[_Work, _Prepared] = Pipeline(
@@ -307,6 +309,7 @@ class DetectorNode(Node):
             self.closures_done += len(result.closures)
             for stage, value in result.timings_ms.items():
                 self.latency.setdefault(stage, deque(maxlen=1000)).append(value)
+            self.latency["in_node"].append((time.monotonic() - work.queued_at) * 1e3)
         if result.closures:
             self.pub_markers.publish(self._markers())
 

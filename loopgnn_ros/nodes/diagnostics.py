@@ -49,9 +49,9 @@ def detector_diagnostics(
     for stage, samples in latency.items():
         window = list(samples)
         values[f"latency_{stage}_ms_mean"] = f"{float(np.mean(window)) if window else 0.0:.2f}"
-        if stage == "total":
-            values["latency_total_ms_p50"] = f"{percentile(window, 50):.2f}"
-            values["latency_total_ms_p95"] = f"{percentile(window, 95):.2f}"
+        if stage in ("total", "in_node"):
+            values[f"latency_{stage}_ms_p50"] = f"{percentile(window, 50):.2f}"
+            values[f"latency_{stage}_ms_p95"] = f"{percentile(window, 95):.2f}"
     return values
 
 

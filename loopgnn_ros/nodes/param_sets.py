@@ -38,7 +38,6 @@ DEMO_DETECTOR: dict[str, tuple[ParamValue, str]] = {
     ),
     "max_rotation_deg": (30.0, "the ground-truth loop definition's rotation limit"),
     "max_closures": (1, "the nearest verified view only (most inliers)"),
-    "queue_size": (64, "the demo scores every keyframe: queue them rather than drop the oldest when behind"),
     "num_threads": (1, "one torch/BLAS thread: three processes share two cores"),
 }
 

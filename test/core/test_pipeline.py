@@ -1,4 +1,4 @@
-"""The two-stage pipeline: the pipelined detector's outcome equals the sequential one; order, hand-off, stop."""
+"""The two-stage pipeline: the pipelined detector equals the sequential one; order, hand-off, stop."""
 
 from __future__ import annotations
 

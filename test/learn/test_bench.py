@@ -60,7 +60,9 @@ def test_rss_is_measured() -> None:
     del block
 
 
-def _results(total_excl: float, retrieval: float, total: float, ram: float) -> dict[str, Any]:
+def _results(
+    total_excl: float, retrieval: float, total: float, ram: float, live: float | None = None
+) -> dict[str, Any]:
     def stage(p95: float) -> dict[str, float]:
         return {"p50": p95 / 2, "p95": p95, "max": p95 * 2}
 
@@ -75,17 +77,24 @@ def _results(total_excl: float, retrieval: float, total: float, ram: float) -> d
             "memory": {"ram_per_keyframe_kb": ram},
         }
 
-    return {"sizes": {"1000": size("full"), "10000": size("full"), "50000": size("light")}}
+    results: dict[str, Any] = {"sizes": {"1000": size("full"), "10000": size("full"), "50000": size("light")}}
+    if live is not None:
+        results["live"] = {"frames": 300, "sustained_kf_per_s": live, "load_average": [1.0, 1.0, 1.0]}
+    return results
 
 
 def test_targets_pass_and_miss() -> None:
-    passing = evaluate_targets(_results(20.0, 5.0, 100.0, 20.0))
+    passing = evaluate_targets(_results(20.0, 5.0, 100.0, 20.0, live=15.0))
     assert [t["status"] for t in passing] == ["pass"] * len(TARGETS)
-    missing = evaluate_targets(_results(31.0, 11.0, 121.0, 65.0))
+    missing = evaluate_targets(_results(31.0, 11.0, 121.0, 65.0, live=10.0))
     assert [t["status"] for t in missing] == ["miss"] * len(TARGETS)
     assert missing[2]["value"] == 121.0  # end to end taken at the largest map with full features
+    assert missing[-1]["load_average"] == [1.0, 1.0, 1.0]  # the live target carries its load
     small = evaluate_targets({"sizes": {"200": _results(1, 1, 1, 1)["sizes"]["1000"]}})
-    assert [t["status"] for t in small] == ["not measured", "not measured", "pass", "pass"]
+    assert [t["status"] for t in small] == ["not measured", "not measured", "pass", "pass", "not measured"]
+    short = _results(1, 1, 1, 1, live=20.0)
+    short["live"]["frames"] = 30  # a burst of 30 keyframes does not count
+    assert evaluate_targets(short)[-1]["status"] == "not measured"
 
 
 @pytest.mark.slow

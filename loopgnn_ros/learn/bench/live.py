@@ -1,18 +1,26 @@
-"""Live benchmark: the detector node under replay at rising rates, over DDS in an isolated domain.
+"""Live benchmark: the detector node under replay at several rates, over DDS in an isolated domain.
 
-A short synthetic TD2-style bag is written; for each offered keyframe rate the ``detector`` and
-``replay`` console entry points run as subprocesses on a private ``ROS_DOMAIN_ID`` (locked the same
-way as the test fixtures, so concurrent runs never share a domain) and a monitor node in this process
-reads ``/diagnostics``. Every frame is a keyframe (``keyframe_distance_m`` is tiny), so the offered
-keyframe rate is the bag's frame rate times the replay rate. The highest offered rate at which every
-keyframe was processed and none dropped is reported as sustained.
+A synthetic TD2-style drive is written as a bag: ``frames`` keyframes spread over about 1.7 laps of the
+figure-8 (every third rendered frame, 0.9 m apart), so the second part of the replay revisits the first
+and retrieval, verification and loop closures run as they do on a real revisit. For each offered keyframe
+rate and each node mode (pipelined or sequential, verification threads) the ``detector`` and ``replay``
+console entry points run as subprocesses on a private ``ROS_DOMAIN_ID`` (locked the same way as the test
+fixtures, so concurrent runs never share a domain), on the same machine, and a monitor node in this
+process reads ``/diagnostics`` and times the keyframes the node publishes. Every frame is a keyframe
+(``keyframe_distance_m`` is tiny), so the offered keyframe rate is the bag's frame rate times the replay
+rate. Per run: the sustained rate (published keyframes over the time between the first and the last),
+drops, node latency p50 / p95 (extraction to publication; ``in_node`` also counts the wait in the work
+queue), closures and the load average. ``sustained_kf_per_s`` is the highest offered rate at which the
+first mode (the node's defaults) processed every keyframe and dropped none.
 """
 
 from __future__ import annotations
 
 import contextlib
 import fcntl
+import itertools
 import logging
+import math
 import os
 import random
 import signal
@@ -25,7 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["LiveConfig", "free_domain", "run_live"]
+__all__ = ["LiveConfig", "LiveMode", "free_domain", "run_live"]
 
 _LOG = logging.getLogger(__name__)
 
@@ -36,27 +44,65 @@ _REPLAY = "from loopgnn_ros.nodes.replay_node import main; main()"
 
 
 @dataclass(frozen=True)
+class LiveMode:
+    """How the detector node runs in a live run: pipelined or not, and its verification threads."""
+
+    pipelined: bool = True
+    verification_threads: int = 1
+
+    @property
+    def name(self) -> str:
+        """Return ``pipelined`` / ``sequential``, with ``:N`` for N verification threads (N > 1)."""
+        base = "pipelined" if self.pipelined else "sequential"
+        return base if self.verification_threads == 1 else f"{base}:{self.verification_threads}"
+
+    @classmethod
+    def parse(cls, text: str) -> LiveMode:
+        """Parse a :attr:`name` (``pipelined``, ``sequential``, ``pipelined:2``).
+
+        Raises:
+            ValueError: on another word or a bad thread count.
+        """
+        base, _, threads = text.strip().partition(":")
+        if base not in ("pipelined", "sequential") or (threads and not threads.isdigit()):
+            raise ValueError(f"a live mode is pipelined or sequential[:threads], got {text!r}")
+        count = int(threads or 1)
+        if count < 1:
+            raise ValueError(f"verification threads must be >= 1, got {text!r}")
+        return cls(base == "pipelined", count)
+
+
+@dataclass(frozen=True)
 class LiveConfig:
     """How the live run is done.
 
     Attributes:
-        frames: consecutive frames in the replayed bag (every one a keyframe).
-        rates: offered keyframe rates (kf/s) to try, rising; empty = start at half the rate the offline
+        frames: keyframes in the replayed bag (every frame one).
+        stride: rendered frames per keyframe (3: 0.9 m apart, 300 keyframes cover ~1.7 laps).
+        rates: offered keyframe rates (kf/s), rising; empty = start at half the rate the offline
             p50 latency allows and multiply by ``step`` until keyframes drop.
+        modes: node modes run at every rate, interleaved (the first one gives ``sustained_kf_per_s``).
         step: factor between adaptive rates.
-        max_runs: most rates tried.
-        queue_size: the node's work queue (small, so an overload shows as drops quickly).
+        max_runs: most adaptive rates tried.
+        queue_size: the node's work queue (its default: a sustained overload shows as drops within seconds).
         startup_timeout_s: wait at most this long for the node's first diagnostics.
         settle_timeout_s: after the replay ends, wait at most this long for the queue to drain.
     """
 
-    frames: int = 30
+    frames: int = 300
+    stride: int = 3
     rates: tuple[float, ...] = ()
+    modes: tuple[LiveMode, ...] = (LiveMode(),)
     step: float = 1.5
     max_runs: int = 5
-    queue_size: int = 2
+    queue_size: int = 8
     startup_timeout_s: float = 90.0
     settle_timeout_s: float = 60.0
+
+    @property
+    def rendered_frames(self) -> int:
+        """Return how many consecutive frames to render for the bag."""
+        return self.frames * self.stride
 
 
 @contextlib.contextmanager
@@ -106,9 +152,17 @@ class _Monitor:
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain)
         self.node = rclpy.create_node("bench_monitor", context=self.context)
+        from loopgnn_interfaces.msg import Keyframe as KeyframeMsg
+        from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+
         self.latest: dict[str, str] = {}
         self.max_queue = 0
+        self.arrivals: list[float] = []
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
+        qos = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
+        self.node.create_subscription(
+            KeyframeMsg, "/detector/keyframes", lambda _: self.arrivals.append(time.monotonic()), qos
+        )
         self.executor = SingleThreadedExecutor(context=self.context)
         self.executor.add_node(self.node)
 
@@ -122,6 +176,13 @@ class _Monitor:
     def reset(self) -> None:
         self.latest = {}
         self.max_queue = 0
+        self.arrivals = []
+
+    def sustained(self) -> float:
+        """Return the published keyframes per second between the first and the last one."""
+        if len(self.arrivals) < 2:
+            return 0.0
+        return (len(self.arrivals) - 1) / max(self.arrivals[-1] - self.arrivals[0], 1e-9)
 
     def spin(self, seconds: float) -> None:
         deadline = time.monotonic() + seconds
@@ -151,8 +212,8 @@ def _stop(process: subprocess.Popen[bytes]) -> None:
             process.wait()
 
 
-def _detector_args(dataset: Any, weights: Path | None, queue_size: int) -> list[str]:
-    params = {
+def _detector_args(dataset: Any, weights: Path | None, queue_size: int, mode: LiveMode) -> list[str]:
+    params: dict[str, object] = {
         "image_topic": dataset.topics.image,
         "camera_info_topic": dataset.topics.camera_info,
         "odometry_topic": dataset.topics.odometry,
@@ -161,6 +222,8 @@ def _detector_args(dataset: Any, weights: Path | None, queue_size: int) -> list[
         "queue_size": int(queue_size),
         "num_threads": 1,
         "diagnostics_period_s": 0.25,
+        "pipeline": str(mode.pipelined).lower(),
+        "verification_threads": mode.verification_threads,
     }
     if weights is not None:
         params["weights_path"] = str(weights)
@@ -170,34 +233,58 @@ def _detector_args(dataset: Any, weights: Path | None, queue_size: int) -> list[
     return args
 
 
-def _one_rate(  # noqa: PLR0917 - internal
-    monitor: _Monitor,
-    env: dict[str, str],
-    bag: Path,
-    dataset: Any,
-    weights: Path | None,
-    rate_kf_s: float,
-    config: LiveConfig,
-    log_dir: Path,
-) -> dict[str, Any]:
+@dataclass(frozen=True)
+class _Setup:
+    """What every live run shares."""
+
+    monitor: _Monitor
+    env: dict[str, str]
+    bag: Path
+    dataset: Any
+    frame_rate_hz: float
+    weights: Path | None
+    config: LiveConfig
+    log_dir: Path
+
+
+def _wait_started(setup: _Setup, detector: subprocess.Popen[bytes], log_name: str) -> None:
+    deadline = time.monotonic() + setup.config.startup_timeout_s
+    while not setup.monitor.latest:
+        if detector.poll() is not None or time.monotonic() > deadline:
+            raise RuntimeError(f"the detector node did not start (see {log_name})")
+        setup.monitor.spin(0.2)
+
+
+def _settle(setup: _Setup) -> None:
+    """After the replay, wait until the queue is empty and the counters stopped moving."""
+    monitor = setup.monitor
+    deadline = time.monotonic() + setup.config.settle_timeout_s
+    last, stable_since = (-1, -1), time.monotonic()
+    while time.monotonic() < deadline:
+        monitor.spin(0.3)
+        now = (monitor.value("keyframes"), monitor.value("dropped_keyframes"))
+        if now != last:
+            last, stable_since = now, time.monotonic()
+        idle = monitor.value("queue_depth") == 0 and monitor.value("in_work") == 0
+        if idle and time.monotonic() - stable_since > 1.5:
+            break
+
+
+def _one_rate(setup: _Setup, rate_kf_s: float, mode: LiveMode) -> dict[str, Any]:
+    monitor = setup.monitor
     monitor.reset()
-    log = (log_dir / f"detector_{rate_kf_s:.2f}.log").open("wb")
+    log = (setup.log_dir / f"detector_{rate_kf_s:.2f}_{mode.name.replace(':', '_')}.log").open("wb")
+    args = _detector_args(setup.dataset, setup.weights, setup.config.queue_size, mode)
     detector = subprocess.Popen(
-        [sys.executable, "-c", _DETECTOR, *_detector_args(dataset, weights, config.queue_size)],
-        env=env,
-        stdout=log,
-        stderr=subprocess.STDOUT,
+        [sys.executable, "-c", _DETECTOR, *args], env=setup.env, stdout=log, stderr=subprocess.STDOUT
     )
     try:
-        deadline = time.monotonic() + config.startup_timeout_s
-        while not monitor.latest:
-            if detector.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"the detector node did not start (see {log.name})")
-            monitor.spin(0.2)
-        replay_rate = rate_kf_s / dataset.frame_rate_hz
+        _wait_started(setup, detector, log.name)
+        replay_rate = rate_kf_s / setup.frame_rate_hz
+        load_before = os.getloadavg()[0]
         replay = subprocess.Popen(
-            [sys.executable, "-c", _REPLAY, str(bag), "--rate", f"{replay_rate:.4f}", "--no-progress"],
-            env=env,
+            [sys.executable, "-c", _REPLAY, str(setup.bag), "--rate", f"{replay_rate:.4f}", "--no-progress"],
+            env=setup.env,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
         )
@@ -205,21 +292,18 @@ def _one_rate(  # noqa: PLR0917 - internal
         while replay.poll() is None:
             monitor.spin(0.2)
         replay_s = time.monotonic() - started
-        deadline = time.monotonic() + config.settle_timeout_s
-        last, stable_since = (-1, -1), time.monotonic()
-        while time.monotonic() < deadline:
-            monitor.spin(0.3)
-            now = (monitor.value("keyframes"), monitor.value("dropped_keyframes"))
-            if now != last:
-                last, stable_since = now, time.monotonic()
-            if monitor.value("queue_depth") == 0 and time.monotonic() - stable_since > 1.5:
-                break
+        load_replay = os.getloadavg()[0]
+        _settle(setup)
     finally:
         _stop(detector)
         log.close()
     processed, dropped = monitor.value("keyframes"), monitor.value("dropped_keyframes")
     skipped = monitor.value("skipped_total")
+    latest = monitor.latest
     return {
+        "mode": mode.name,
+        "pipelined": mode.pipelined,
+        "verification_threads": mode.verification_threads,
         "offered_kf_per_s": round(rate_kf_s, 3),
         "replay_rate": round(replay_rate, 4),
         "replay_s": round(replay_s, 2),
@@ -227,10 +311,26 @@ def _one_rate(  # noqa: PLR0917 - internal
         "processed": processed,
         "dropped": dropped,
         "skipped": skipped,
+        "pairing_unmatched": monitor.value("pairing_unmatched"),
+        "sustained_kf_per_s": round(monitor.sustained(), 2),
+        "closures": monitor.value("loop_closures"),
         "max_queue_depth": monitor.max_queue,
-        "latency_total_ms_p50": float(monitor.latest.get("latency_total_ms_p50", "0")),
-        "latency_total_ms_p95": float(monitor.latest.get("latency_total_ms_p95", "0")),
+        "latency_total_ms_p50": float(latest.get("latency_total_ms_p50", "0")),
+        "latency_total_ms_p95": float(latest.get("latency_total_ms_p95", "0")),
+        "latency_in_node_ms_p50": float(latest.get("latency_in_node_ms_p50", "0")),
+        "latency_in_node_ms_p95": float(latest.get("latency_in_node_ms_p95", "0")),
+        "load_average_1min": [round(load_before, 2), round(load_replay, 2)],
     }
+
+
+def _path_length(frames: Sequence[Any]) -> float:
+    """Return the ground-truth path length (m) through the frames."""
+    positions = [frame.gt_pose[:3, 3] for frame in frames]
+    return float(sum(math.dist(a, b) for a, b in itertools.pairwise(positions)))
+
+
+def _clean(run: dict[str, Any]) -> bool:
+    return bool(run["dropped"] == 0 and run["processed"] >= run["offered"] > 0)
 
 
 def _save_weights(scorer: Any, workdir: Path) -> Path | None:
@@ -253,16 +353,25 @@ def run_live(  # noqa: PLR0917 - what a live run needs
     config: LiveConfig,
     workdir: Path,
 ) -> dict[str, Any]:
-    """Replay ``frames`` at rising keyframe rates through the detector node; return the runs."""
+    """Replay ``frames`` (spread to ``config.frames`` keyframes) at each rate and mode; return the runs.
+
+    With explicit ``config.rates`` every rate runs in every mode, interleaved; adaptive rates stop at the
+    first one that drops keyframes.
+    """
     from loopgnn_ros.data.synth.bagwriter import write_synth_bag
 
     workdir.mkdir(parents=True, exist_ok=True)
+    step = max(1, min(config.stride, len(frames) // max(config.frames, 1)))
+    kept = list(frames)[::step][: config.frames]
     report = write_synth_bag(
-        _FrameSequence("bench_live", dataset, frames),  # type: ignore[arg-type]
+        _FrameSequence("bench_live", dataset, kept),  # type: ignore[arg-type]
         workdir / "live.bag",
         progress=False,
     )
+    span_s = (kept[-1].stamp_ns - kept[0].stamp_ns) / 1e9 if len(kept) > 1 else 0.0
+    frame_rate = (len(kept) - 1) / span_s if span_s > 0 else float(dataset.frame_rate_hz)
     weights = _save_weights(scorer, workdir)
+    adaptive = not config.rates
     rates = list(config.rates) or [
         max(capacity_kf_s * 0.5, 0.05) * config.step**i for i in range(config.max_runs)
     ]
@@ -273,25 +382,36 @@ def run_live(  # noqa: PLR0917 - what a live run needs
         env.setdefault("HOME", str(workdir))
         env.setdefault("ROS_LOG_DIR", str(workdir / "ros_log"))
         env.pop("ROS_STATIC_PEERS", None)
-        old_domain = os.environ.get("ROS_DOMAIN_ID")
         monitor = _Monitor(domain)
+        setup = _Setup(monitor, env, report.path, dataset, frame_rate, weights, config, workdir)
         try:
-            for rate in rates[: config.max_runs]:
-                _LOG.info("bench live: offering %.2f keyframes/s", rate)
-                run = _one_rate(monitor, env, report.path, dataset, weights, rate, config, workdir)
-                runs.append(run)
-                _LOG.info("bench live: %s", run)
-                if run["dropped"] > 0 or run["processed"] < run["offered"]:
+            for rate in rates[: config.max_runs] if adaptive else rates:
+                batch = []
+                for mode in config.modes:
+                    _LOG.info("bench live: offering %.2f keyframes/s, %s", rate, mode.name)
+                    batch.append(_one_rate(setup, rate, mode))
+                    _LOG.info("bench live: %s (load %s)", batch[-1], batch[-1]["load_average_1min"])
+                runs += batch
+                if adaptive and not all(_clean(run) for run in batch):
                     break
         finally:
             monitor.close()
-            if old_domain is not None:
-                os.environ["ROS_DOMAIN_ID"] = old_domain
-    ok = [r["offered_kf_per_s"] for r in runs if r["dropped"] == 0 and r["processed"] >= r["offered"] > 0]
+    by_mode = {
+        mode.name: max([r["offered_kf_per_s"] for r in runs if r["mode"] == mode.name and _clean(r)] or [0.0])
+        for mode in config.modes
+    }
+    first = config.modes[0].name
     return {
         "frames": report.frames,
+        "stride": step,
+        "frame_rate_hz": round(frame_rate, 3),
+        "path_m": round(_path_length(kept), 1),
         "queue_size": config.queue_size,
         "image_size": [int(dataset.width), int(dataset.height)],
+        "modes": [mode.name for mode in config.modes],
         "runs": runs,
-        "sustained_kf_per_s": max(ok) if ok else 0.0,
+        "sustained_kf_per_s": by_mode[first],
+        "sustained_mode": first,
+        "sustained_by_mode": by_mode,
+        "load_average": [round(x, 2) for x in os.getloadavg()],
     }

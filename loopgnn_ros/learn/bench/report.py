@@ -5,17 +5,21 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-__all__ = ["TARGETS", "Target", "evaluate_targets", "format_report"]
+__all__ = ["LIVE_MIN_FRAMES", "TARGETS", "Target", "evaluate_targets", "format_report"]
 
 
 @dataclass(frozen=True)
 class Target:
-    """A performance target: ``figure`` (a dotted path in the results) must be ``<= limit``."""
+    """A performance target: ``figure`` (a dotted path in the results) must be ``<= limit``.
+
+    With ``at_least`` it must be ``>= limit`` (a rate).
+    """
 
     name: str
     figure: str
     limit: float
     unit: str
+    at_least: bool = False
 
 
 #: the issue's targets on the project's 2-core CPU
@@ -24,7 +28,11 @@ TARGETS = (
     Target("retrieval p95 @50k", "latency.50000.retrieval.p95", 10.0, "ms"),
     Target("end-to-end p95 with extraction", "latency.largest_full.total.p95", 120.0, "ms"),
     Target("RAM growth per keyframe", "memory.largest.ram_per_keyframe_kb", 64.0, "KB"),
+    Target("live sustained, >= 300 kf without drops", "live.sustained_kf_per_s", 15.0, "kf/s", at_least=True),
 )
+
+#: keyframes a live run needs for its sustained rate to count against the target
+LIVE_MIN_FRAMES = 300
 
 
 def _dig(results: dict[str, Any], figure: str) -> float | None:
@@ -39,6 +47,11 @@ def _dig(results: dict[str, Any], figure: str) -> float | None:
         if entry is None:
             return None
         return float(entry["latency_ms"][parts[2]][parts[3]])
+    if parts[0] == "live":
+        live = results.get("live")
+        if not live or int(live.get("frames", 0)) < LIVE_MIN_FRAMES:
+            return None
+        return float(live[parts[1]])
     if parts[0] == "memory":
         sizes = results.get("sizes", {})
         if not sizes:
@@ -53,17 +66,21 @@ def evaluate_targets(results: dict[str, Any]) -> list[dict[str, Any]]:
     out = []
     for target in TARGETS:
         value = _dig(results, target.figure)
-        status = "not measured" if value is None else ("pass" if value <= target.limit else "miss")
-        out.append(
-            {
-                "name": target.name,
-                "figure": target.figure,
-                "limit": target.limit,
-                "unit": target.unit,
-                "value": value,
-                "status": status,
-            }
-        )
+        met = value is not None and (value >= target.limit if target.at_least else value <= target.limit)
+        status = "not measured" if value is None else ("pass" if met else "miss")
+        entry = {
+            "name": target.name,
+            "figure": target.figure,
+            "limit": target.limit,
+            "unit": target.unit,
+            "value": value,
+            "status": status,
+        }
+        if target.at_least:
+            entry["at_least"] = True
+        if target.figure.startswith("live.") and results.get("live"):
+            entry["load_average"] = results["live"].get("load_average")
+        out.append(entry)
     return out
 
 
@@ -98,16 +115,34 @@ def format_report(results: dict[str, Any]) -> str:
         lines.append("")
     live = results.get("live")
     if live:
-        lines.append("live replay (detector node over DDS):")
+        lines.append(
+            f"live replay (detector node over DDS, {live.get('frames')} keyframes over "
+            f"{live.get('path_m', 0.0):.0f} m, queue {live.get('queue_size')}):"
+        )
+        lines.append(
+            f"  {'offered':>7} {'mode':<13} {'sustained':>9} {'processed':>11} {'dropped':>7} "
+            f"{'p50 ms':>7} {'p95 ms':>7} {'in-node p95':>11} {'closures':>8}  load"
+        )
         for run in live.get("runs", []):
+            load = run.get("load_average_1min", [])
             lines.append(
-                f"  offered {run['offered_kf_per_s']:.2f} kf/s: processed {run['processed']}/"
-                f"{run['offered']}, dropped {run['dropped']}, max queue {run['max_queue_depth']}"
+                f"  {run['offered_kf_per_s']:>7.2f} {run.get('mode', ''):<13} "
+                f"{run.get('sustained_kf_per_s', 0.0):>9.2f} {run['processed']:>5}/{run['offered']:<5} "
+                f"{run['dropped']:>7} {run['latency_total_ms_p50']:>7.0f} "
+                f"{run['latency_total_ms_p95']:>7.0f} "
+                f"{run.get('latency_in_node_ms_p95', 0.0):>11.0f} {run.get('closures', 0):>8}  {load}"
             )
-        lines.append(f"  highest keyframe rate without drops: {live.get('sustained_kf_per_s')} kf/s")
+        lines.append(
+            f"  highest offered rate without drops ({live.get('sustained_mode', 'node defaults')}): "
+            f"{live.get('sustained_kf_per_s')} kf/s; by mode {live.get('sustained_by_mode', {})}"
+        )
         lines.append("")
     lines.append("targets:")
     for t in results["targets"]:
         value = "-" if t["value"] is None else f"{t['value']:.2f}"
-        lines.append(f"  {t['name']:<42} {value:>9} {t['unit']:<3} <= {t['limit']:g}  {t['status']}")
+        sign = ">=" if t.get("at_least") else "<="
+        load = f"  (load average {t['load_average']})" if t.get("load_average") else ""
+        lines.append(
+            f"  {t['name']:<42} {value:>9} {t['unit']:<4} {sign} {t['limit']:g}  {t['status']}{load}"
+        )
     return "\n".join(lines)

@@ -243,7 +243,7 @@ def run_bench(config: BenchConfig, live: LiveConfig | None = None) -> dict[str, 
     vocabulary = VladVocabulary.load(shipped_vocabulary_path(config.extractor))
     extractor = create_extractor(config.extractor, max_keypoints=config.max_keypoints)
     scorer, weights = _make_scorer(config.scorer)
-    source = render_source(config, extractor, live_frames=live.frames if live else 0)
+    source = render_source(config, extractor, live_frames=live.rendered_frames if live else 0)
     detector_config = DetectorConfig(
         extractor=config.extractor,
         max_keypoints=config.max_keypoints,
