@@ -157,3 +157,27 @@ def test_bench_config_rejects_bad_verification_settings() -> None:
         BenchConfig(verification_threads=0)
     with pytest.raises(ValueError, match="descriptor_dtype"):
         BenchConfig(descriptor_dtype="int8")
+
+
+def test_live_modes_and_options() -> None:
+    import argparse
+
+    from loopgnn_ros.commands import bench as bench_command
+    from loopgnn_ros.learn.bench.live import LiveConfig, LiveMode
+
+    for name in ("pipelined", "sequential", "pipelined:2", "sequential:3"):
+        assert LiveMode.parse(name).name == name
+    assert LiveMode.parse("sequential:2") == LiveMode(pipelined=False, verification_threads=2)
+    for bad in ("parallel", "pipelined:x", "pipelined:0"):
+        with pytest.raises(ValueError, match="live mode|threads"):
+            LiveMode.parse(bad)
+    parser = argparse.ArgumentParser()
+    bench_command.add_arguments(parser)
+    full = bench_command._live_config(parser.parse_args([]))
+    assert full.frames == 300 and full.rendered_frames == 900 and full.rates == bench_command.LIVE_RATES
+    assert [m.name for m in full.modes] == ["pipelined", "sequential"]
+    quick = bench_command._live_config(parser.parse_args(["--quick", "--live-modes", "pipelined:2"]))
+    assert quick.stride == 1 and quick.rates == () and quick.modes == (LiveMode(True, 2),)
+    assert LiveConfig().modes == (LiveMode(),)  # the node's defaults
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--live-rates", "5,-1"])
