@@ -82,6 +82,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=DEMO_SEED, help="seed of the synthetic world")
     parser.add_argument("--rate", type=float, default=1.0, help="replay speed factor")
     parser.add_argument(
+        "--keyframe-distance",
+        type=float,
+        default=None,
+        help="the detector's keyframe_distance_m (default: the parameter files', td2 0.5 m)",
+    )
+    parser.add_argument(
         "--scorer",
         default=None,
         help="loopgnn | pair-netvlad | xfeat-ransac | vlad (default: the parameter files')",
@@ -118,6 +124,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"ROS_DOMAIN_ID={session.domain_id}; logs in {workdir}")
         session.start_collector()
         params: dict[str, bool | int | float | str] = {} if args.scorer is None else {"scorer": args.scorer}
+        if args.keyframe_distance is not None:
+            params["keyframe_distance_m"] = args.keyframe_distance
         detector_args = node_arguments("detector", params)
         print("detector " + " ".join(detector_args))
         watch = [session.start_node("detector", "detector", detector_args)]

@@ -1,7 +1,7 @@
 """Live benchmark: the detector node under replay at several rates, over DDS in an isolated domain.
 
-A synthetic TD2-style drive is written as a bag: ``frames`` keyframes spread over about 1.7 laps of the
-figure-8 (every third rendered frame, 0.9 m apart), so the second part of the replay revisits the first
+A synthetic TD2-style drive is written as a bag: ``frames`` keyframes spread over about two laps of the
+160 m figure-8 (every third rendered frame, ~1.1 m apart), so the second half of the replay revisits the first
 and retrieval, verification and loop closures run as they do on a real revisit. For each offered keyframe
 rate and each node mode (pipelined or sequential, verification threads) the ``detector`` and ``replay``
 console entry points run as subprocesses on a private ``ROS_DOMAIN_ID`` (locked the same way as the test
@@ -78,7 +78,7 @@ class LiveConfig:
 
     Attributes:
         frames: keyframes in the replayed bag (every frame one).
-        stride: rendered frames per keyframe (3: 0.9 m apart, 300 keyframes cover ~1.7 laps).
+        stride: rendered frames per keyframe (3: ~1.1 m apart, 300 keyframes cover ~330 m, two laps).
         rates: offered keyframe rates (kf/s), rising; empty = start at half the rate the offline
             p50 latency allows and multiply by ``step`` until keyframes drop.
         modes: node modes run at every rate, interleaved (the first one gives ``sustained_kf_per_s``).
