@@ -275,7 +275,8 @@ class DetectorNode(Node):
         valid = self.node_config.valid_rows or None
         prepared = prepare_image(image, self.config.image_width, self.config.image_height, valid_rows=valid)
         extractor = self.detector.extractor
-        assert extractor is not None  # build_detector always gives the node an extractor
+        if extractor is None:  # build_detector always gives the node one
+            raise RuntimeError("the detector node has no feature extractor")
         tic = time.perf_counter()
         features = extractor.extract(prepared)
         return _Prepared(work, features, self._prepared(raw), (time.perf_counter() - tic) * 1e3)

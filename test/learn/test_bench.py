@@ -169,7 +169,7 @@ def test_live_modes_and_options() -> None:
         assert LiveMode.parse(name).name == name
     assert LiveMode.parse("sequential:2") == LiveMode(pipelined=False, verification_threads=2)
     for bad in ("parallel", "pipelined:x", "pipelined:0"):
-        with pytest.raises(ValueError, match="live mode|threads"):
+        with pytest.raises(ValueError, match=r"live mode|threads"):
             LiveMode.parse(bad)
     parser = argparse.ArgumentParser()
     bench_command.add_arguments(parser)
