@@ -2,11 +2,12 @@
 
 ``RetrievalConfig.search`` chooses where neighbours are searched:
 
-- ``exact`` (default): brute force on the raw VLAD rows, one matrix-vector product and
-  ``np.argpartition`` per query. Memory bound: 50k x 4096 float32 is 800 MB read per query.
-- ``flat`` | ``sq16`` | ``hnsw``: faiss in the vocabulary's PCA space
-  (:mod:`loopgnn_ros.core.reduced_search`), 256-D instead of 4096-D. With ``rerank > 0`` a shortlist
-  of that many is re-ranked by the exact raw cosine, so the returned similarities are exact.
+- ``exact``: brute force on the raw VLAD rows, one matrix-vector product and ``np.argpartition`` per
+  query. Memory bound: 50k x 4096 float32 is 800 MB read per query.
+- ``flat`` (default) | ``sq16`` | ``hnsw``: faiss in the vocabulary's PCA space
+  (:mod:`loopgnn_ros.core.reduced_search`), 256-D instead of 4096-D. With ``rerank > 0`` (default
+  1000) a shortlist of that many is re-ranked by the exact raw cosine, so the returned similarities are
+  exact and the neighbourhood is the exact one unless the shortlist missed some of it.
 
 The raw rows are always kept (the GNN's edge input is their cosine, :meth:`VladIndex.descriptors`), as
 float32 or, with a PCA search, float16 (``raw_dtype``: half the RAM).
@@ -31,7 +32,7 @@ if TYPE_CHECKING:
 
 _LOG = logging.getLogger(__name__)
 
-__all__ = ["DEFAULT_RETRIEVAL", "SEARCHES", "RetrievalConfig", "VladIndex", "neighbourhood"]
+__all__ = ["DEFAULT_RETRIEVAL", "RAW_DTYPES", "SEARCHES", "RetrievalConfig", "VladIndex", "neighbourhood"]
 
 #: values of ``RetrievalConfig.raw_dtype``
 RAW_DTYPES = ("float32", "float16")
