@@ -60,8 +60,13 @@ def test_rss_is_measured() -> None:
     del block
 
 
-def _results(
-    total_excl: float, retrieval: float, total: float, ram: float, live: float | None = None
+def _results(  # noqa: PLR0917 - one figure per target
+    total_excl: float,
+    retrieval: float,
+    total: float,
+    ram: float,
+    live: float | None = None,
+    recall: float = 1.0,
 ) -> dict[str, Any]:
     def stage(p95: float) -> dict[str, float]:
         return {"p50": p95 / 2, "p95": p95, "max": p95 * 2}
@@ -75,6 +80,7 @@ def _results(
                 "total": stage(total),
             },
             "memory": {"ram_per_keyframe_kb": ram},
+            "retrieval_only_ms": {"recall_of_exact": recall},
         }
 
     results: dict[str, Any] = {"sizes": {"1000": size("full"), "10000": size("full"), "50000": size("light")}}
@@ -84,14 +90,16 @@ def _results(
 
 
 def test_targets_pass_and_miss() -> None:
-    passing = evaluate_targets(_results(20.0, 5.0, 100.0, 20.0, live=15.0))
+    passing = evaluate_targets(_results(20.0, 5.0, 100.0, 20.0, live=15.0, recall=0.99))
     assert [t["status"] for t in passing] == ["pass"] * len(TARGETS)
-    missing = evaluate_targets(_results(31.0, 11.0, 121.0, 65.0, live=10.0))
+    missing = evaluate_targets(_results(41.0, 11.0, 121.0, 33.0, live=10.0, recall=0.98))
     assert [t["status"] for t in missing] == ["miss"] * len(TARGETS)
-    assert missing[2]["value"] == 121.0  # end to end taken at the largest map with full features
+    by_name = {t["name"]: t for t in missing}
+    assert by_name["end-to-end p95 with extraction"]["value"] == 121.0  # the largest map with full features
+    assert by_name["retrieval recall of the exact top-K @50k"]["value"] == 0.98
     assert missing[-1]["load_average"] == [1.0, 1.0, 1.0]  # the live target carries its load
     small = evaluate_targets({"sizes": {"200": _results(1, 1, 1, 1)["sizes"]["1000"]}})
-    assert [t["status"] for t in small] == ["not measured", "not measured", "pass", "pass", "not measured"]
+    assert [t["status"] for t in small] == ["not measured"] * 4 + ["pass", "pass", "not measured"]
     short = _results(1, 1, 1, 1, live=20.0)
     short["live"]["frames"] = 30  # a burst of 30 keyframes does not count
     assert evaluate_targets(short)[-1]["status"] == "not measured"

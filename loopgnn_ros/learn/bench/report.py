@@ -22,12 +22,14 @@ class Target:
     at_least: bool = False
 
 
-#: the issue's targets on the project's 2-core CPU
+#: the targets of issue 14 on the project's 2-core CPU
 TARGETS = (
     Target("p95 per keyframe excl. extraction @10k", "latency.10000.total_excl_extract.p95", 30.0, "ms"),
-    Target("retrieval p95 @50k", "latency.50000.retrieval.p95", 10.0, "ms"),
+    Target("p95 per keyframe excl. extraction @50k", "latency.50000.total_excl_extract.p95", 40.0, "ms"),
+    Target("retrieval p95 @50k", "latency.50000.retrieval.p95", 5.0, "ms"),
+    Target("retrieval recall of the exact top-K @50k", "recall.50000", 0.99, "", at_least=True),
     Target("end-to-end p95 with extraction", "latency.largest_full.total.p95", 120.0, "ms"),
-    Target("RAM growth per keyframe", "memory.largest.ram_per_keyframe_kb", 64.0, "KB"),
+    Target("RAM growth per keyframe", "memory.largest.ram_per_keyframe_kb", 32.0, "KB"),
     Target("live sustained, >= 300 kf without drops", "live.sustained_kf_per_s", 15.0, "kf/s", at_least=True),
 )
 
@@ -52,6 +54,9 @@ def _dig(results: dict[str, Any], figure: str) -> float | None:
         if not live or int(live.get("frames", 0)) < LIVE_MIN_FRAMES:
             return None
         return float(live[parts[1]])
+    if parts[0] == "recall":
+        entry = results.get("sizes", {}).get(parts[1])
+        return None if entry is None else float(entry["retrieval_only_ms"]["recall_of_exact"])
     if parts[0] == "memory":
         sizes = results.get("sizes", {})
         if not sizes:
@@ -80,6 +85,8 @@ def evaluate_targets(results: dict[str, Any]) -> list[dict[str, Any]]:
             entry["at_least"] = True
         if target.figure.startswith("live.") and results.get("live"):
             entry["load_average"] = results["live"].get("load_average")
+        elif "environment" in results:
+            entry["load_average"] = results["environment"].get("load_average")
         out.append(entry)
     return out
 
