@@ -9,8 +9,8 @@ detector:
     # --- DetectorConfig (loopgnn_ros.core.detector)
     extractor: xfeat  # local feature extractor (xfeat | orb | sift | aliked | disk)
     max_keypoints: 2048  # keypoints per image [16, 16384]
-    image_width: 512  # width images are resized to before extraction (px) [32, 4096]
-    image_height: 512  # height images are resized to before extraction (px) [32, 4096]
+    image_width: 512  # width images are resized to before extraction (px; 0 = from the aspect ratio) [0, 4096]
+    image_height: 512  # height images are resized to before extraction (px; 0 = from the aspect ratio) [0, 4096]
     retrieval:
       retrieval_ratio: 0.01  # VLAD neighbourhood as a fraction of the map [0, 1]
       min_neighbours: 20  # neighbourhood floor (keyframes) [1, 10000]

@@ -51,6 +51,7 @@ def dataset_detector_values(dataset: DatasetConfig) -> dict[str, ParamValue]:
     """
     from scipy.spatial.transform import Rotation
 
+    from loopgnn_ros.core.detector import DetectorConfig
     from loopgnn_ros.nodes.detector_config import DetectorNodeConfig, Extrinsic
     from loopgnn_ros.nodes.params import flatten
 
@@ -87,6 +88,9 @@ def dataset_detector_values(dataset: DatasetConfig) -> dict[str, ParamValue]:
     out["keyframe_distance_m"] = values["keyframe_distance_m"]
     out["pairing_tolerance_s"] = values["pairing_tolerance_s"]
     out["retrieval.retrieval_ratio"] = dataset.retrieval_ratio
+    default = DetectorConfig()
+    if (dataset.prepare_width, dataset.prepare_height) != (default.image_width, default.image_height):
+        out["image_width"], out["image_height"] = dataset.prepare_width, dataset.prepare_height
     return out
 
 

@@ -102,3 +102,23 @@ def test_opencv_extractors(name, dim, dtype, metric, textured):
     empty = ex.extract(np.zeros((64, 64, 3), np.uint8))
     assert len(empty) == 0 and empty.descriptors.shape == (0, dim) and empty.descriptors.dtype == dtype
     assert len(ex.extract_batch([textured, textured])) == 2
+
+
+def test_xfeat_channels_last_gives_the_keypoints_of_the_default_layout(textured):
+    """The NHWC network (the default) finds the same keypoints and descriptors as the NCHW one did."""
+    from loopgnn_ros.core.features.xfeat import XFeatExtractor
+
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(3)
+    wide = cv2.resize(rng.integers(0, 256, (36, 64, 3), dtype=np.uint8), (512, 288))  # TD2's aspect
+    for image in (textured, wide):
+        fast = XFeatExtractor(max_keypoints=2048).extract(image)
+        before = XFeatExtractor(max_keypoints=2048, channels_last=False).extract(image)
+        assert len(fast) == len(before) > 100
+        # same set of keypoints (the order of near-equal scores may differ), same descriptors at them
+        dist = np.abs(fast.keypoints[:, None, :] - before.keypoints[None, :, :]).max(axis=2)
+        match = dist.argmin(axis=1)
+        assert np.all(dist[np.arange(len(fast)), match] < 1e-3)
+        assert len(set(match.tolist())) == len(fast)
+        np.testing.assert_allclose(fast.descriptors, before.descriptors[match], atol=1e-5)
+        np.testing.assert_allclose(fast.scores, before.scores[match], atol=1e-5)

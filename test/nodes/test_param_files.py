@@ -52,3 +52,14 @@ def test_demo_file_holds_the_demo_settings_only() -> None:
     assert demo == {name: value for name, (value, _) in DEMO_DETECTOR.items()}
     text = (config_dir() / "demo.yaml").read_text(encoding="utf-8")
     assert all(reason in text for _, reason in DEMO_DETECTOR.values())
+
+
+def test_a_dataset_prepare_size_reaches_its_detector_file():
+    from dataclasses import replace
+
+    from loopgnn_ros.nodes.param_sets import dataset_detector_values
+
+    td2 = load_dataset_config("td2")
+    assert "image_height" not in dataset_detector_values(td2)  # 512 x 512: the node default, not written
+    values = dataset_detector_values(replace(td2, prepare_height=0))
+    assert (values["image_width"], values["image_height"]) == (512, 0)
