@@ -56,7 +56,9 @@ __all__ = [
 ]
 
 DEMO_SEED = 7
-DEMO_LAPS = 3
+#: the forward laps: the td2 drive runs the figure-8 twice, then turns round and runs it the other way
+#: (100-180 degrees off every earlier view, so by the ground truth's 30 degree rule no loop exists there)
+DEMO_LAPS = 2
 #: the shipped parameter files (``config/<name>.yaml``) each demo node starts with; later files win
 DEMO_PARAMS_FILES = {"detector": ("td2", "demo"), "pose_graph": ("td2",)}
 
@@ -71,7 +73,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the demo's options."""
     parser.add_argument("--output", type=Path, default=Path("demo_output"), help="output folder")
     parser.add_argument("--cache", type=Path, default=None, help="bag cache (default ~/.cache/loopgnn_ros)")
-    parser.add_argument("--laps", type=float, default=DEMO_LAPS, help="laps of the synthetic course")
+    parser.add_argument(
+        "--laps",
+        type=float,
+        default=DEMO_LAPS,
+        help="laps of the synthetic course (from the third on, reversed)",
+    )
     parser.add_argument("--lap-length", type=float, default=None, help="lap length in m (default: td2's)")
     parser.add_argument(
         "--frame-rate",
