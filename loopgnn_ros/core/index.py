@@ -326,6 +326,10 @@ class VladIndex:
             rows = np.flatnonzero(eligible[:end]).astype(np.int64)
             sims = self._matrix[:end] @ vec
             return rows, sims[rows] if rows.size < end else sims
+        if self.config.rerank and int(eligible[:end].sum()) <= self.config.rerank:
+            # the shortlist would hold every eligible row: re-rank them all without the search
+            rows = np.flatnonzero(eligible[:end]).astype(np.int64)
+            return rows, self._raw(rows) @ vec
         rows, sims = self._reduced.search(vec, end, eligible, max(count, self.config.rerank))
         if self.config.rerank:
             sims = self._raw(rows) @ vec

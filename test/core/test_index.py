@@ -182,3 +182,24 @@ def test_pca_search_without_a_projection_is_the_exact_one_on_float32_rows():
     assert fallback.descriptors([0]).dtype == np.float32 and fallback._matrix.dtype == np.float32
     with pytest.raises(ValueError, match="projection"):
         VladIndex(16, RetrievalConfig(search="flat"), projection=VladProjection.fit(np.eye(40, 20), 4))
+
+
+def test_rerank_of_a_shortlist_takes_the_raw_top_k_among_the_pca_best():
+    d, n = 64, 600
+    cfg = RetrievalConfig(exclude_recent=5, min_neighbours=10, max_neighbours=10, search="flat", rerank=30)
+    x, projection, index = _pca_index(d, n, replace(cfg, raw_dtype="float32"))
+    exact = VladIndex(d, replace(cfg, search="exact", rerank=0, raw_dtype="float32"))
+    for i in range(n):
+        exact.add(i, i * 10**9, x[i])
+    differs = 0
+    y = projection.transform(x)
+    for q in (0, 77, 400):
+        eligible = np.arange(n - 5)  # every row but the 5 just added
+        shortlist = eligible[np.argsort(-(y[eligible] @ y[q]), kind="stable")[:30]]
+        raw = x[shortlist] @ x[q]
+        expected = shortlist[np.lexsort((shortlist, -raw))][:10]
+        ids, sims = index.query(x[q])
+        np.testing.assert_array_equal(ids, expected)
+        np.testing.assert_allclose(sims, x[ids] @ x[q], atol=1e-6)
+        differs += int(np.any(ids != exact.query(x[q])[0]))
+    assert differs  # the shortlist really was searched: on these rows it misses some of the exact top-K

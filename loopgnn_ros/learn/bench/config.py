@@ -33,8 +33,8 @@ class BenchConfig:
         descriptor_noise: standard deviation of the descriptor noise (before re-normalising).
         full_features_max: maps up to this size store full feature sets; larger ones light ones.
         light_keypoints: keypoints stored per entry of a light map.
-        pool_size: entries with their own augmented features; later ones perturb a pooled entry.
-        vlad_noise: per-dimension noise on a pooled VLAD descriptor (0.0075: cosine about 0.9).
+        pool_size: entries that store their own augmented features and embedding; later ones reuse a
+            pooled entry's (their VLAD descriptor is still encoded from their own augmentation).
         exact_retrieval_queries: extra retrieval-only queries timed per size (exact and two-stage).
         search: the detector's ``retrieval.search`` (``exact`` raw brute force or a faiss kind in the
             shipped vocabulary's PCA space); retrieval alone is also timed with the exact raw search and
@@ -64,7 +64,6 @@ class BenchConfig:
     full_features_max: int = 10000
     light_keypoints: int = 128
     pool_size: int = 4000
-    vlad_noise: float = 0.0075
     exact_retrieval_queries: int = 50
     search: str = RetrievalConfig().search
     rerank: int = RetrievalConfig().rerank

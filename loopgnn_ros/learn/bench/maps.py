@@ -137,13 +137,6 @@ def _embed_batch(scorer: CliqueScorer, sets: Sequence[Features]) -> list[npt.NDA
     return [scorer.embed(f) for f in sets]
 
 
-def _perturbed_vlad(
-    vlad: npt.NDArray[np.float32], rng: np.random.Generator, sigma: float
-) -> npt.NDArray[np.float32]:
-    noisy = vlad + sigma * rng.standard_normal(vlad.shape[0], dtype=np.float32)
-    return (noisy / max(float(np.linalg.norm(noisy)), 1e-12)).astype(np.float32)
-
-
 def build_map(  # noqa: PLR0917 - the map's inputs
     path: Path | None,
     n_keyframes: int,
@@ -156,9 +149,11 @@ def build_map(  # noqa: PLR0917 - the map's inputs
 ) -> MapStore:
     """Write ``n_keyframes`` augmented entries into a new map store and return it (open).
 
-    The first ``pool_size`` entries are augmented feature sets with their own VLAD and embedding;
-    later ones pick a pooled entry, perturb its VLAD descriptor (``vlad_noise``, re-normalised) and
-    reuse its embedding and stored features, which keeps very large maps quick to build.
+    Every entry's VLAD descriptor is encoded from its own augmentation of a base frame (a random keypoint
+    subset, jittered, with descriptor noise), so two entries of one place differ as two views' feature sets
+    do. The first ``pool_size`` entries also store those features and their own embedding; later ones reuse
+    a pooled entry of the same base frame's stored features and embedding, which keeps very large maps quick
+    to build (no network pass, one feature blob per pooled entry).
     """
     from tqdm import tqdm
 
@@ -195,8 +190,15 @@ def build_map(  # noqa: PLR0917 - the map's inputs
             pool.extend(rows)
         else:
             for _ in ids:
-                b, feats, vlad, emb = pool[int(rng.integers(len(pool)))]
-                rows.append((b, feats, _perturbed_vlad(vlad, rng, config.vlad_noise), emb))
+                b, feats, _, emb = pool[int(rng.integers(len(pool)))]
+                view = augment_features(
+                    source.base_features[b],
+                    rng,
+                    keep_fraction=config.keep_fraction,
+                    keypoint_jitter_px=config.keypoint_jitter_px,
+                    descriptor_noise=config.descriptor_noise,
+                )
+                rows.append((b, feats, vocabulary.encode(view.descriptors).astype(np.float32), emb))
         for kf_id, (b, feats, vlad, emb) in zip(ids, rows, strict=True):
             keyframe = Keyframe(kf_id, MAP_START_NS + kf_id * 100_000_000, source.base_poses[b])
             store.add(keyframe, feats, vlad, emb)
