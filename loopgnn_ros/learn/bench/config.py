@@ -35,7 +35,7 @@ class BenchConfig:
         light_keypoints: keypoints stored per entry of a light map.
         pool_size: entries that store their own augmented features and embedding; later ones reuse a
             pooled entry's (their VLAD descriptor is still encoded from their own augmentation).
-        exact_retrieval_queries: extra retrieval-only queries timed per size (exact and two-stage).
+        exact_retrieval_queries: extra retrieval-only queries timed per size (the search, then exact raw).
         search: the detector's ``retrieval.search`` (``exact`` raw brute force or a faiss kind in the
             shipped vocabulary's PCA space); retrieval alone is also timed with the exact raw search and
             the recall of its top-K reported.
