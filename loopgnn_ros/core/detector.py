@@ -386,7 +386,7 @@ class LoopDetector:
     def _verify_all(self, query_id: int, features: Features, match_ids: list[int]) -> list[Verification]:
         """Verify the query against each match, in order.
 
-        The candidates are matched together (one product); each pair's geometry runs on
+        The query is normalised once and matched against each candidate; each pair's geometry runs on
         ``verification_threads`` threads.
         """
         cfg = self.config

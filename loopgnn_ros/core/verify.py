@@ -3,9 +3,8 @@
 ``verify_pair`` matches the query's and the candidate's descriptors (mutual nearest neighbours, optionally
 of each image's ``max_keypoints`` highest-scoring keypoints only), fits a fundamental matrix with
 USAC_MAGSAC (or RANSAC) and scores the pair by its inlier ratio. ``verify_many`` verifies a keyframe's
-candidates together: the query's descriptors are normalised once and matched against all candidates in one
-product, computed in blocks of query rows that stay in the CPU cache; the outcome of each pair is the one
-``verify_pair`` gives.
+candidates together: the query's descriptors are normalised once and matched against each candidate in
+blocks of query rows that stay in the CPU cache; the outcome of each pair is the one ``verify_pair`` gives.
 An accepted pair gets its relative camera pose from the essential matrix ``E = K_q^T F K_m`` and
 ``cv2.recoverPose``: ``T_query_match`` maps match-camera points into the query camera
 (``p_query = R p_match + t``), with ``t`` a unit direction (monocular: scale unknown).
@@ -155,40 +154,31 @@ def _unit_rows(desc: np.ndarray) -> npt.NDArray[np.float32]:
 
 
 def _cosine_mutual(
-    query: npt.NDArray[np.float32], candidates: Sequence[npt.NDArray[np.float32]], threshold: float
-) -> list[npt.NDArray[np.int64]]:
-    """Return the mutual best matches above ``threshold`` of unit ``query`` rows with each candidate.
+    query: npt.NDArray[np.float32], candidate: npt.NDArray[np.float32], threshold: float
+) -> npt.NDArray[np.int64]:
+    """Return the mutual best matches above ``threshold`` of unit ``query`` rows with unit ``candidate`` rows.
 
-    The candidates (all of one length) are stacked into one product with the query, computed in blocks
-    of query rows of at most ``_BLOCK_BYTES`` whose row and column maxima are taken while the block is in
-    cache. Row ``i``'s best ``j`` is kept when no row of the candidate scores higher at ``j``; exact ties
-    in a column keep the first row, as ``argmax`` would.
+    The product is computed in blocks of query rows of at most ``_BLOCK_BYTES`` whose row and column
+    maxima are taken while the block is in cache. Row ``i``'s best ``j`` is kept when no row scores higher
+    at ``j``; exact ties in a column keep the first row, as ``argmax`` would.
     """
-    width, count = len(candidates[0]), len(candidates)
-    stacked = candidates[0] if count == 1 else np.vstack(candidates)
-    n = len(query)
-    rows = max(8, _BLOCK_BYTES // (4 * count * width))
-    best = np.empty((n, count), np.int64)
-    best_score = np.empty((n, count), np.float32)
-    col_max = np.full(count * width, -np.inf, np.float32)
-    buf = np.empty((min(rows, n), count * width), np.float32)
+    n, width = len(query), len(candidate)
+    rows = max(8, _BLOCK_BYTES // (4 * width))
+    best = np.empty(n, np.int64)
+    best_score = np.empty(n, np.float32)
+    col_max = np.full(width, -np.inf, np.float32)
+    buf = np.empty((min(rows, n), width), np.float32)
     for start in range(0, n, rows):
         stop = min(start + rows, n)
-        block = np.matmul(query[start:stop], stacked.T, out=buf[: stop - start])
-        per = block.reshape(stop - start, count, width)
-        idx = per.argmax(axis=2)
+        block = np.matmul(query[start:stop], candidate.T, out=buf[: stop - start])
+        idx = block.argmax(axis=1)
         best[start:stop] = idx
-        best_score[start:stop] = np.take_along_axis(per, idx[:, :, None], axis=2)[:, :, 0]
+        best_score[start:stop] = block[np.arange(stop - start), idx]
         np.maximum(col_max, block.max(axis=0), out=col_max)
-    col_max_c = col_max.reshape(count, width)
-    found = []
-    for c in range(count):
-        j, v = best[:, c], best_score[:, c]
-        ia = np.flatnonzero((v >= col_max_c[c, j]) & (v > threshold))
-        jb, first = np.unique(j[ia], return_index=True)
-        order = np.argsort(ia[first], kind="stable")
-        found.append(np.stack([ia[first][order], jb[order]], axis=1).astype(np.int64))
-    return found
+    ia = np.flatnonzero((best_score >= col_max[best]) & (best_score > threshold))
+    jb, first = np.unique(best[ia], return_index=True)
+    order = np.argsort(ia[first], kind="stable")
+    return np.stack([ia[first][order], jb[order]], axis=1).astype(np.int64)
 
 
 def _mutual_best(scores: np.ndarray) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.int64]]:
@@ -216,24 +206,17 @@ def _check_pair(a: np.ndarray, b: np.ndarray) -> bool:
 def _matches_many(
     desc_q: np.ndarray, descs: Sequence[np.ndarray], metric: str, config: VerificationConfig
 ) -> list[npt.NDArray[np.int64]]:
-    """Return :func:`mutual_matches` of ``desc_q`` with each of ``descs``; cosine in shared products."""
+    """Return :func:`mutual_matches` of ``desc_q`` with each of ``descs`` (the query normalised once)."""
     q = np.asarray(desc_q)
     if metric != "cosine" or q.ndim != 2 or len(q) == 0:
         return [mutual_matches(q, d, metric, config) for d in descs]
-    out: list[npt.NDArray[np.int64] | None] = [None] * len(descs)
-    groups: dict[int, list[int]] = {}
-    for i, d in enumerate(descs):
-        if _check_pair(q, np.asarray(d)):
-            groups.setdefault(len(d), []).append(i)
-        else:
-            out[i] = _empty_matches()
-    if groups:
-        unit_q = _unit_rows(q)
-        for members in groups.values():
-            found = _cosine_mutual(unit_q, [_unit_rows(descs[i]) for i in members], config.cosine_threshold)
-            for i, m in zip(members, found, strict=True):
-                out[i] = m
-    return [m if m is not None else _empty_matches() for m in out]
+    unit_q = _unit_rows(q)
+    return [
+        _cosine_mutual(unit_q, _unit_rows(d), config.cosine_threshold)
+        if _check_pair(q, np.asarray(d))
+        else _empty_matches()
+        for d in descs
+    ]
 
 
 def mutual_matches(
@@ -257,7 +240,7 @@ def mutual_matches(
             return _empty_matches()
         return np.array([(m.queryIdx, m.trainIdx) for m in found], np.int64).reshape(-1, 2)
     if metric == "cosine":
-        return _cosine_mutual(_unit_rows(a), [_unit_rows(b)], config.cosine_threshold)[0]
+        return _cosine_mutual(_unit_rows(a), _unit_rows(b), config.cosine_threshold)
     if metric != "euclidean":
         raise ValueError(f"unknown descriptor metric {metric!r}: expected cosine, euclidean or hamming")
     fa, fb = a.astype(np.float32, copy=False), b.astype(np.float32, copy=False)
@@ -343,8 +326,8 @@ def verify_many(  # noqa: PLR0917 - verify_pair's signature with several candida
 ) -> list[Verification]:
     """Verify the query against each candidate (:func:`verify_pair` of each, in order).
 
-    Matching is shared: the query's top keypoints and normalised descriptors are computed once and
-    matched against every candidate in one blocked product. ``map_fn`` runs the per-pair geometry
+    The query's top keypoints and normalised descriptors are computed once and matched against each
+    candidate in blocks. ``map_fn`` runs the per-pair geometry
     (e.g. a thread pool's ``map``); ``K_match`` is every candidate's intrinsics (None = ``K_query``).
     """
     Kq = np.asarray(K_query, dtype=np.float64).reshape(3, 3)
