@@ -8,8 +8,8 @@ With ``pipelined=False`` one thread runs both stages back to back (the sequentia
 
 from __future__ import annotations
 
+import queue
 import threading
-from collections import deque
 from collections.abc import Callable
 from functools import partial
 from typing import Generic, Protocol, TypeVar
@@ -39,31 +39,26 @@ class Handoff(Generic[T]):
         if maxsize < 1:
             raise ValueError(f"hand-off size must be >= 1, got {maxsize}")
         self.maxsize = maxsize
-        self._items: deque[T] = deque()
-        self._cond = threading.Condition()
+        self._queue: queue.Queue[T] = queue.Queue(maxsize)
 
     def put(self, item: T, timeout: float | None = None) -> bool:
         """Append ``item``, waiting up to ``timeout`` s for room; return False if there was none."""
-        with self._cond:
-            if not self._cond.wait_for(lambda: len(self._items) < self.maxsize, timeout):
-                return False
-            self._items.append(item)
-            self._cond.notify_all()
-            return True
+        try:
+            self._queue.put(item, timeout=timeout)
+        except queue.Full:
+            return False
+        return True
 
     def get(self, timeout: float | None = None) -> T | None:
         """Return the oldest item, waiting up to ``timeout`` s; None if there was none."""
-        with self._cond:
-            if not self._cond.wait_for(lambda: bool(self._items), timeout):
-                return None
-            item = self._items.popleft()
-            self._cond.notify_all()
-            return item
+        try:
+            return self._queue.get(timeout=timeout)
+        except queue.Empty:
+            return None
 
     def __len__(self) -> int:
         """Return the number of items waiting."""
-        with self._cond:
-            return len(self._items)
+        return self._queue.qsize()
 
 
 class Pipeline(Generic[W, P]):
