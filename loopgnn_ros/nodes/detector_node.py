@@ -99,9 +99,8 @@ class DetectorNode(Node):
         self._raw_intrinsics: CameraIntrinsics | None = None
         if nc.fx > 0 and nc.fy > 0 and nc.width > 0 and nc.height > 0:
             self._raw_intrinsics = CameraIntrinsics(nc.fx, nc.fy, nc.cx, nc.cy, nc.width, nc.height)
-        side = (
-            self.config.image_width or self.config.image_height
-        )  # a square stand-in until the camera is known
+        # a square stand-in until the camera is known (one side may be 0: taken from its aspect ratio)
+        side = self.config.image_width or self.config.image_height
         placeholder = CameraIntrinsics(1.0, 1.0, 0.0, 0.0, side, side)
         self.detector = build_detector(self.config, nc, self._prepared(placeholder))
         self._positions: dict[int, npt.NDArray[np.float64]] = {
