@@ -61,6 +61,13 @@ class PoseGraphConfig:
     guard_window: int = setting(
         30, "outlier guard: keyframes either side of a new loop's ends it checks and judges (0: all)", low=0
     )
+    loop_redundancy_hops: int = setting(
+        0,
+        "a loop whose keyframes odometry and accepted loops already join within this many factors is "
+        "kept in the file but not inserted (0: insert every loop)",
+        low=0,
+        high=16,
+    )
     relinearize_threshold: float = setting(0.01, "iSAM2 relinearisation threshold", low=0.0)
     relinearize_skip: int = setting(1, "iSAM2: relinearise every this many updates", low=1)
     extra_isam2_updates: int = setting(2, "extra iSAM2 iterations after a loop changes the graph", low=0)

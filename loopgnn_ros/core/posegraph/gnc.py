@@ -19,6 +19,7 @@ __all__ = [
     "classify_loops",
     "factor_keys",
     "guard_consistent",
+    "inconsistent_factors",
     "inconsistent_keys",
     "inlier_threshold",
 ]
@@ -39,6 +40,7 @@ class GuardedLoop:
     active: bool = False
     isam_index: int | None = None
     judged: bool = False  # a GNC run has classified it
+    judged_error: float | None = None  # its error at the estimate GNC classified it at
     failed: bool = False  # its iSAM2 update raised: rolled back for good, in no graph and no GNC run
 
 
@@ -53,25 +55,51 @@ def inlier_threshold(probability: float, dim: int) -> float:
     return 0.5 * float(chi2.ppf(probability, dim))
 
 
-def inconsistent_keys(
+def inconsistent_factors(
     base_factors: Sequence[Any], loops: Sequence[GuardedLoop], values: gtsam.Values, probability: float
-) -> set[int]:
-    """Return the keys of the factors that contradict the guard's decision at ``values`` (empty: none).
+) -> tuple[list[int], list[GuardedLoop]]:
+    """Return the factors that contradict the guard's decision at ``values``: base positions and loops.
 
     A factor contradicts it when a prior, odometry or new loop factor lies outside its chi² inlier threshold,
     a loop GNC accepted outside twice that (GNC's own boundary has slack) or a rejected loop inside it.
+    A loop GNC has judged contradicts it only once its error has moved past that of its judgement by the
+    same factor two (an accepted loop twice as far out, a rejected one inside and at most half as far), so
+    a loop whose window GNC keeps accepting as it is does not call GNC back at every keyframe.
     ``values`` holds every key of the factors.
     """
-    keys: set[int] = set()
-    for factor in base_factors:
-        if factor.error(values) > GNC_SLACK * inlier_threshold(probability, int(factor.dim())):
-            keys.update(factor_keys(factor))
+    bad_base = [
+        i
+        for i, factor in enumerate(base_factors)
+        if factor.error(values) > GNC_SLACK * inlier_threshold(probability, int(factor.dim()))
+    ]
+    bad_loops: list[GuardedLoop] = []
     for loop in loops:
         error = loop.gaussian.error(values)
         threshold = inlier_threshold(probability, int(loop.gaussian.dim()))
-        accepted_outside = loop.active and error > (GNC_SLACK if loop.judged else 1.0) * threshold
-        if accepted_outside or (not loop.active and error <= threshold):
-            keys.update(factor_keys(loop.gaussian))
+        if _contradicts(loop, error, threshold):
+            bad_loops.append(loop)
+    return bad_base, bad_loops
+
+
+def _contradicts(loop: GuardedLoop, error: float, threshold: float) -> bool:
+    """Return True if a loop's error at the estimate contradicts the guard's decision on it."""
+    judged = loop.judged_error if loop.judged else None
+    if loop.active:
+        if not loop.judged:
+            return error > threshold
+        return error > GNC_SLACK * max(threshold, judged if judged is not None else 0.0)
+    if error > threshold:
+        return False
+    return judged is None or judged > threshold or error * GNC_SLACK < judged
+
+
+def inconsistent_keys(
+    base_factors: Sequence[Any], loops: Sequence[GuardedLoop], values: gtsam.Values, probability: float
+) -> set[int]:
+    """Return the keys of the factors :func:`inconsistent_factors` finds (empty: none)."""
+    bad_base, bad_loops = inconsistent_factors(base_factors, loops, values, probability)
+    keys = {k for i in bad_base for k in factor_keys(base_factors[i])}
+    keys.update(k for loop in bad_loops for k in factor_keys(loop.gaussian))
     return keys
 
 
@@ -107,6 +135,7 @@ def classify_loops(
     weights = np.asarray(optimizer.getWeights(), dtype=np.float64)
     for loop in loops:
         loop.judged = True
+        loop.judged_error = float(loop.gaussian.error(values))
     loop_weights = weights[len(base_factors) :]
     add = [lp for lp, w in zip(loops, loop_weights, strict=True) if w >= 0.5 and not lp.active]
     remove = [lp for lp, w in zip(loops, loop_weights, strict=True) if w < 0.5 and lp.active]

@@ -300,10 +300,37 @@ class PoseGraph:
                 self._buffer(closure)
                 outcomes.append(LoopOutcome.PENDING)
             else:
-                ready.append(self._new_loop(closure))
-                outcomes.append(LoopOutcome.ADDED)
+                outcomes.append(self._admit(closure, ready))
         self._solver.commit(ready)
         return outcomes
+
+    def _admit(self, closure: LoopClosure, batch: list[GuardedLoop]) -> LoopOutcome:
+        """Append a ready loop's factor to ``batch``, or record it as redundant; return the outcome."""
+        if not self._redundant(closure, batch):
+            batch.append(self._new_loop(closure))
+            return LoopOutcome.ADDED
+        q, m = int(closure.query_id), int(closure.match_id)
+        self._forms[q, m] = LoopForm.REDUNDANT
+        self._loop_pairs.add((q, m))
+        self._records.append(closure)
+        self.stats.loops_redundant += 1
+        if self._store is not None:
+            self._store.append_loop(closure, LoopForm.REDUNDANT)
+        return LoopOutcome.REDUNDANT
+
+    def _redundant(self, closure: LoopClosure, batch: Sequence[GuardedLoop]) -> bool:
+        """Return True if the graph already joins the loop's keyframes within ``loop_redundancy_hops``.
+
+        The path may use odometry and the loops the guard accepts or the batch brings in; a stored form
+        repeats the decision of the run that wrote it.
+        """
+        q, m = int(closure.query_id), int(closure.match_id)
+        form = self._forms.get((q, m))
+        hops = self.config.loop_redundancy_hops
+        if form is not None or hops == 0:
+            return form is LoopForm.REDUNDANT
+        extra = {id(loop) for loop in batch}
+        return self._solver.index.joined_within(_key(q), _key(m), hops, self._solver.base_factors, extra)
 
     @staticmethod
     def check_loop(closure: LoopClosure) -> None:
@@ -342,7 +369,7 @@ class PoseGraph:
         loops: list[GuardedLoop] = []
         for closure in ready:
             if (closure.query_id, closure.match_id) not in self._loop_pairs:
-                loops.append(self._new_loop(closure))
+                self._admit(closure, loops)
         self._solver.commit(loops)
 
     def _odometry_camera_delta(self, a: int, b: int) -> FloatArray | None:

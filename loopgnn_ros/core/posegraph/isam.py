@@ -19,13 +19,21 @@ import gtsam
 import numpy as np
 
 from loopgnn_ros.core.posegraph.config import PoseGraphConfig
-from loopgnn_ros.core.posegraph.gnc import GuardedLoop, classify_loops, factor_keys, inconsistent_keys
+from loopgnn_ros.core.posegraph.gnc import (
+    GuardedLoop,
+    classify_loops,
+    factor_keys,
+    inconsistent_factors,
+    inlier_threshold,
+)
 from loopgnn_ros.core.posegraph.results import PoseGraphStats
 from loopgnn_ros.core.posegraph.window import GraphIndex, border_prior, loop_keys
 
 __all__ = ["LoopSolver", "new_isam", "rebuild", "recover"]
 
 _LOG = logging.getLogger(__name__)
+
+QUICK_REJECT_MARGIN = 10.0  # a new loop this many times outside its threshold is rejected without GNC
 
 
 def new_isam(cfg: PoseGraphConfig) -> gtsam.ISAM2:
@@ -185,10 +193,42 @@ class LoopSolver:
         self._refine(loops)
         if not guarded:
             return
-        bad = self._inconsistent(region)
+        bad_base, bad_loops = self._inconsistent(region)
+        if not bad_base and bad_loops and self._reject_alone(loops, bad_loops):
+            return
+        bad = {k for i in bad_base for k in factor_keys(self.base_factors[i])}
+        bad.update(k for loop in bad_loops for k in loop_keys(loop))
         if bad:
             self._run_gnc(region | self.index.window(bad, width))
             self._refine()
+
+    def _reject_alone(self, new: Sequence[GuardedLoop], bad: Sequence[GuardedLoop]) -> bool:
+        """Reject new loops without GNC when they alone contradict an otherwise consistent window.
+
+        Applies when every inconsistent factor is one of the new loops, outside ``QUICK_REJECT_MARGIN``
+        times its threshold (far off, not a drift correction the kernel holds back), and the graph had
+        loops at both of its ends before: a stiff neighbourhood that disagrees with the loop, not the loop
+        correcting a drift of the odometry. Returns True if it rejected them.
+        """
+        fresh = {id(loop) for loop in new}
+        if not all(id(loop) in fresh and loop.active for loop in bad):
+            return False
+        probability = self.config.gnc_inlier_probability
+        values = self.values_at({k for loop in bad for k in loop_keys(loop)})
+        for loop in bad:
+            threshold = inlier_threshold(probability, int(loop.gaussian.dim()))
+            if loop.gaussian.error(values) <= QUICK_REJECT_MARGIN * threshold:
+                return False
+            if not all(self.index.looped_before(k, fresh) for k in loop_keys(loop)):
+                return False
+        for loop in bad:
+            loop.judged = True
+            loop.judged_error = float(loop.gaussian.error(values))
+        self.stats.quick_rejections += len(bad)
+        self._activate([], bad)
+        self._refine()
+        self.stats.loops_rejected = sum(1 for lp in self.live_loops() if not lp.active)
+        return True
 
     def _activate(self, add: Sequence[GuardedLoop], remove: Sequence[GuardedLoop]) -> None:
         removed = [int(loop.isam_index) for loop in remove if loop.isam_index is not None]
@@ -248,14 +288,20 @@ class LoopSolver:
             start.insert(key, pose)
         return start
 
-    def _inconsistent(self, positions: set[int]) -> set[int]:
-        """Return the keys of the factors at ``positions`` that contradict the guard's decision now."""
+    def _inconsistent(self, positions: set[int]) -> tuple[list[int], list[GuardedLoop]]:
+        """Return the factors at ``positions`` that contradict the guard's decision now.
+
+        Returns:
+            The positions in :attr:`base_factors` and the loops of the contradicting factors.
+        """
         base = [self.base_factors[p] for p in sorted(positions)]
         loops = [loop for loop in self.index.loops_touching(positions) if not loop.failed]
         keys = {k for factor in base for k in factor_keys(factor)}
         keys.update(k for loop in loops for k in loop_keys(loop))
         probability = self.config.gnc_inlier_probability
-        return inconsistent_keys(base, loops, self.values_at(keys), probability)
+        bad_base, bad_loops = inconsistent_factors(base, loops, self.values_at(keys), probability)
+        ordered = sorted(positions)
+        return [ordered[i] for i in bad_base], bad_loops
 
     def _anchor(self, key: int) -> Any:
         """Return a prior holding a border variable of a window at its estimate, with its marginal."""

@@ -16,6 +16,7 @@ class LoopOutcome(Enum):
     ADDED = "added"  # inserted into the graph now
     PENDING = "pending"  # a keyframe is unknown: buffered (or dropped when no buffer is configured)
     DUPLICATE = "duplicate"  # the same (query, match) pair is already in the graph
+    REDUNDANT = "redundant"  # the graph already joins its keyframes closely: kept in the file, not inserted
 
 
 class LoopForm(Enum):
@@ -24,6 +25,7 @@ class LoopForm(Enum):
     AS_MEASURED = "as_measured"  # metric, triangulated or scale-free, as the closure and odometry give
     ROTATION_ONLY = "rotation_only"  # scale-free between (nearly) coincident cameras: rotation alone
     FAILED = "failed"  # its iSAM2 update raised: rolled back and never inserted again
+    REDUNDANT = "redundant"  # its keyframes were already joined within ``loop_redundancy_hops`` factors
 
 
 @dataclass(frozen=True)
@@ -50,10 +52,12 @@ class PoseGraphStats:
         loops_rotation_only: scale-free loops between (nearly) coincident cameras, inserted as rotation alone.
         loops_rejected: inserted loops the outlier guard currently rejects (failed ones not included).
         loops_failed: loops left out for good because an iSAM2 update with them raised.
+        loops_redundant: loops not inserted because the graph already joined their keyframes closely.
         isam_failures: iSAM2 updates that raised; each was rolled back by a rebuild of iSAM2.
         pending_dropped: loops dropped while waiting for their keyframes (buffer full or disabled).
         duplicates: keyframes and loops ignored because they were already in the graph.
         gnc_runs: GNC runs of the outlier guard.
+        quick_rejections: new loops rejected without GNC (far outside a consistent, looped window).
         gnc_failures: GNC runs that failed (the loop set was kept).
     """
 
@@ -64,8 +68,10 @@ class PoseGraphStats:
     loops_rotation_only: int = 0
     loops_rejected: int = 0
     loops_failed: int = 0
+    loops_redundant: int = 0
     isam_failures: int = 0
     pending_dropped: int = 0
     duplicates: int = 0
     gnc_runs: int = 0
+    quick_rejections: int = 0
     gnc_failures: int = 0

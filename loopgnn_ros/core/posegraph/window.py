@@ -76,6 +76,52 @@ class GraphIndex:
                 found[id(loop)] = loop
         return sorted(found.values(), key=lambda lp: self._order[id(lp)])
 
+    def looped_before(self, key: int, exclude: set[int], width: int = 3) -> bool:
+        """Return True if an active loop (not in ``exclude``, by ``id``) ends within ``width`` of ``key``."""
+        p = self._position.get(key)
+        if p is None:
+            return False
+        for q in range(max(0, p - width), min(len(self.keys), p + width + 1)):
+            for loop in self._loops_at.get(self.keys[q], ()):
+                if loop.active and id(loop) not in exclude:
+                    return True
+        return False
+
+    def joined_within(self, a: int, b: int, hops: int, base_factors: Sequence[Any], extra: set[int]) -> bool:
+        """Return True if a path of at most ``hops`` factors joins keys ``a`` and ``b``.
+
+        The path may use odometry factors and loops that are active or in ``extra`` (by ``id``: the loops
+        of the batch in work); a breadth-first search from both ends, bounded by ``hops``.
+        """
+        if a not in self._position or b not in self._position:
+            return False
+        seen = {a: 0}
+        frontier = [a]
+        for depth in range(1, hops + 1):
+            nxt: list[int] = []
+            for key in frontier:
+                for other in self._neighbours(key, base_factors, extra):
+                    if other == b:
+                        return True
+                    if other not in seen:
+                        seen[other] = depth
+                        nxt.append(other)
+            frontier = nxt
+        return False
+
+    def _neighbours(self, key: int, base_factors: Sequence[Any], extra: set[int]) -> list[int]:
+        p = self._position[key]
+        out = []
+        if p > 0 and _is_between(base_factors[p]):
+            out.append(self.keys[p - 1])
+        if p + 1 < len(self.keys) and _is_between(base_factors[p + 1]):
+            out.append(self.keys[p + 1])
+        for loop in self._loops_at.get(key, ()):
+            if (loop.active or id(loop) in extra) and not loop.failed:
+                q, m = loop_keys(loop)
+                out.append(m if q == key else q)
+        return out
+
     def border(self, positions: set[int]) -> list[int]:
         """Return the keys just outside ``positions`` that odometry ties to them (a window's border)."""
         n, out = len(self.keys), set[int]()
