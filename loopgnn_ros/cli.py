@@ -25,6 +25,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "extract keyframes and local features into a cache",
     ),
     "convert": ("loopgnn_ros.commands.convert", "convert a raw NCLT session into a ROS 2 (or ROS 1) bag"),
+    "export-onnx": (
+        "loopgnn_ros.commands.export_onnx",
+        "export the XFeat network to ONNX (the onnxruntime extractor backend)",
+    ),
     "fit-vocab": ("loopgnn_ros.commands.fit_vocab", "fit a VLAD vocabulary on training keyframes"),
     "train": ("loopgnn_ros.commands.train", "train LoopGNN / Pair-NetVLAD on labelled sequences"),
     "evaluate": (
