@@ -8,6 +8,7 @@ detector:
   ros__parameters:
     # --- DetectorConfig (loopgnn_ros.core.detector)
     extractor: xfeat  # local feature extractor (xfeat | orb | sift | aliked | disk)
+    extractor_backend: auto  # runtime of the XFeat network (auto: onnxruntime if its .onnx is there, else torch) (auto | torch | onnxruntime)
     max_keypoints: 2048  # keypoints per image [16, 16384]
     image_width: 512  # width images are resized to before extraction (px; 0 = from the aspect ratio) [0, 4096]
     image_height: 512  # height images are resized to before extraction (px; 0 = from the aspect ratio) [0, 4096]

@@ -8,6 +8,7 @@ import logging
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from loopgnn_ros.core.features.base import BACKENDS
 from loopgnn_ros.core.index import RAW_DTYPES, SEARCHES
 from loopgnn_ros.core.store import DESCRIPTOR_DTYPES
 
@@ -74,6 +75,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--extractor", default=defaults.extractor, help="local feature extractor (default %(default)s)"
+    )
+    parser.add_argument(
+        "--extractor-backend",
+        choices=BACKENDS,
+        default=defaults.extractor_backend,
+        help="runtime of the XFeat network (the detector's extractor_backend; default %(default)s)",
     )
     parser.add_argument("--scorer", default=defaults.scorer, help="clique scorer (default %(default)s)")
     parser.add_argument("--base-frames", type=int, default=None, help="distinct rendered map frames")
@@ -175,6 +182,7 @@ def run(args: argparse.Namespace) -> int:
         config = BenchConfig(
             sizes=tuple(sizes),
             extractor=args.extractor,
+            extractor_backend=args.extractor_backend,
             scorer=args.scorer,
             base_frames=base_frames,
             queries=queries,

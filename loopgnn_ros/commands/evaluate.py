@@ -292,6 +292,7 @@ def _settings(args: argparse.Namespace) -> EvalSettings:
             raw_dtype=args.raw_dtype,
         ),
         extractor=args.extractor,
+        extractor_backend=args.extractor_backend,
         max_keypoints=args.max_keypoints,
         vocabulary=args.vocabulary,
         bow_vocabulary=args.bow_vocabulary,

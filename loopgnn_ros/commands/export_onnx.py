@@ -45,7 +45,8 @@ def run(args: argparse.Namespace) -> int:
     report = export_xfeat_onnx(Path(weights), Path(out), tuple(args.check_size))
     feats, logits, heatmap = report.max_abs_diff
     _LOG.info(
-        "wrote %s (%.1f MB) from %s (sha256 %s); ORT vs torch max |diff|: feats %.1e, logits %.1e, heatmap %.1e",
+        "wrote %s (%.1f MB) from %s (sha256 %s); ORT vs torch max |diff|: "
+        "feats %.1e, logits %.1e, heatmap %.1e",
         report.path,
         report.size_bytes / 1e6,
         weights,

@@ -123,7 +123,12 @@ def run(args: argparse.Namespace) -> int:
         _LOG.error("--stride and --batch-size must be >= 1")
         return 2
     extractor_name = "orb" if args.bow else args.extractor  # the BoW tree is over ORB, whatever --extractor
-    extractor = create_extractor(extractor_name, max_keypoints=args.max_keypoints, device=args.device)
+    extractor = create_extractor(
+        extractor_name,
+        max_keypoints=args.max_keypoints,
+        device=args.device,
+        backend=args.extractor_backend if extractor_name == "xfeat" else "auto",
+    )
     descriptors: list[np.ndarray] = []
     batch: list[np.ndarray] = []
     n_images = 0

@@ -2,7 +2,8 @@
 
 `add_source_arguments` declares the INPUT sequences, ``--dataset`` (and ``--loop-gt``), how an image
 folder is prepared (``--image-size``, ``--rim-mask``) and, for the commands that extract features,
-``--extractor``, ``--max-keypoints`` and ``--device`` with the defaults of `EvalSettings`.
+``--extractor``, ``--max-keypoints``, ``--device`` and ``--extractor-backend`` with the defaults of
+`EvalSettings`.
 `iter_sequences` loads the inputs through `loopgnn_ros.data.sources.load_sequence`.
 `add_seeds_argument` gives every command the same seed list: ``--seeds 0 1 2`` (``0,1,2`` is read too).
 """
@@ -59,7 +60,7 @@ def add_source_arguments(
         nargs: ``+`` (at least one input) or ``*`` (inputs optional, e.g. beside ``--synthetic``).
         inputs_help: help text of the INPUT positional.
         loop_gt: declare ``--loop-gt`` (the loop matrix of an image folder).
-        features: declare ``--extractor``, ``--max-keypoints`` and ``--device``.
+        features: declare ``--extractor``, ``--max-keypoints``, ``--device`` and ``--extractor-backend``.
     """
     parser.add_argument("inputs", nargs=nargs, type=Path, metavar="INPUT", help=inputs_help)
     parser.add_argument(
@@ -70,6 +71,7 @@ def add_source_arguments(
     _add_image_folder_arguments(parser)
     add_nclt_arguments(parser)
     if features:
+        from loopgnn_ros.core.features.base import BACKENDS
         from loopgnn_ros.learn.methods.settings import EvalSettings
 
         defaults = EvalSettings()
@@ -86,6 +88,13 @@ def add_source_arguments(
             "--device",
             default=defaults.device,
             help="torch device of learned models and deep extractors (default: %(default)s)",
+        )
+        parser.add_argument(
+            "--extractor-backend",
+            choices=BACKENDS,
+            default=defaults.extractor_backend,
+            help="runtime of the XFeat network: auto = onnxruntime when loopgnn_ros/weights/xfeat.onnx "
+            "matches the torch weights, else torch (default: %(default)s)",
         )
 
 

@@ -281,7 +281,12 @@ def run(args: argparse.Namespace) -> int:
         disable_progress_bars()
     if args.threads > 0:
         torch.set_num_threads(args.threads)
-    extractor = create_extractor(args.extractor, max_keypoints=args.max_keypoints, device=args.device)
+    extractor = create_extractor(
+        args.extractor,
+        max_keypoints=args.max_keypoints,
+        device=args.device,
+        backend=args.extractor_backend if args.extractor == "xfeat" else "auto",
+    )
     train, val = _sequence_caches(args, extractor)
     vocabulary, vocab_path = _vocabulary(args, extractor, train)
     retrieval = RetrievalConfig(

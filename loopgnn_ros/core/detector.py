@@ -21,7 +21,7 @@ import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.clique import cosine_similarity
-from loopgnn_ros.core.features import EXTRACTOR_NAMES, Extractor, extractor_metric
+from loopgnn_ros.core.features import BACKENDS, EXTRACTOR_NAMES, Extractor, check_backend, extractor_metric
 from loopgnn_ros.core.index import RetrievalConfig, VladIndex
 from loopgnn_ros.core.loop_rule import VERIFIED_SCORES, LoopRule
 from loopgnn_ros.core.score_quantile import ScoreQuantile
@@ -55,6 +55,9 @@ class DetectorConfig:
 
     Attributes:
         extractor: local feature extractor name.
+        extractor_backend: runtime of XFeat's network: ``auto`` (ONNX Runtime when the shipped ``xfeat.onnx``
+            matches the torch weights, else torch with a warning), ``torch`` or ``onnxruntime`` (an error
+            when it cannot run). Same keypoints, descriptors within ~5e-6 (README "Performance").
         max_keypoints: keypoints per image.
         image_width, image_height: size of the prepared images the features are extracted from; one of them
             0 takes that side from the camera's aspect ratio (`loopgnn_ros.core.image.prepared_size`).
@@ -83,6 +86,11 @@ class DetectorConfig:
     """
 
     extractor: str = setting("xfeat", "local feature extractor", choices=EXTRACTOR_NAMES)
+    extractor_backend: str = setting(
+        "auto",
+        "runtime of the XFeat network (auto: onnxruntime if its .onnx is there, else torch)",
+        choices=BACKENDS,
+    )
     max_keypoints: int = setting(2048, "keypoints per image", low=16, high=16384)
     image_width: int = setting(
         512, "width images are resized to before extraction (px; 0 = from the aspect ratio)", low=0, high=4096
@@ -137,6 +145,7 @@ class DetectorConfig:
 
     def __post_init__(self) -> None:
         validate(self)
+        check_backend(self.extractor, self.extractor_backend)
         sides = (self.image_width, self.image_height)
         if not any(sides) or any(0 < side < 32 for side in sides):
             raise ValueError(f"image_width and image_height must be >= 32, one of them may be 0: got {sides}")

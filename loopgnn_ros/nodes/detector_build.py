@@ -40,7 +40,10 @@ def build_detector(
         )
     vocabulary = VladVocabulary.load(vocab_path)
     extractor = create_extractor(
-        config.extractor, max_keypoints=config.max_keypoints, device=node_config.device
+        config.extractor,
+        max_keypoints=config.max_keypoints,
+        device=node_config.device,
+        backend=config.extractor_backend,
     )
     scorer = create_scorer(config.scorer, node_config.weights_path or None, node_config.device)
     store = MapStore(

@@ -1,23 +1,29 @@
 """Local feature extractors behind one protocol: ``create_extractor(name)``."""
 
 from loopgnn_ros.core.features.base import (
+    BACKENDS,
     EXTRACTOR_NAMES,
     METRICS,
     Extractor,
     ExtractorUnavailableError,
     available_extractors,
+    check_backend,
     create_extractor,
     empty_features,
     extractor_metric,
+    feature_tag,
 )
 
 __all__ = [
+    "BACKENDS",
     "EXTRACTOR_NAMES",
     "METRICS",
     "Extractor",
     "ExtractorUnavailableError",
     "available_extractors",
+    "check_backend",
     "create_extractor",
     "empty_features",
     "extractor_metric",
+    "feature_tag",
 ]

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
+from torch.nn import functional
 
 from loopgnn_ros.core.features.xfeat_onnx import (
     INPUT_NAME,
@@ -59,7 +59,9 @@ def exportable_network(weights: Path) -> torch.nn.Module:
 
     class _ExportableXFeat(XFeatModel):  # type: ignore[misc]
         def _unfold2d(self, x: torch.Tensor, ws: int = 2) -> torch.Tensor:
-            return F.pixel_unshuffle(x, ws)  # [B x C x H x W] -> [B x C*ws*ws x H/ws x W/ws], unfold's order
+            return functional.pixel_unshuffle(
+                x, ws
+            )  # [B x C x H x W] -> [B x C*ws*ws x H/ws x W/ws], unfold's order
 
         def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
             x1 = self.block1(x)
@@ -67,8 +69,8 @@ def exportable_network(weights: Path) -> torch.nn.Module:
             x3 = self.block3(x2)
             x4 = self.block4(x3)
             x5 = self.block5(x4)
-            x4 = F.interpolate(x4, (x3.shape[-2], x3.shape[-1]), mode="bilinear")
-            x5 = F.interpolate(x5, (x3.shape[-2], x3.shape[-1]), mode="bilinear")
+            x4 = functional.interpolate(x4, (x3.shape[-2], x3.shape[-1]), mode="bilinear")
+            x5 = functional.interpolate(x5, (x3.shape[-2], x3.shape[-1]), mode="bilinear")
             feats = self.block_fusion(x3 + x4 + x5)
             return feats, self.keypoint_head(self._unfold2d(x, ws=8)), self.heatmap_head(feats)
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from loopgnn_ros.core.features.base import check_backend
 from loopgnn_ros.core.index import RetrievalConfig
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
 from loopgnn_ros.core.store import DESCRIPTOR_DTYPES
@@ -20,6 +21,8 @@ class BenchConfig:
     Attributes:
         sizes: map sizes (keyframes) at which latency is measured.
         extractor: local feature extractor.
+        extractor_backend: the detector's ``extractor_backend`` (XFeat's network runtime); the results
+            name the one that ran (``extractor_backend`` in the JSON).
         max_keypoints: keypoints per image.
         scorer: clique scorer (``loopgnn`` uses the shipped checkpoint, else a randomly initialised
             network of the same architecture: the same cost, meaningless scores).
@@ -52,6 +55,7 @@ class BenchConfig:
 
     sizes: tuple[int, ...] = (1000, 10000, 50000)
     extractor: str = "xfeat"
+    extractor_backend: str = "auto"
     max_keypoints: int = 2048
     scorer: str = "loopgnn"
     base_frames: int = 120
@@ -89,6 +93,7 @@ class BenchConfig:
             raise ValueError(
                 f"descriptor_dtype must be one of {DESCRIPTOR_DTYPES}, got {self.descriptor_dtype}"
             )
+        check_backend(self.extractor, self.extractor_backend)
         RetrievalConfig(search=self.search, rerank=self.rerank, raw_dtype=self.raw_dtype)  # checks them
         lo, hi = self.keep_fraction
         if not 0.0 < lo <= hi <= 1.0:

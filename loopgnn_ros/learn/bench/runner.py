@@ -255,11 +255,14 @@ def run_bench(config: BenchConfig, live: LiveConfig | None = None) -> dict[str, 
     _limit_threads(config.num_threads)
     started = time.perf_counter()
     vocabulary = VladVocabulary.load(shipped_vocabulary_path(config.extractor))
-    extractor = create_extractor(config.extractor, max_keypoints=config.max_keypoints)
+    extractor = create_extractor(
+        config.extractor, max_keypoints=config.max_keypoints, backend=config.extractor_backend
+    )
     scorer, weights = _make_scorer(config.scorer)
     source = render_source(config, extractor, live_frames=live.rendered_frames if live else 0)
     detector_config = DetectorConfig(
         extractor=config.extractor,
+        extractor_backend=config.extractor_backend,
         retrieval=RetrievalConfig(search=config.search, rerank=config.rerank, raw_dtype=config.raw_dtype),
         max_keypoints=config.max_keypoints,
         scorer=scorer.name,
@@ -276,6 +279,7 @@ def run_bench(config: BenchConfig, live: LiveConfig | None = None) -> dict[str, 
     results: dict[str, Any] = {
         "schema_version": BENCH_SCHEMA_VERSION,
         "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(config).items()},
+        "extractor_backend": getattr(extractor, "backend", "torch"),
         "scorer": scorer.name,
         "scorer_weights": weights,
         "detector_config": {

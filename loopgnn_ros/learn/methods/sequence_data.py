@@ -19,6 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.clique import cosine_similarity
+from loopgnn_ros.core.features import feature_tag
 from loopgnn_ros.core.index import RetrievalConfig, neighbourhood
 from loopgnn_ros.core.types import CameraIntrinsics, Features, Keyframe
 from loopgnn_ros.data.cache import LEGACY_PREPARED_SIZE
@@ -137,7 +138,8 @@ class SequenceData:
         digest = hashlib.sha1(self.stamps.tobytes()).hexdigest()[:10]
         size = (self.sequence.intrinsics.width, self.sequence.intrinsics.height)
         at = "" if size == LEGACY_PREPARED_SIZE else f"_{size[0]}x{size[1]}"  # names before sizes: 512x512
-        name = f"features_{extractor}_{self.settings.max_keypoints}{at}_{digest}.npz"
+        tag = feature_tag(extractor, self._backend(extractor), self.settings.device)
+        name = f"features_{tag}_{self.settings.max_keypoints}{at}_{digest}.npz"
         entry = getattr(self.sequence, "cache_path", None)  # DATA-IO's keyframe cache entry
         if entry is not None:
             return Path(entry) / name
@@ -145,16 +147,24 @@ class SequenceData:
             return None
         return Path(self.settings.cache_dir) / safe_name(self.name) / name
 
+    def _backend(self, extractor: str) -> str:
+        """Return the evaluation's ``extractor_backend`` for XFeat; the others have one runtime."""
+        return self.settings.extractor_backend if extractor == "xfeat" else "auto"
+
     def _extract(self, extractor_name: str) -> list[Features]:
         import time
 
         from loopgnn_ros.core.features import ExtractorUnavailableError, create_extractor
+        from loopgnn_ros.core.features.xfeat_onnx import OnnxUnavailableError
 
         try:
             extractor = create_extractor(
-                extractor_name, max_keypoints=self.settings.max_keypoints, device=self.settings.device
+                extractor_name,
+                max_keypoints=self.settings.max_keypoints,
+                device=self.settings.device,
+                backend=self._backend(extractor_name),
             )
-        except (ExtractorUnavailableError, ValueError) as exc:
+        except (ExtractorUnavailableError, OnnxUnavailableError, ValueError) as exc:
             raise MethodUnavailableError(f"extractor {extractor_name!r} is unavailable: {exc}") from exc
         tic = time.perf_counter()
         feats: list[Features] = []
@@ -282,14 +292,15 @@ class SequenceData:
             features = self._cache_path(extractor)
             path = None
             if features is not None:
+                tag = feature_tag(extractor, self._backend(extractor), self.settings.device)
                 key = verification_key(
                     self.stamps,
-                    extractor,
+                    tag,
                     self.settings.max_keypoints,
                     self.sequence.intrinsics.matrix,
                     self.settings.verification,
                 )
-                path = features.with_name(f"verify_{extractor}_{key}.npz")
+                path = features.with_name(f"verify_{tag}_{key}.npz")
             self._verified[extractor] = VerificationCache(path)
         return self._verified[extractor]
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from loopgnn_ros.core.features.base import BACKENDS
 from loopgnn_ros.core.index import RetrievalConfig
 from loopgnn_ros.core.loop_rule import LoopRule
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
@@ -32,6 +33,8 @@ class EvalSettings:
         retrieval: VLAD neighbourhood (ratio, floor, cap, recent window).
         verification: matching and RANSAC settings.
         extractor: local features of the VLAD / GNN / RANSAC methods (``bow`` always uses ORB).
+        extractor_backend: XFeat's network runtime, ``auto`` | ``torch`` | ``onnxruntime`` (the detector's
+            ``extractor_backend``); the feature cache keeps the two runtimes' features apart.
         max_keypoints: keypoints per image.
         vocabulary: VLAD vocabulary path; None = the shipped one of ``extractor``.
         bow_vocabulary: BoW tree path; None = the shipped one, else fitted on the evaluated frames.
@@ -58,6 +61,7 @@ class EvalSettings:
     retrieval: RetrievalConfig = field(default_factory=RetrievalConfig)
     verification: VerificationConfig = field(default_factory=VerificationConfig)
     extractor: str = "xfeat"
+    extractor_backend: str = "auto"
     max_keypoints: int = 2048
     vocabulary: Path | None = None
     bow_vocabulary: Path | None = None
@@ -78,6 +82,8 @@ class EvalSettings:
             raise ValueError(f"protocol must be one of {PROTOCOLS}, not {self.protocol!r}")
         if not 0.0 <= self.ransac_fraction <= 1.0:
             raise ValueError(f"ransac_fraction must be in [0, 1], got {self.ransac_fraction}")
+        if self.extractor_backend not in BACKENDS:
+            raise ValueError(f"extractor_backend must be one of {BACKENDS}, not {self.extractor_backend!r}")
         if self.verification_threads < 1:
             raise ValueError(f"verification_threads must be >= 1, got {self.verification_threads}")
 
