@@ -112,8 +112,8 @@ def test_xfeat_channels_last_gives_the_keypoints_of_the_default_layout(textured)
     rng = np.random.default_rng(3)
     wide = cv2.resize(rng.integers(0, 256, (36, 64, 3), dtype=np.uint8), (512, 288))  # TD2's aspect
     for image in (textured, wide):
-        fast = XFeatExtractor(max_keypoints=2048).extract(image)
-        before = XFeatExtractor(max_keypoints=2048, channels_last=False).extract(image)
+        fast = XFeatExtractor(max_keypoints=2048, backend="torch").extract(image)
+        before = XFeatExtractor(max_keypoints=2048, channels_last=False, backend="torch").extract(image)
         assert len(fast) == len(before) > 100
         # same set of keypoints (the order of near-equal scores may differ), same descriptors at them
         dist = np.abs(fast.keypoints[:, None, :] - before.keypoints[None, :, :]).max(axis=2)
