@@ -220,6 +220,7 @@ def _live_config(args: argparse.Namespace) -> LiveConfig:
         rates=args.live_rates or (() if quick else LIVE_RATES),
         modes=tuple(LiveMode.parse(mode) for mode in modes),
         max_runs=_QUICK_LIVE_RUNS if quick else defaults.max_runs,
+        extractor_backend=args.extractor_backend,
     )
 
 

@@ -56,7 +56,8 @@ def test_pixel_unshuffle_is_the_keypoint_heads_unfold():
     from loopgnn_ros.core.features.xfeat_export import exportable_network
 
     x = torch.rand(2, 1, 64, 96)
-    assert torch.equal(XFeatModel()._unfold2d(x, ws=8), exportable_network(shipped_xfeat_weights())._unfold2d(x, 8))
+    exported = exportable_network(shipped_xfeat_weights())
+    assert torch.equal(XFeatModel()._unfold2d(x, ws=8), exported._unfold2d(x, 8))
 
 
 @pytest.mark.parametrize(
@@ -133,7 +134,7 @@ def test_other_torch_weights_refuse_the_shipped_onnx(tmp_path):
 
 def test_the_backend_setting_is_validated():
     assert DetectorConfig().extractor_backend == "auto"
-    with pytest.raises(ValueError, match="extractor_backend='tensorrt' is not one of auto, torch, onnxruntime"):
+    with pytest.raises(ValueError, match="'tensorrt' is not one of auto, torch, onnxruntime"):
         DetectorConfig(extractor_backend="tensorrt")
     with pytest.raises(ValueError, match="xfeat only"):
         DetectorConfig(extractor="orb", extractor_backend="onnxruntime")

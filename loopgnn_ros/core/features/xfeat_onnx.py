@@ -75,7 +75,7 @@ def weights_sha256(path: Path) -> str:
 
 
 def _session_options(num_threads: int) -> Any:
-    """Return ORT session options: ``num_threads`` intra-op threads, one inter-op, sequential, ALL opts."""
+    """Return ORT session options: ``num_threads`` non-spinning intra-op threads, sequential, ALL opts."""
     import onnxruntime as ort
 
     options = ort.SessionOptions()
@@ -84,6 +84,9 @@ def _session_options(num_threads: int) -> Any:
     options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
     options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
     options.log_severity_level = 3  # errors only: ORT's warnings are about its own graph rewrites
+    # idle pool threads sleep instead of spinning: spinning ones took the shared cores from the
+    # verification thread and from torch (README "Performance", extraction)
+    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
     return options
 
 

@@ -87,6 +87,7 @@ class LiveConfig:
         queue_size: the node's work queue (its default: a sustained overload shows as drops within seconds).
         startup_timeout_s: wait at most this long for the node's first diagnostics.
         settle_timeout_s: after the replay ends, wait at most this long for the queue to drain.
+        extractor_backend: the node's ``extractor_backend`` (XFeat's network runtime).
     """
 
     frames: int = 300
@@ -98,6 +99,7 @@ class LiveConfig:
     queue_size: int = 8
     startup_timeout_s: float = 90.0
     settle_timeout_s: float = 60.0
+    extractor_backend: str = "auto"
 
     @property
     def rendered_frames(self) -> int:
@@ -212,14 +214,15 @@ def _stop(process: subprocess.Popen[bytes]) -> None:
             process.wait()
 
 
-def _detector_args(dataset: Any, weights: Path | None, queue_size: int, mode: LiveMode) -> list[str]:
+def _detector_args(dataset: Any, weights: Path | None, config: LiveConfig, mode: LiveMode) -> list[str]:
     params: dict[str, object] = {
+        "extractor_backend": config.extractor_backend,
         "image_topic": dataset.topics.image,
         "camera_info_topic": dataset.topics.camera_info,
         "odometry_topic": dataset.topics.odometry,
         "valid_rows": int(dataset.valid_rows),
         "keyframe_distance_m": 0.01,
-        "queue_size": int(queue_size),
+        "queue_size": int(config.queue_size),
         "num_threads": 1,
         "diagnostics_period_s": 0.25,
         "pipeline": str(mode.pipelined).lower(),
@@ -274,7 +277,7 @@ def _one_rate(setup: _Setup, rate_kf_s: float, mode: LiveMode) -> dict[str, Any]
     monitor = setup.monitor
     monitor.reset()
     log = (setup.log_dir / f"detector_{rate_kf_s:.2f}_{mode.name.replace(':', '_')}.log").open("wb")
-    args = _detector_args(setup.dataset, setup.weights, setup.config.queue_size, mode)
+    args = _detector_args(setup.dataset, setup.weights, setup.config, mode)
     detector = subprocess.Popen(
         [sys.executable, "-c", _DETECTOR, *args], env=setup.env, stdout=log, stderr=subprocess.STDOUT
     )
