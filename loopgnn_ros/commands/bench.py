@@ -13,6 +13,7 @@ from loopgnn_ros.core.index import RAW_DTYPES, SEARCHES
 from loopgnn_ros.core.store import DESCRIPTOR_DTYPES
 
 if TYPE_CHECKING:
+    from loopgnn_ros.learn.bench import BenchConfig
     from loopgnn_ros.learn.bench.live import LiveConfig
 
 __all__ = ["LIVE_MODES", "LIVE_RATES", "QUICK_SIZES", "add_arguments", "run"]
@@ -62,6 +63,19 @@ def _modes(text: str) -> tuple[str, ...]:
     return modes
 
 
+def _add_extractor_arguments(parser: argparse.ArgumentParser, defaults: BenchConfig) -> None:
+    """Add ``--extractor`` and ``--extractor-backend``."""
+    parser.add_argument(
+        "--extractor", default=defaults.extractor, help="local feature extractor (default %(default)s)"
+    )
+    parser.add_argument(
+        "--extractor-backend",
+        choices=BACKENDS,
+        default=defaults.extractor_backend,
+        help="runtime of the XFeat network (the detector's extractor_backend; default %(default)s)",
+    )
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the bench options to ``parser``."""
     from loopgnn_ros.learn.bench import BenchConfig
@@ -73,15 +87,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--sizes", type=_sizes, default=None, help=f"map sizes in keyframes (default {sizes})"
     )
-    parser.add_argument(
-        "--extractor", default=defaults.extractor, help="local feature extractor (default %(default)s)"
-    )
-    parser.add_argument(
-        "--extractor-backend",
-        choices=BACKENDS,
-        default=defaults.extractor_backend,
-        help="runtime of the XFeat network (the detector's extractor_backend; default %(default)s)",
-    )
+    _add_extractor_arguments(parser, defaults)
     parser.add_argument("--scorer", default=defaults.scorer, help="clique scorer (default %(default)s)")
     parser.add_argument("--base-frames", type=int, default=None, help="distinct rendered map frames")
     parser.add_argument("--queries", type=int, default=None, help="query keyframes per map size")

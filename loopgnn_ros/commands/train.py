@@ -262,11 +262,19 @@ def _model(
     return model, model.config
 
 
+def _extractor(args: argparse.Namespace) -> Any:
+    """Return the extractor the flags ``--extractor``, ``--max-keypoints``, ``--device`` etc. ask for."""
+    from loopgnn_ros.core.features import create_extractor
+
+    return create_extractor(
+        args.extractor, max_keypoints=args.max_keypoints, device=args.device, backend=args.extractor_backend
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     """Build the training data, train, and save the checkpoint; return the exit code."""
     import torch
 
-    from loopgnn_ros.core.features import create_extractor
     from loopgnn_ros.core.model import save_checkpoint
     from loopgnn_ros.core.model.checkpoint import file_sha256
     from loopgnn_ros.learn.dataset import build_pools
@@ -281,12 +289,7 @@ def run(args: argparse.Namespace) -> int:
         disable_progress_bars()
     if args.threads > 0:
         torch.set_num_threads(args.threads)
-    extractor = create_extractor(
-        args.extractor,
-        max_keypoints=args.max_keypoints,
-        device=args.device,
-        backend=args.extractor_backend if args.extractor == "xfeat" else "auto",
-    )
+    extractor = _extractor(args)
     train, val = _sequence_caches(args, extractor)
     vocabulary, vocab_path = _vocabulary(args, extractor, train)
     retrieval = RetrievalConfig(

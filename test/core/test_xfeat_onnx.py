@@ -11,8 +11,8 @@ import pytest
 import torch
 
 from loopgnn_ros.core.detector import DetectorConfig
-from loopgnn_ros.core.features import create_extractor, feature_tag
-from loopgnn_ros.core.features.xfeat import XFeatExtractor, shipped_xfeat_weights
+from loopgnn_ros.core.features import create_extractor
+from loopgnn_ros.core.features.xfeat import XFeatExtractor, feature_tag, shipped_xfeat_weights
 from loopgnn_ros.core.features.xfeat_onnx import (
     METADATA_WEIGHTS_SHA,
     OnnxUnavailableError,
@@ -149,9 +149,8 @@ def test_the_backend_setting_is_validated():
 
 
 def test_the_feature_cache_tells_the_runtimes_apart():
-    assert feature_tag("xfeat", "auto") == feature_tag("xfeat", "onnxruntime") == "xfeat-onnxruntime"
-    assert feature_tag("xfeat", "torch") == "xfeat"  # the name caches had before the ONNX backend
-    assert feature_tag("orb", "auto") == "orb"
+    assert feature_tag("auto") == feature_tag("onnxruntime") == "xfeat-onnxruntime"
+    assert feature_tag("torch") == feature_tag("auto", "cuda") == "xfeat"  # the name before the ONNX backend
 
 
 def test_export_onnx_writes_a_checked_file(tmp_path):

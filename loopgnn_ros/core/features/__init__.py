@@ -11,7 +11,6 @@ from loopgnn_ros.core.features.base import (
     create_extractor,
     empty_features,
     extractor_metric,
-    feature_tag,
 )
 
 __all__ = [
@@ -25,5 +24,4 @@ __all__ = [
     "create_extractor",
     "empty_features",
     "extractor_metric",
-    "feature_tag",
 ]

@@ -21,7 +21,6 @@ __all__ = [
     "create_extractor",
     "empty_features",
     "extractor_metric",
-    "feature_tag",
     "truncate_features",
 ]
 
@@ -135,20 +134,6 @@ def check_backend(name: str, backend: str) -> None:
         raise ValueError(f"extractor_backend={backend!r} is not one of {', '.join(BACKENDS)}")
     if backend == "onnxruntime" and name != "xfeat":
         raise ValueError(f"extractor_backend=onnxruntime exists for xfeat only, not for {name!r}")
-
-
-def feature_tag(name: str, backend: str = "auto", device: str = "cpu") -> str:
-    """Return the name that features of ``name`` built on ``backend`` are cached under.
-
-    ``xfeat-onnxruntime`` when XFeat's network would run in ONNX Runtime (its descriptors differ from
-    torch's by ~5e-6, so the two never share a cache entry), else ``name``.
-    """
-    check_backend(name, backend)
-    if name != "xfeat" or backend == "torch":
-        return name
-    from loopgnn_ros.core.features.xfeat import xfeat_backend
-
-    return name if xfeat_backend(backend, device) == "torch" else f"{name}-onnxruntime"
 
 
 def available_extractors() -> tuple[str, ...]:

@@ -22,7 +22,7 @@ from loopgnn_ros.core.features.xfeat_onnx import (
 )
 from loopgnn_ros.core.types import Features
 
-__all__ = ["XFeatExtractor", "shipped_xfeat_weights", "xfeat_backend"]
+__all__ = ["XFeatExtractor", "feature_tag", "shipped_xfeat_weights", "xfeat_backend"]
 
 _LOG = logging.getLogger(__name__)
 
@@ -46,6 +46,15 @@ def xfeat_backend(backend: str, device: str = "cpu") -> str:
         ValueError, OnnxUnavailableError: as `loopgnn_ros.core.features.xfeat_onnx.resolve_backend`.
     """
     return resolve_backend(backend, device, shipped_onnx_path(), shipped_xfeat_weights())
+
+
+def feature_tag(backend: str, device: str = "cpu") -> str:
+    """Return the name XFeat features made on ``backend`` are cached under.
+
+    ``xfeat-onnxruntime`` when the network would run in ONNX Runtime (descriptors differ from torch's by
+    ~5e-6, so the two runtimes never share a cache entry), else ``xfeat`` (the name before the ONNX backend).
+    """
+    return "xfeat" if xfeat_backend(backend, device) == "torch" else "xfeat-onnxruntime"
 
 
 class XFeatExtractor:

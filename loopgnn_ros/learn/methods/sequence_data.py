@@ -19,7 +19,6 @@ import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.clique import cosine_similarity
-from loopgnn_ros.core.features import feature_tag
 from loopgnn_ros.core.index import RetrievalConfig, neighbourhood
 from loopgnn_ros.core.types import CameraIntrinsics, Features, Keyframe
 from loopgnn_ros.data.cache import LEGACY_PREPARED_SIZE
@@ -138,7 +137,7 @@ class SequenceData:
         digest = hashlib.sha1(self.stamps.tobytes()).hexdigest()[:10]
         size = (self.sequence.intrinsics.width, self.sequence.intrinsics.height)
         at = "" if size == LEGACY_PREPARED_SIZE else f"_{size[0]}x{size[1]}"  # names before sizes: 512x512
-        tag = feature_tag(extractor, self._backend(extractor), self.settings.device)
+        tag = self._tag(extractor)
         name = f"features_{tag}_{self.settings.max_keypoints}{at}_{digest}.npz"
         entry = getattr(self.sequence, "cache_path", None)  # DATA-IO's keyframe cache entry
         if entry is not None:
@@ -146,6 +145,14 @@ class SequenceData:
         if self.settings.cache_dir is None:
             return None
         return Path(self.settings.cache_dir) / safe_name(self.name) / name
+
+    def _tag(self, extractor: str) -> str:
+        """Return the name ``extractor``'s features are cached under (XFeat's names its runtime)."""
+        if extractor != "xfeat":
+            return extractor
+        from loopgnn_ros.core.features.xfeat import feature_tag
+
+        return feature_tag(self.settings.extractor_backend, self.settings.device)
 
     def _backend(self, extractor: str) -> str:
         """Return the evaluation's ``extractor_backend`` for XFeat; the others have one runtime."""
@@ -292,7 +299,7 @@ class SequenceData:
             features = self._cache_path(extractor)
             path = None
             if features is not None:
-                tag = feature_tag(extractor, self._backend(extractor), self.settings.device)
+                tag = self._tag(extractor)
                 key = verification_key(
                     self.stamps,
                     tag,
