@@ -156,7 +156,10 @@ def test_feature_file_names_carry_a_new_size(tmp_path: Path) -> None:
             gt_poses=None,
             loop_gt=None,
         )
-        data = SequenceData(seq, EvalSettings(cache_dir=tmp_path / "c"), np.zeros((2, 2), bool))
-        names.append(data._cache_path("xfeat").name)
+        for backend in ("torch", "onnxruntime"):
+            settings = EvalSettings(cache_dir=tmp_path / "c", extractor_backend=backend)
+            names.append(SequenceData(seq, settings, np.zeros((2, 2), bool))._cache_path("xfeat").name)
     assert names[0].startswith("features_xfeat_2048_") and "512x" not in names[0]  # the old name
-    assert names[1].startswith("features_xfeat_2048_512x288_")
+    assert names[1].startswith("features_xfeat-onnxruntime_2048_") and "512x" not in names[1]
+    assert names[2].startswith("features_xfeat_2048_512x288_")
+    assert names[3].startswith("features_xfeat-onnxruntime_2048_512x288_")
