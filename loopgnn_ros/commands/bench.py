@@ -8,10 +8,12 @@ import logging
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from loopgnn_ros.core.features.base import BACKENDS
 from loopgnn_ros.core.index import RAW_DTYPES, SEARCHES
 from loopgnn_ros.core.store import DESCRIPTOR_DTYPES
 
 if TYPE_CHECKING:
+    from loopgnn_ros.learn.bench import BenchConfig
     from loopgnn_ros.learn.bench.live import LiveConfig
 
 __all__ = ["LIVE_MODES", "LIVE_RATES", "QUICK_SIZES", "add_arguments", "run"]
@@ -61,6 +63,19 @@ def _modes(text: str) -> tuple[str, ...]:
     return modes
 
 
+def _add_extractor_arguments(parser: argparse.ArgumentParser, defaults: BenchConfig) -> None:
+    """Add ``--extractor`` and ``--extractor-backend``."""
+    parser.add_argument(
+        "--extractor", default=defaults.extractor, help="local feature extractor (default %(default)s)"
+    )
+    parser.add_argument(
+        "--extractor-backend",
+        choices=BACKENDS,
+        default=defaults.extractor_backend,
+        help="runtime of the XFeat network (the detector's extractor_backend; default %(default)s)",
+    )
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the bench options to ``parser``."""
     from loopgnn_ros.learn.bench import BenchConfig
@@ -72,9 +87,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--sizes", type=_sizes, default=None, help=f"map sizes in keyframes (default {sizes})"
     )
-    parser.add_argument(
-        "--extractor", default=defaults.extractor, help="local feature extractor (default %(default)s)"
-    )
+    _add_extractor_arguments(parser, defaults)
     parser.add_argument("--scorer", default=defaults.scorer, help="clique scorer (default %(default)s)")
     parser.add_argument("--base-frames", type=int, default=None, help="distinct rendered map frames")
     parser.add_argument("--queries", type=int, default=None, help="query keyframes per map size")
@@ -175,6 +188,7 @@ def run(args: argparse.Namespace) -> int:
         config = BenchConfig(
             sizes=tuple(sizes),
             extractor=args.extractor,
+            extractor_backend=args.extractor_backend,
             scorer=args.scorer,
             base_frames=base_frames,
             queries=queries,
@@ -212,6 +226,7 @@ def _live_config(args: argparse.Namespace) -> LiveConfig:
         rates=args.live_rates or (() if quick else LIVE_RATES),
         modes=tuple(LiveMode.parse(mode) for mode in modes),
         max_runs=_QUICK_LIVE_RUNS if quick else defaults.max_runs,
+        extractor_backend=args.extractor_backend,
     )
 
 

@@ -137,7 +137,8 @@ class SequenceData:
         digest = hashlib.sha1(self.stamps.tobytes()).hexdigest()[:10]
         size = (self.sequence.intrinsics.width, self.sequence.intrinsics.height)
         at = "" if size == LEGACY_PREPARED_SIZE else f"_{size[0]}x{size[1]}"  # names before sizes: 512x512
-        name = f"features_{extractor}_{self.settings.max_keypoints}{at}_{digest}.npz"
+        tag = self._tag(extractor)
+        name = f"features_{tag}_{self.settings.max_keypoints}{at}_{digest}.npz"
         entry = getattr(self.sequence, "cache_path", None)  # DATA-IO's keyframe cache entry
         if entry is not None:
             return Path(entry) / name
@@ -145,16 +146,32 @@ class SequenceData:
             return None
         return Path(self.settings.cache_dir) / safe_name(self.name) / name
 
+    def _tag(self, extractor: str) -> str:
+        """Return the name ``extractor``'s features are cached under (XFeat's names its runtime)."""
+        if extractor != "xfeat":
+            return extractor
+        from loopgnn_ros.core.features.xfeat import feature_tag
+
+        return feature_tag(self.settings.extractor_backend, self.settings.device)
+
+    def _backend(self, extractor: str) -> str:
+        """Return the evaluation's ``extractor_backend`` for XFeat; the others have one runtime."""
+        return self.settings.extractor_backend if extractor == "xfeat" else "auto"
+
     def _extract(self, extractor_name: str) -> list[Features]:
         import time
 
         from loopgnn_ros.core.features import ExtractorUnavailableError, create_extractor
+        from loopgnn_ros.core.features.xfeat_onnx import OnnxUnavailableError
 
         try:
             extractor = create_extractor(
-                extractor_name, max_keypoints=self.settings.max_keypoints, device=self.settings.device
+                extractor_name,
+                max_keypoints=self.settings.max_keypoints,
+                device=self.settings.device,
+                backend=self._backend(extractor_name),
             )
-        except (ExtractorUnavailableError, ValueError) as exc:
+        except (ExtractorUnavailableError, OnnxUnavailableError, ValueError) as exc:
             raise MethodUnavailableError(f"extractor {extractor_name!r} is unavailable: {exc}") from exc
         tic = time.perf_counter()
         feats: list[Features] = []
@@ -282,14 +299,15 @@ class SequenceData:
             features = self._cache_path(extractor)
             path = None
             if features is not None:
+                tag = self._tag(extractor)
                 key = verification_key(
                     self.stamps,
-                    extractor,
+                    tag,
                     self.settings.max_keypoints,
                     self.sequence.intrinsics.matrix,
                     self.settings.verification,
                 )
-                path = features.with_name(f"verify_{extractor}_{key}.npz")
+                path = features.with_name(f"verify_{tag}_{key}.npz")
             self._verified[extractor] = VerificationCache(path)
         return self._verified[extractor]
 
