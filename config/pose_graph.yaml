@@ -19,6 +19,7 @@ pose_graph:
     outlier_guard: gnc  # outlier guard on loop closures (gnc | none)
     gnc_inlier_probability: 0.99  # chi-square quantile of the per-loop inlier threshold (0, 1)
     guard_window: 30  # outlier guard: keyframes either side of a new loop's ends it checks and judges (0: all) [0, inf)
+    loop_redundancy_hops: 0  # a loop whose keyframes odometry and accepted loops already join within this many factors is kept in the file but not inserted (0: insert every loop) [0, 16]
     relinearize_threshold: 0.01  # iSAM2 relinearisation threshold [0, inf)
     relinearize_skip: 1  # iSAM2: relinearise every this many updates [1, inf)
     extra_isam2_updates: 2  # extra iSAM2 iterations after a loop changes the graph [0, inf)
