@@ -3,7 +3,7 @@
 Wiring only: the graph is :class:`loopgnn_ros.core.posegraph.PoseGraph`. Parameters mirror
 :class:`PoseGraphConfig` and :class:`PoseGraphNodeConfig` one-to-one (see ``config/pose_graph.yaml``).
 The callbacks only queue (:class:`~loopgnn_ros.nodes.pose_graph_inbox.Inbox`); a worker thread drains
-the queue in batches, so a keyframe's loop closures enter the graph in one update and the graph never
+the queue in batches, each keyframe followed by its loop closures in one update, and the graph never
 falls more than ``max_queued_loops`` closures behind. ``/diagnostics`` reports the backlog. A keyframe
 starts a new odometry session when its ``session`` field changes or when the node itself sees the odometry
 reset between keyframes (the same :mod:`loopgnn_ros.core.sessions` rule as the detector's); sessions not yet
@@ -151,7 +151,15 @@ class PoseGraphNode(Node):
                 self.inbox.done()
 
     def _apply(self, batch: Batch) -> bool:
-        """Add a batch's keyframes, then its loop closures in one update; return True if the graph changed."""
+        """Add a batch to the graph; return True if the graph changed.
+
+        Each keyframe is followed by its own loop closures in one update, so a batch that built up while
+        the graph was behind is judged keyframe by keyframe, on local windows, as it would have been live;
+        closures of keyframes already in the graph go in last, in one update.
+        """
+        by_query: dict[int, list[Any]] = {}
+        for closure in self._closures(batch.loops):
+            by_query.setdefault(int(closure.query_id), []).append(closure)
         changed = False
         for msg in batch.keyframes:
             try:
@@ -160,8 +168,18 @@ class PoseGraphNode(Node):
                 self._skip("invalid_keyframe", str(exc))
             except RuntimeError as exc:  # gtsam (e.g. an indeterminant system): keep the node alive
                 self._skip("graph_error", f"keyframe {msg.id}: {exc}")
+            own = by_query.pop(int(msg.id), None)
+            if own:
+                changed |= self._add_loops(own)
+        rest = [closure for group in by_query.values() for closure in group]
+        if rest:
+            changed |= self._add_loops(rest)
+        return changed
+
+    def _closures(self, msgs: Sequence[Any]) -> list[Any]:
+        """Return the valid loop closures of the messages (invalid ones are skipped and counted)."""
         closures = []
-        for msg in batch.loops:
+        for msg in msgs:
             try:
                 closure = ma.loop_closure_from_msg(msg)
                 PoseGraph.check_loop(closure)
@@ -171,13 +189,15 @@ class PoseGraphNode(Node):
             if self.node_config.extrinsic_from_messages:
                 self._adopt_extrinsic(msg)
             closures.append(closure)
-        if not closures:
-            return changed
+        return closures
+
+    def _add_loops(self, closures: Sequence[Any]) -> bool:
+        """Add loop closures in one update; return True if any entered the graph."""
         try:
             outcomes = self.graph.add_loops(closures)
         except RuntimeError as exc:
             self._skip("graph_error", f"{len(closures)} loop closures: {exc}")
-            return changed
+            return False
         added = sum(o is LoopOutcome.ADDED for o in outcomes)
         pending = sum(o is LoopOutcome.PENDING for o in outcomes)
         stats = self.graph.stats
@@ -185,9 +205,9 @@ class PoseGraphNode(Node):
             "info",
             f"{added} of {len(closures)} loop closures added in one update ({pending} wait for their "
             f"keyframes); {stats.loops_rejected} of {stats.loops} rejected by the guard; "
-            f"{self.inbox.queued_loops - len(closures)} queued",
+            f"{self.inbox.queued_loops} queued",
         )
-        return changed or added > 0
+        return added > 0
 
     def _in_session(self, keyframe: Any, msg: Any) -> Any:
         """Return the keyframe in the graph's session: a new one when the detector's or ours begins."""
