@@ -215,15 +215,16 @@ class LoopSolver:
             return False
         probability = self.config.gnc_inlier_probability
         values = self.values_at({k for loop in bad for k in loop_keys(loop)})
-        for loop in bad:
+        errors = [float(loop.gaussian.error(values)) for loop in bad]
+        for loop, error in zip(bad, errors, strict=True):
             threshold = inlier_threshold(probability, int(loop.gaussian.dim()))
-            if loop.gaussian.error(values) <= QUICK_REJECT_MARGIN * threshold:
+            if error <= QUICK_REJECT_MARGIN * threshold:
                 return False
             if not all(self.index.looped_before(k, fresh) for k in loop_keys(loop)):
                 return False
-        for loop in bad:
+        for loop, error in zip(bad, errors, strict=True):
             loop.judged = True
-            loop.judged_error = float(loop.gaussian.error(values))
+            loop.judged_error = error
         self.stats.quick_rejections += len(bad)
         self._activate([], bad)
         self._refine()
@@ -294,13 +295,13 @@ class LoopSolver:
         Returns:
             The positions in :attr:`base_factors` and the loops of the contradicting factors.
         """
-        base = [self.base_factors[p] for p in sorted(positions)]
+        ordered = sorted(positions)
+        base = [self.base_factors[p] for p in ordered]
         loops = [loop for loop in self.index.loops_touching(positions) if not loop.failed]
         keys = {k for factor in base for k in factor_keys(factor)}
         keys.update(k for loop in loops for k in loop_keys(loop))
         probability = self.config.gnc_inlier_probability
         bad_base, bad_loops = inconsistent_factors(base, loops, self.values_at(keys), probability)
-        ordered = sorted(positions)
         return [ordered[i] for i in bad_base], bad_loops
 
     def _anchor(self, key: int) -> Any:

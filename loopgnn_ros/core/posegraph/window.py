@@ -91,20 +91,20 @@ class GraphIndex:
         """Return True if a path of at most ``hops`` factors joins keys ``a`` and ``b``.
 
         The path may use odometry factors and loops that are active or in ``extra`` (by ``id``: the loops
-        of the batch in work); a breadth-first search from both ends, bounded by ``hops``.
+        of the batch in work); a breadth-first search from ``a``, bounded by ``hops``.
         """
         if a not in self._position or b not in self._position:
             return False
-        seen = {a: 0}
+        seen = {a}
         frontier = [a]
-        for depth in range(1, hops + 1):
+        for _ in range(hops):
             nxt: list[int] = []
             for key in frontier:
                 for other in self._neighbours(key, base_factors, extra):
                     if other == b:
                         return True
                     if other not in seen:
-                        seen[other] = depth
+                        seen.add(other)
                         nxt.append(other)
             frontier = nxt
         return False
