@@ -48,6 +48,12 @@ detector:
       width: 2  # verify candidates within this many ids of a guiding loop's match, whatever their score [0, 100000]
       min_inlier_ratio: 0.85  # inlier ratio a loop needs to guide [0, 1]
     verification_threads: 1  # threads verifying a keyframe's candidates (same result, less latency) [1, 64]
+    vocabulary:
+      adapt_after: 0  # refit the VLAD vocabulary on the map's own keyframes once it holds this many (0 = never) [0, inf)
+      stride: 2  # every N-th keyframe's descriptors are clustered [1, 1000]
+      max_descriptors: 200000  # descriptors clustered at most [1000, 1e+07]
+      seed: 0  # seed of the descriptor sample and the k-means initialisation [0, inf)
+      background: true  # refit on a thread of its own, answering from the old vocabulary until the switch
     # --- DetectorNodeConfig (loopgnn_ros.nodes.detector_config)
     image_topic: image  # image topic (raw: sensor_msgs/Image; compressed: <topic>/compressed)
     image_transport: raw  # image transport (raw | compressed)

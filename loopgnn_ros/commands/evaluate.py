@@ -65,6 +65,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="efficiency: AP vs verified pairs; neighbourhood: 0.5/1/1.5%% for loopgnn "
         "(clique floor scaled alike); extractor: pair-netvlad and loopgnn per extractor",
     )
+    parser.add_argument(
+        "--adapt-vocabulary",
+        type=int,
+        default=0,
+        metavar="N",
+        help="refit the VLAD vocabulary on the sequence's own keyframes once N are in the map, as the "
+        "node's vocabulary.adapt_after does (paper protocol: fitted on the first N keyframes); 0 = never",
+    )
     parser.add_argument("--json", type=Path, default=None, help="write the results JSON here")
     parser.add_argument(
         "--plots", type=Path, default=None, help="write PR-curve PNGs (one per sequence) here"
@@ -280,8 +288,11 @@ def _settings(args: argparse.Namespace) -> EvalSettings:
         )
         if path is not None
     )
+    if args.adapt_vocabulary < 0:
+        raise ValueError("--adapt-vocabulary must be >= 0")
     return EvalSettings(
         protocol=args.protocol,
+        adapt_vocabulary=args.adapt_vocabulary,
         retrieval=RetrievalConfig(
             retrieval_ratio=args.retrieval_ratio or RetrievalConfig().retrieval_ratio,
             min_neighbours=args.min_neighbours,

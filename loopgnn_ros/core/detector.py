@@ -9,7 +9,6 @@ matches itself.
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import time
 from collections.abc import Callable
@@ -21,6 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.clique import cosine_similarity
+from loopgnn_ros.core.detection import Candidate, DetectionResult
 from loopgnn_ros.core.features import BACKENDS, EXTRACTOR_NAMES, Extractor, check_backend, extractor_metric
 from loopgnn_ros.core.index import RetrievalConfig, VladIndex
 from loopgnn_ros.core.loop_rule import VERIFIED_SCORES, LoopRule
@@ -28,10 +28,18 @@ from loopgnn_ros.core.score_quantile import ScoreQuantile
 from loopgnn_ros.core.scoring import SCORER_NAMES, CliqueScorer
 from loopgnn_ros.core.sequence_guide import SequenceGuide, SequenceGuideConfig
 from loopgnn_ros.core.settings import setting, validate
-from loopgnn_ros.core.store import MapMetadata, MapStore
+from loopgnn_ros.core.store import MapMetadata, MapStore, MapStoreError
 from loopgnn_ros.core.types import CameraIntrinsics, Features, Keyframe, LoopClosure
 from loopgnn_ros.core.verify import Verification, VerificationConfig, verify_many
-from loopgnn_ros.core.vlad import VladVocabulary
+from loopgnn_ros.core.vlad import VladVocabulary, vocabulary_sha
+from loopgnn_ros.core.vocabulary_adaptation import (
+    AdaptedVocabulary,
+    VocabularyAdapter,
+    VocabularyConfig,
+    refit_vocabulary,
+    stored_vocabulary,
+    switch_index,
+)
 
 __all__ = [
     "STAGES",
@@ -83,6 +91,8 @@ class DetectorConfig:
             a loop confirmed for one of the last keyframes (``sequence.depth = 0`` turns it off).
         verification_threads: verify a keyframe's candidates on this many threads (OpenCV and NumPy
             release the GIL); the outcome does not depend on it, only the latency.
+        vocabulary: live adaptation of the VLAD vocabulary to the scene
+            (:mod:`loopgnn_ros.core.vocabulary_adaptation`; off by default).
     """
 
     extractor: str = setting("xfeat", "local feature extractor", choices=EXTRACTOR_NAMES)
@@ -142,6 +152,7 @@ class DetectorConfig:
     verification_threads: int = setting(
         1, "threads verifying a keyframe's candidates (same result, less latency)", low=1, high=64
     )
+    vocabulary: VocabularyConfig = field(default_factory=VocabularyConfig)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -162,41 +173,6 @@ class DetectorConfig:
             max_rotation_deg=self.max_rotation_deg,
             score_quantile=self.score_quantile,
         )
-
-
-@dataclass(frozen=True)
-class Candidate:
-    """One retrieved keyframe, its score and (when verified) the verification outcome.
-
-    ``accepted`` is the loop rule's decision (a published closure, before ``max_closures``); ``rank`` is
-    the verified pair's rank score (:meth:`LoopRule.rank`; 0 when rejected or not verified).
-    """
-
-    match_id: int
-    similarity: float
-    score: float
-    verified: bool
-    inlier_ratio: float
-    accepted: bool
-    rank: float = 0.0
-
-
-@dataclass(frozen=True)
-class DetectionResult:
-    """What one keyframe produced: every retrieved candidate, the accepted closures, stage timings."""
-
-    keyframe_id: int
-    candidates: list[Candidate]
-    closures: list[LoopClosure]
-    timings_ms: dict[str, float]
-
-
-def vocabulary_sha(vocabulary: VladVocabulary) -> str:
-    """Return a SHA-256 fingerprint of a vocabulary's centres and metric (what a map is tied to)."""
-    digest = hashlib.sha256()
-    digest.update(vocabulary.metric.encode())
-    digest.update(np.ascontiguousarray(vocabulary.centers, dtype=np.float32).tobytes())
-    return digest.hexdigest()
 
 
 def closure_covariance(inliers: int) -> npt.NDArray[np.float64]:
@@ -255,17 +231,20 @@ class LoopDetector:
         self.config = config
         self.intrinsics = intrinsics
         self.extractor = extractor
-        self.vocabulary = vocabulary
+        self._base_sha = vocabulary_sha(vocabulary)
+        adapted = stored_vocabulary(store, self._base_sha)
+        self.vocabulary = adapted or vocabulary
         self.scorer = scorer
         self.metric = extractor.metric if extractor is not None else extractor_metric(config.extractor)
         descriptor_dim = int(vocabulary.centers.shape[1])
-        meta = MapMetadata(config.extractor, vocabulary_sha(vocabulary), descriptor_dim)
+        meta = MapMetadata(config.extractor, vocabulary_sha(self.vocabulary), descriptor_dim)
         if store is None:
             store = MapStore(None, meta)
         else:
             store.check_metadata(meta)
         self.store = store
-        self.index = VladIndex(vocabulary.dim, config.retrieval, projection=vocabulary.projection)
+        self.index = VladIndex(vocabulary.dim, config.retrieval, projection=self.vocabulary.projection)
+        self._adapter = VocabularyAdapter(config.vocabulary, adapted=adapted is not None)
         self._embeddings: dict[int, npt.NDArray[np.float32]] = {}
         self._last_stamp: int | None = None
         self.guide = SequenceGuide(config.sequence)
@@ -330,6 +309,7 @@ class LoopDetector:
             raise ValueError(
                 f"keyframe stamp {keyframe.stamp_ns} is older than the last keyframe's {self._last_stamp}"
             )
+        self._switch(self._adapter.ready())
         timings = dict.fromkeys(STAGES, 0.0)
         timings["extract"] = extract_ms
         tic = time.perf_counter()
@@ -363,8 +343,34 @@ class LoopDetector:
         if embedding is not None:
             self._embeddings[keyframe.id] = np.asarray(embedding, dtype=np.float32)
         self._last_stamp = keyframe.stamp_ns
+        if self._adapter.due(len(self.index)):
+            ids, like, cfg = self.index.ids.tolist(), self.vocabulary, self.config.vocabulary
+            self._switch(self._adapter.start(lambda: refit_vocabulary(self.store, ids, like, cfg)))
         timings["total"] = (time.perf_counter() - start) * 1e3
         return DetectionResult(keyframe.id, candidates, closures, timings)
+
+    @property
+    def vocabulary_state(self) -> str:
+        """Return the vocabulary adaptation's state: off, waiting, fitting, adapted or failed."""
+        return self._adapter.state
+
+    def finish_adaptation(self) -> bool:
+        """Wait for a running background refit and switch to its vocabulary; True if it switched."""
+        result = self._adapter.wait()
+        self._switch(result)
+        return result is not None and self._adapter.state == "adapted"
+
+    def _switch(self, adapted: AdaptedVocabulary | None) -> None:
+        """Swap the map's rows, the index and the vocabulary for an adapted vocabulary's (if any)."""
+        if adapted is None:
+            return
+        try:
+            self.index = switch_index(self.store, self.index, adapted, self._base_sha)
+        except MapStoreError as exc:
+            self._adapter.failed(str(exc))
+            return
+        self.vocabulary = adapted.vocabulary
+        self._adapter.state = "adapted"
 
     def _score(
         self,
@@ -412,7 +418,8 @@ class LoopDetector:
         return verify_many(features, matches, K, K, self.metric, cfg.verification, map_fn=map_fn)
 
     def close(self) -> None:
-        """Stop the verification threads (a later keyframe starts them again)."""
+        """Stop the verification threads (a later keyframe starts them again) and a running refit."""
+        self._adapter.close()
         if self._pool is not None:
             self._pool.shutdown(wait=True)
             self._pool = None

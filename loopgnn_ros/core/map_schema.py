@@ -51,6 +51,7 @@ CREATE TABLE IF NOT EXISTS closures (
     covariance BLOB NOT NULL, score REAL NOT NULL, inlier_ratio REAL NOT NULL, inliers INTEGER NOT NULL,
     PRIMARY KEY (query_id, match_id));
 CREATE TABLE IF NOT EXISTS session_starts (keyframe_id INTEGER PRIMARY KEY, session INTEGER NOT NULL);
+CREATE TABLE IF NOT EXISTS vocabulary (name TEXT PRIMARY KEY, data BLOB NOT NULL);
 """
 
 

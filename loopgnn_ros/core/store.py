@@ -49,6 +49,7 @@ from loopgnn_ros.core.sqlite import (
     version_text,
 )
 from loopgnn_ros.core.store_overflow import MemoryOverflow
+from loopgnn_ros.core.store_vocabulary import VocabularyRows
 from loopgnn_ros.core.types import Features, Keyframe, LoopClosure
 
 __all__ = ["DESCRIPTOR_DTYPES", "SCHEMA_VERSION", "MapMetadata", "MapStore", "MapStoreError"]
@@ -56,7 +57,7 @@ __all__ = ["DESCRIPTOR_DTYPES", "SCHEMA_VERSION", "MapMetadata", "MapStore", "Ma
 _LOG = logging.getLogger(__name__)
 
 
-class MapStore:
+class MapStore(VocabularyRows):
     """SQLite map of keyframes, their features, global descriptors, embeddings and loop closures.
 
     Args:

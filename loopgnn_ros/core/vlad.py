@@ -12,6 +12,8 @@ whole; an image without descriptors encodes to the zero vector.
 
 from __future__ import annotations
 
+import hashlib
+import io
 import logging
 import os
 import zipfile
@@ -24,7 +26,13 @@ import numpy.typing as npt
 
 from loopgnn_ros.core.projection import VladProjection
 
-__all__ = ["FORMAT_VERSION", "VladVocabulary", "descriptor_matrix", "shipped_vocabulary_path"]
+__all__ = [
+    "FORMAT_VERSION",
+    "VladVocabulary",
+    "descriptor_matrix",
+    "shipped_vocabulary_path",
+    "vocabulary_sha",
+]
 
 _LOG = logging.getLogger(__name__)
 
@@ -236,26 +244,35 @@ class VladVocabulary:
             out[i] = self.encode(descriptors)
         return out
 
+    def _arrays(self) -> dict[str, np.ndarray]:
+        arrays: dict[str, np.ndarray] = {
+            "magic": np.array(_MAGIC),
+            "format_version": np.array(FORMAT_VERSION, np.int64),
+            "centers": self.centers.astype(np.float32),
+            "metric": np.array(self.metric),
+            "extractor": np.array(self.extractor),
+            "binary": np.array(self.binary),
+            "n_clusters": np.array(self.n_clusters, np.int64),
+            "descriptor_dim": np.array(self.descriptor_dim, np.int64),
+        }
+        if self.projection is not None:  # optional arrays: older readers ignore them
+            arrays.update(self.projection.arrays())
+        return arrays
+
     def save(self, path: Path) -> None:
         """Write the vocabulary to ``path`` as a pickle-free ``.npz`` with its metadata."""
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(path.name + ".tmp")
         with open(tmp, "wb") as fh:
-            arrays: dict[str, np.ndarray] = {
-                "magic": np.array(_MAGIC),
-                "format_version": np.array(FORMAT_VERSION, np.int64),
-                "centers": self.centers.astype(np.float32),
-                "metric": np.array(self.metric),
-                "extractor": np.array(self.extractor),
-                "binary": np.array(self.binary),
-                "n_clusters": np.array(self.n_clusters, np.int64),
-                "descriptor_dim": np.array(self.descriptor_dim, np.int64),
-            }
-            if self.projection is not None:  # optional arrays: older readers ignore them
-                arrays.update(self.projection.arrays())
-            np.savez(fh, **arrays)  # type: ignore[arg-type]
+            np.savez(fh, **self._arrays())  # type: ignore[arg-type]
         os.replace(tmp, path)
+
+    def to_bytes(self) -> bytes:
+        """Return the ``.npz`` bytes :meth:`save` would write (a map stores an adapted vocabulary so)."""
+        buffer = io.BytesIO()
+        np.savez(buffer, **self._arrays())  # type: ignore[arg-type]
+        return buffer.getvalue()
 
     @classmethod
     def load(cls, path: Path) -> VladVocabulary:
@@ -268,16 +285,28 @@ class VladVocabulary:
         path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"no VLAD vocabulary at {path}: fit one with `loopgnn fit-vocab`")
-        hint = f"refit it with `loopgnn fit-vocab ... --out {path}`"
+        return cls._read(path, str(path), f"refit it with `loopgnn fit-vocab ... --out {path}`")
+
+    @classmethod
+    def from_bytes(cls, data: bytes, label: str = "stored vocabulary") -> VladVocabulary:
+        """Read the bytes of :meth:`to_bytes`; ``label`` names their origin in errors.
+
+        Raises:
+            ValueError: the bytes are truncated or not a loopgnn VLAD vocabulary.
+        """
+        return cls._read(io.BytesIO(data), label, "rebuild the map (point map_path at a new file)")
+
+    @classmethod
+    def _read(cls, source: Path | io.BytesIO, label: str, hint: str) -> VladVocabulary:
         try:
-            with np.load(path, allow_pickle=False) as data:
+            with np.load(source, allow_pickle=False) as data:
                 files = set(data.files)
                 if "magic" not in files or str(data["magic"]) != _MAGIC:
-                    raise ValueError(f"{path} is not a loopgnn VLAD vocabulary: {hint}")
+                    raise ValueError(f"{label} is not a loopgnn VLAD vocabulary: {hint}")
                 version = int(data["format_version"])
                 if version != FORMAT_VERSION:
                     raise ValueError(
-                        f"{path} has vocabulary format {version}, expected {FORMAT_VERSION}: {hint}"
+                        f"{label} has vocabulary format {version}, expected {FORMAT_VERSION}: {hint}"
                     )
                 centers = np.ascontiguousarray(data["centers"], dtype=np.float32)
                 metric = str(data["metric"])
@@ -287,15 +316,23 @@ class VladVocabulary:
                 descriptor_dim = int(data["descriptor_dim"])
                 projection = VladProjection.from_arrays(data)
         except ValueError as exc:
-            if str(path) in str(exc):
+            if label in str(exc):
                 raise
-            raise ValueError(f"{path} is corrupt or truncated ({exc}): {hint}") from exc
+            raise ValueError(f"{label} is corrupt or truncated ({exc}): {hint}") from exc
         except (OSError, EOFError, KeyError, zipfile.BadZipFile) as exc:
             raise ValueError(
-                f"{path} is corrupt, truncated or not a VLAD vocabulary ({exc}): {hint}"
+                f"{label} is corrupt, truncated or not a VLAD vocabulary ({exc}): {hint}"
             ) from exc
         if centers.shape != (n_clusters, descriptor_dim) or not np.all(np.isfinite(centers)):
-            raise ValueError(f"{path} has inconsistent or non-finite centres {centers.shape}: {hint}")
+            raise ValueError(f"{label} has inconsistent or non-finite centres {centers.shape}: {hint}")
         if projection is not None and projection.input_dim != n_clusters * descriptor_dim:
-            raise ValueError(f"{path} has a projection of {projection.input_dim}-D rows: {hint}")
+            raise ValueError(f"{label} has a projection of {projection.input_dim}-D rows: {hint}")
         return cls(centers, metric, extractor, binary, projection)
+
+
+def vocabulary_sha(vocabulary: VladVocabulary) -> str:
+    """Return a SHA-256 fingerprint of a vocabulary's centres and metric (what a map is tied to)."""
+    digest = hashlib.sha256()
+    digest.update(vocabulary.metric.encode())
+    digest.update(np.ascontiguousarray(vocabulary.centers, dtype=np.float32).tobytes())
+    return digest.hexdigest()

@@ -373,6 +373,7 @@ class DetectorNode(Node):
                     "in_work": str(self.pipeline.in_flight),
                     "map_write_failures": str(self.detector.store.write_failures),
                     "map_keyframes_in_memory": str(self.detector.store.in_memory_keyframes),
+                    "vocabulary": self.detector.vocabulary_state,
                 },
             )
 

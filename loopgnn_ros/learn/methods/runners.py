@@ -65,6 +65,7 @@ def _detector_config(
 ) -> Any:
     """Return the ``DetectorConfig`` :func:`run_detector` runs in ``mode`` (the settings' loop rule)."""
     from loopgnn_ros.core.detector import DetectorConfig
+    from loopgnn_ros.core.vocabulary_adaptation import VocabularyConfig
 
     rule = data.settings.rule
     threshold = {"scores": 2.0, "verify-all": 0.0, "rule": rule.score_threshold}[mode]
@@ -89,6 +90,8 @@ def _detector_config(
         accept_unverified=mode == "scores",
         sequence=(sequence or data.settings.sequence) if mode == "rule" else SequenceGuideConfig(depth=0),
         verification_threads=data.settings.verification_threads,
+        # adapted at the keyframe that reaches the count, not on a thread: the rows do not depend on timing
+        vocabulary=VocabularyConfig(adapt_after=data.settings.adapt_vocabulary, background=False),
     )
 
 

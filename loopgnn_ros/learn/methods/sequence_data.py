@@ -227,7 +227,20 @@ class SequenceData:
             vocab = VladVocabulary.fit(
                 [f.descriptors for f in self.features(extractor)], metric=metric, extractor=extractor
             )
+        if self.settings.adapt_vocabulary and self.settings.protocol == "paper":
+            vocab = self._adapted(vocab, extractor)
         self._vocabularies[extractor] = vocab
+        return vocab
+
+    def _adapted(self, base: Any, extractor: str) -> Any:
+        """Return ``base`` refitted on the first ``adapt_vocabulary`` keyframes (paper protocol)."""
+        from loopgnn_ros.core.vocabulary_adaptation import VocabularyConfig, fit_like, projection_like
+
+        config = VocabularyConfig(adapt_after=self.settings.adapt_vocabulary)
+        first = [f.descriptors for f in self.features(extractor)[: config.adapt_after]]
+        vocab = fit_like(first[:: config.stride], base, config)
+        vocab = vocab.with_projection(projection_like(base, vocab.encode_batch(first)))
+        _LOG.info("%s: VLAD vocabulary refitted on its first %d keyframes", self.name, len(first))
         return vocab
 
     def vlad(self, extractor: str) -> np.ndarray:

@@ -51,6 +51,9 @@ class EvalSettings:
             sequence-guided verification; ``depth = 0`` verifies the paper's top-N only).
         verification_threads: threads the verifying rows (xfeat-ransac, loopgnn-ransac) verify on (the
             detector's ``verification_threads`` in the online protocol): same outcome, less wall time.
+        adapt_vocabulary: refit the VLAD vocabulary on the sequence's own keyframes once this many are in
+            the map (the detector's ``vocabulary.adapt_after``, at once; paper protocol: fitted on the first
+            this many keyframes and used for all); 0 = never.
         allow_fit: fit missing VLAD / BoW vocabularies on the evaluated frames (with a warning).
         device: torch device of learned scorers and extractors.
         progress: show tqdm progress bars.
@@ -72,6 +75,7 @@ class EvalSettings:
     rule: LoopRule = field(default_factory=_node_rule)
     sequence: SequenceGuideConfig = field(default_factory=SequenceGuideConfig)
     verification_threads: int = 1
+    adapt_vocabulary: int = 0
     allow_fit: bool = True
     device: str = "cpu"
     progress: bool = True
