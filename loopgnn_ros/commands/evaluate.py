@@ -288,8 +288,6 @@ def _settings(args: argparse.Namespace) -> EvalSettings:
         )
         if path is not None
     )
-    if args.adapt_vocabulary < 0:
-        raise ValueError("--adapt-vocabulary must be >= 0")
     return EvalSettings(
         protocol=args.protocol,
         adapt_vocabulary=args.adapt_vocabulary,

@@ -90,6 +90,8 @@ class EvalSettings:
             raise ValueError(f"extractor_backend must be one of {BACKENDS}, not {self.extractor_backend!r}")
         if self.verification_threads < 1:
             raise ValueError(f"verification_threads must be >= 1, got {self.verification_threads}")
+        if self.adapt_vocabulary < 0:
+            raise ValueError(f"--adapt-vocabulary must be >= 0, got {self.adapt_vocabulary}")
 
     def checkpoint(self, name: str) -> Path | None:
         """Return the checkpoint path given for method ``name``, or None."""
