@@ -687,3 +687,45 @@ def test_verification_outcomes_are_cached_on_disk(sequence, tmp_path, monkeypatc
     )
     with pytest.raises(AssertionError, match="verified again"):
         evaluate_sequence(sequence, [create_method("xfeat-ransac")], stricter)
+
+
+@pytest.mark.parametrize("protocol", ["online", "paper"])
+def test_adapt_vocabulary_rows_use_the_scene_vocabulary(sequence, protocol, monkeypatch):
+    """--adapt-vocabulary N: the pairs of later queries are scored with a vocabulary fitted on the scene."""
+    from loopgnn_ros.core.detector import LoopDetector
+    from loopgnn_ros.core.vlad import vocabulary_sha
+    from loopgnn_ros.core.vocabulary_adaptation import VocabularyConfig, fit_like
+
+    n = len(sequence)
+    half = n // 2
+    detectors = []
+    init = LoopDetector.__init__
+
+    def spy(self, *args, **kwargs):
+        init(self, *args, **kwargs)
+        detectors.append(self)
+
+    monkeypatch.setattr(LoopDetector, "__init__", spy)
+    settings = _settings(protocol, adapt_vocabulary=half)
+    data = SequenceData(sequence, settings, sequence_labels(sequence))
+    pairs = create_method("vlad").run(data)
+    base = VladVocabulary.load(VOCABULARY["path"])
+    feats = data.features("orb")
+    expected = fit_like([f.descriptors for f in feats[:half:2]], base, VocabularyConfig(adapt_after=half))
+    if protocol == "online":
+        (detector,) = detectors
+        assert detector.vocabulary_state == "adapted"
+        used = detector.vocabulary
+    else:
+        assert not detectors
+        used = data.vocabulary("orb")
+    assert vocabulary_sha(used) == vocabulary_sha(expected) != vocabulary_sha(base)
+    # a later query's pairs are scored by the cosine of the scene vocabulary's VLAD rows
+    late = np.flatnonzero(pairs.query >= half)
+    assert late.size
+    for k in late[:10]:
+        q, m = int(pairs.query[k]), int(pairs.match[k])
+        rows = used.encode_batch([feats[q].descriptors, feats[m].descriptors])
+        assert pairs.score[k] == pytest.approx(float(rows[0] @ rows[1]), abs=1e-3)
+    with pytest.raises(ValueError, match="adapt-vocabulary"):
+        _settings(protocol, adapt_vocabulary=-1)
