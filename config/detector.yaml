@@ -33,7 +33,7 @@ detector:
       min_inlier_ratio: 0.5  # inlier ratio a verified loop needs [0, 1]
       max_keypoints: 0  # highest-scoring keypoints per image that are matched (0 = all) [0, 1e+06]
       ratio_iterations: true  # cap RANSAC iterations at what a pair at min_inlier_ratio needs at the confidence
-    scorer: loopgnn  # clique scorer (loopgnn | pair-netvlad | xfeat-ransac | vlad)
+    scorer: loopgnn  # clique scorer (loopgnn | pair-netvlad | xfeat-ransac | vlad | calc | loopcnn)
     score_threshold: 0.9  # candidates scoring at least this are verified [0, inf)
     max_verifications: 10  # most candidates verified per keyframe, followed loops included (0 = no limit) [0, 10000]
     verified_score: fused  # how a verified candidate scores (inlier-ratio | clique | fused)

@@ -20,12 +20,12 @@ import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.clique import cosine_similarity
-from loopgnn_ros.core.detection import Candidate, DetectionResult
+from loopgnn_ros.core.detection import Candidate, DetectionResult, closure_covariance
 from loopgnn_ros.core.features import BACKENDS, EXTRACTOR_NAMES, Extractor, check_backend, extractor_metric
 from loopgnn_ros.core.index import RetrievalConfig, VladIndex
 from loopgnn_ros.core.loop_rule import VERIFIED_SCORES, LoopRule
 from loopgnn_ros.core.score_quantile import ScoreQuantile
-from loopgnn_ros.core.scoring import SCORER_NAMES, CliqueScorer
+from loopgnn_ros.core.scoring import SCORER_NAMES, CliqueScorer, ImageScorer
 from loopgnn_ros.core.sequence_guide import SequenceGuide, SequenceGuideConfig
 from loopgnn_ros.core.settings import setting, validate
 from loopgnn_ros.core.store import MapMetadata, MapStore, MapStoreError
@@ -175,19 +175,6 @@ class DetectorConfig:
         )
 
 
-def closure_covariance(inliers: int) -> npt.NDArray[np.float64]:
-    """Return a 6x6 covariance (x y z roll pitch yaw) of a verified loop that shrinks with inliers.
-
-    The translation block is the variance of the unit translation direction (poorly constrained over
-    short baselines, hence loose). With 100 inliers the standard deviations are 0.3 (direction) and
-    0.1 rad (rotation); they scale with ``1/sqrt(n)``.
-    """
-    n = max(int(inliers), 1)
-    sigma_dir = 3.0 / np.sqrt(n)
-    sigma_rot = 1.0 / np.sqrt(n)
-    return np.diag([sigma_dir**2] * 3 + [sigma_rot**2] * 3).astype(np.float64)
-
-
 class LoopDetector:
     """Detect loops keyframe by keyframe against an incremental map.
 
@@ -290,18 +277,28 @@ class LoopDetector:
         start = time.perf_counter()
         features = self.extractor.extract(image)
         extract_ms = (time.perf_counter() - start) * 1e3
-        return self._run(keyframe, features, extract_ms, start)
+        return self._run(keyframe, features, extract_ms, start, image)
 
-    def process_features(self, keyframe: Keyframe, features: Features) -> DetectionResult:
+    def process_features(
+        self, keyframe: Keyframe, features: Features, image: npt.NDArray[np.uint8] | None = None
+    ) -> DetectionResult:
         """Detect loops of a keyframe whose local features are already extracted, then add it to the map.
 
+        ``image``, the prepared image the features came from, is needed by whole-image scorers only.
+
         Raises:
-            ValueError: if the keyframe id does not follow the map's ids or its stamp goes back in time.
+            ValueError: if the keyframe id does not follow the map's ids, its stamp goes back in time, or
+                a whole-image scorer gets no image.
         """
-        return self._run(keyframe, features, 0.0, time.perf_counter())
+        return self._run(keyframe, features, 0.0, time.perf_counter(), image)
 
     def _run(
-        self, keyframe: Keyframe, features: Features, extract_ms: float, start: float
+        self,
+        keyframe: Keyframe,
+        features: Features,
+        extract_ms: float,
+        start: float,
+        image: npt.NDArray[np.uint8] | None,
     ) -> DetectionResult:
         if keyframe.id < self.next_id:
             raise ValueError(f"keyframe id {keyframe.id} must be at least the map's next id {self.next_id}")
@@ -317,7 +314,7 @@ class LoopDetector:
         timings["vlad"] = (time.perf_counter() - tic) * 1e3
 
         tic = time.perf_counter()
-        embedding = self.scorer.embed(features) if self.scorer.needs_embedding else None
+        embedding = self._embed(features, image)
         timings["embed"] = (time.perf_counter() - tic) * 1e3
 
         tic = time.perf_counter()
@@ -348,6 +345,13 @@ class LoopDetector:
             self._switch(self._adapter.start(lambda: refit_vocabulary(self.store, ids, like, cfg)))
         timings["total"] = (time.perf_counter() - start) * 1e3
         return DetectionResult(keyframe.id, candidates, closures, timings)
+
+    def _embed(self, features: Features, image: npt.NDArray[np.uint8] | None) -> Any:
+        if not self.scorer.needs_embedding or not isinstance(self.scorer, ImageScorer):
+            return self.scorer.embed(features) if self.scorer.needs_embedding else None
+        if image is None:
+            raise ValueError(f"scorer {self.scorer.name} describes whole images: pass the keyframe's image")
+        return self.scorer.embed_image(image)
 
     @property
     def vocabulary_state(self) -> str:

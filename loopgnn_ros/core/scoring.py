@@ -20,6 +20,7 @@ from loopgnn_ros.core.types import Features
 __all__ = [
     "SCORER_NAMES",
     "CliqueScorer",
+    "ImageScorer",
     "VerifyAllScorer",
     "VladScorer",
     "create_scorer",
@@ -28,8 +29,9 @@ __all__ = [
 _LOG = logging.getLogger(__name__)
 
 #: scorer names understood by :func:`create_scorer`
-SCORER_NAMES = ("loopgnn", "pair-netvlad", "xfeat-ransac", "vlad")
+SCORER_NAMES = ("loopgnn", "pair-netvlad", "xfeat-ransac", "vlad", "calc", "loopcnn")
 _LEARNED = ("loopgnn", "pair-netvlad")
+_WHOLE_IMAGE = ("calc", "loopcnn")
 
 
 @runtime_checkable
@@ -52,6 +54,15 @@ class CliqueScorer(Protocol):
             embeddings: ``[K+1 x E]`` node embeddings, row 0 the query, or None.
             similarity: ``[K+1 x K+1]`` VLAD cosine similarity of the clique.
         """
+        ...
+
+
+@runtime_checkable
+class ImageScorer(CliqueScorer, Protocol):
+    """A scorer whose node embedding is computed from the keyframe's prepared image (calc, loopcnn)."""
+
+    def embed_image(self, image: npt.NDArray[np.uint8]) -> npt.NDArray[np.float32]:
+        """Return the node embedding of one keyframe from its prepared image."""
         ...
 
 
@@ -101,8 +112,9 @@ def create_scorer(name: str, checkpoint_path: Path | str | None = None, device: 
     """Create the scorer called ``name``.
 
     ``loopgnn`` and ``pair-netvlad`` load a checkpoint (``checkpoint_path``, or the shipped one when
-    empty). When no checkpoint can be loaded they fall back, with a logged warning, to
-    ``xfeat-ransac`` scoring (every retrieved pair is verified), so a fresh install still works.
+    empty), ``calc`` and ``loopcnn`` a whole-image one (:class:`ImageScorer`). When no checkpoint can be
+    loaded they fall back, with a logged warning, to ``xfeat-ransac`` scoring (every retrieved pair is
+    verified), so a fresh install still works.
 
     Raises:
         ValueError: if ``name`` is not one of :data:`SCORER_NAMES`.
@@ -111,6 +123,8 @@ def create_scorer(name: str, checkpoint_path: Path | str | None = None, device: 
         return VladScorer()
     if name == "xfeat-ransac":
         return VerifyAllScorer()
+    if name in _WHOLE_IMAGE:
+        return _whole_image_scorer(name, checkpoint_path, device)
     if name not in _LEARNED:
         raise ValueError(f"unknown scorer {name!r}: choose one of {', '.join(SCORER_NAMES)}")
     try:
@@ -135,3 +149,27 @@ def create_scorer(name: str, checkpoint_path: Path | str | None = None, device: 
     loaded: CliqueScorer = model_scorer.load_scorer(path, device=device)
     _LOG.info("loaded %s scorer from %s", loaded.name, path)
     return loaded
+
+
+def _whole_image_scorer(name: str, checkpoint_path: Path | str | None, device: str) -> CliqueScorer:
+    """Return the ``calc`` / ``loopcnn`` scorer of a checkpoint (the shipped one when empty)."""
+    from loopgnn_ros.learn.whole_image import shipped_whole_image_path
+    from loopgnn_ros.learn.whole_image.scorer import load_whole_image_scorer
+
+    path = Path(checkpoint_path) if checkpoint_path else shipped_whole_image_path(name)
+    try:
+        scorer = load_whole_image_scorer(path, device=device)
+    except (OSError, ValueError) as exc:
+        _LOG.warning(
+            "cannot load the %s checkpoint %s (%s; train one with `loopgnn train --model %s`): "
+            "falling back to xfeat-ransac scoring (every retrieved pair is verified)",
+            name,
+            path,
+            exc,
+            name,
+        )
+        return VerifyAllScorer()
+    if scorer.name != name:
+        raise ValueError(f"{path} is a {scorer.name} checkpoint, not {name}: give weights_path a {name} one")
+    _LOG.info("loaded %s scorer from %s", name, path)
+    return scorer

@@ -41,6 +41,7 @@ from loopgnn_ros.core.geometry import is_valid_pose
 from loopgnn_ros.core.image import prepare_image, prepared_intrinsics
 from loopgnn_ros.core.keyframes import KeyframeSelector
 from loopgnn_ros.core.pipeline import Pipeline
+from loopgnn_ros.core.scoring import ImageScorer
 from loopgnn_ros.core.sessions import SessionTracker
 from loopgnn_ros.core.sync import ApproximateTimePairer
 from loopgnn_ros.core.types import CameraIntrinsics, Features, Keyframe
@@ -76,6 +77,7 @@ class _Prepared:
     features: Features
     intrinsics: CameraIntrinsics
     extract_ms: float
+    image: npt.NDArray[np.uint8] | None = None  # the prepared image, kept for whole-image scorers
 
 
 class DetectorNode(Node):
@@ -281,7 +283,8 @@ class DetectorNode(Node):
             raise RuntimeError("the detector node has no feature extractor")
         tic = time.perf_counter()
         features = extractor.extract(prepared)
-        return _Prepared(work, features, self._prepared(raw), (time.perf_counter() - tic) * 1e3)
+        kept = prepared if isinstance(self.detector.scorer, ImageScorer) else None
+        return _Prepared(work, features, self._prepared(raw), (time.perf_counter() - tic) * 1e3, kept)
 
     def _finish(self, item: _Prepared) -> None:
         """Second stage: score and verify the keyframe against the map, add it, publish."""
@@ -291,7 +294,7 @@ class DetectorNode(Node):
             self.detector.restart_clock()
             self._epoch_done = work.epoch
         keyframe = Keyframe(self.detector.next_id, work.stamp_ns, work.pose, work.covariance, work.session)
-        result = self.detector.process_features(keyframe, item.features)
+        result = self.detector.process_features(keyframe, item.features, item.image)
         result.timings_ms["extract"] = item.extract_ms
         result.timings_ms["total"] += item.extract_ms
         self._frame_id = work.frame_id or self._frame_id

@@ -94,7 +94,9 @@ class WholeImageMethod:
         descriptors = self.descriptors(data)
         neighbourhoods = data.vlad_neighbourhoods(data.settings.extractor)
         tic = time.perf_counter()
-        sim = np.clip((1.0 + descriptors @ descriptors.T) / 2.0, 0.0, 1.0)
+        from loopgnn_ros.learn.whole_image import whole_image_similarity
+
+        sim = whole_image_similarity(descriptors, descriptors)
         pairs = cliques_to_pairs(data, neighbourhoods, lambda q, c: sim[q, c], self.name)
         pairs.seconds = time.perf_counter() - tic
         return pairs

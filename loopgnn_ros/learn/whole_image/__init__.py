@@ -16,7 +16,13 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["WHOLE_IMAGE_MODELS", "Describer", "load_describer", "shipped_whole_image_path"]
+__all__ = [
+    "WHOLE_IMAGE_MODELS",
+    "Describer",
+    "load_describer",
+    "shipped_whole_image_path",
+    "whole_image_similarity",
+]
 
 #: the whole-image models and their Table I row names
 WHOLE_IMAGE_MODELS = ("calc", "loopcnn")
@@ -31,6 +37,15 @@ class Describer(Protocol):
     def describe(self, images: npt.NDArray[np.uint8]) -> npt.NDArray[np.float32]:
         """Return ``N x D`` L2-normalised descriptors of ``N x H x W x 3`` uint8 RGB images."""
         ...
+
+
+def whole_image_similarity(a: npt.ArrayLike, b: npt.ArrayLike) -> npt.NDArray[np.float64]:
+    """Return ``(1 + cosine) / 2`` in ``[0, 1]`` of L2-normalised descriptors, ``[len(a) x len(b)]``.
+
+    The score of a pair in the ``calc`` and ``loopcnn`` rows and of the node's whole-image scorers.
+    """
+    a64, b64 = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    return np.clip((1.0 + a64 @ b64.T) / 2.0, 0.0, 1.0)
 
 
 def shipped_whole_image_path(model: str) -> Path:
