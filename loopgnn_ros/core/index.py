@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import numpy.typing as npt
 
+from loopgnn_ros.core.raw_rows import RawRows
 from loopgnn_ros.core.settings import setting, validate
 
 if TYPE_CHECKING:
@@ -197,7 +198,7 @@ class VladIndex:
         self.config = config
         capacity = max(int(initial_capacity), 1)
         self._dtype = np.dtype(np.float32 if config.search == "exact" else config.raw_dtype)
-        self._matrix = np.zeros((capacity, self.dim), self._dtype)
+        self._raw_rows = RawRows(self.dim, self._dtype, capacity)
         self._ids = np.zeros(capacity, np.int64)
         self._stamps = np.zeros(capacity, np.int64)
         self._size = 0
@@ -233,13 +234,11 @@ class VladIndex:
             return
         while capacity < self._size + extra:
             capacity *= 2
-        matrix = np.zeros((capacity, self.dim), self._dtype)
-        matrix[: self._size] = self._matrix[: self._size]
         ids = np.zeros(capacity, np.int64)
         ids[: self._size] = self._ids[: self._size]
         stamps = np.zeros(capacity, np.int64)
         stamps[: self._size] = self._stamps[: self._size]
-        self._matrix, self._ids, self._stamps = matrix, ids, stamps
+        self._ids, self._stamps = ids, stamps
 
     def add(self, keyframe_id: int, stamp_ns: int, descriptor: np.ndarray) -> None:
         """Append one keyframe's descriptor; ids must be strictly increasing."""
@@ -260,7 +259,7 @@ class VladIndex:
             raise ValueError(f"keyframe ids must be strictly increasing: {chain[bad + 1]} after {chain[bad]}")
         self._reserve(len(ids))
         end = self._size + len(ids)
-        self._matrix[self._size : end] = rows
+        self._raw_rows.extend(rows)
         self._ids[self._size : end] = ids
         self._stamps[self._size : end] = np.asarray(stamps_ns, dtype=np.int64).reshape(-1)
         if self._reduced is not None:
@@ -324,24 +323,19 @@ class VladIndex:
         end = int(np.flatnonzero(eligible)[-1]) + 1
         if self._reduced is None:
             rows = np.flatnonzero(eligible[:end]).astype(np.int64)
-            sims = self._matrix[:end] @ vec
+            sims = self._raw_rows.dot_prefix(vec, end)
             return rows, sims[rows] if rows.size < end else sims
         if self.config.rerank and int(eligible[:end].sum()) <= self.config.rerank:
             # the shortlist would hold every eligible row: re-rank them all without the search
-            rows = np.flatnonzero(eligible[:end]).astype(np.int64)
-            return rows, self._raw(rows) @ vec
+            return self._raw_rows.cosines(vec, np.flatnonzero(eligible[:end]).astype(np.int64))
         rows, sims = self._reduced.search(vec, end, eligible, max(count, self.config.rerank))
         if self.config.rerank:
-            sims = self._raw(rows) @ vec
+            return self._raw_rows.cosines(vec, rows)
         return rows, sims
 
     def _raw(self, rows: I64) -> F32:
-        """Return raw rows as float32 (float16 ones decoded by faiss, 3x faster than numpy)."""
-        if self._dtype == np.float32:
-            return self._matrix[rows]
-        from loopgnn_ros.core.reduced_search import float16_to_float32
-
-        return float16_to_float32(self._matrix[rows])
+        """Return raw rows as float32."""
+        return self._raw_rows.get(rows)
 
     def _rows(self, ids: Sequence[int]) -> I64:
         """Return the matrix rows of keyframe ids (ids are sorted, so a binary search finds them)."""

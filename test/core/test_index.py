@@ -179,7 +179,7 @@ def test_pca_search_without_a_projection_is_the_exact_one_on_float32_rows():
     fallback = VladIndex(16, RetrievalConfig(search="flat", rerank=300, raw_dtype="float16"))
     assert fallback.config == RetrievalConfig(search="exact", rerank=0, raw_dtype="float16")
     fallback.add(0, 0, np.ones(16) / 4)
-    assert fallback.descriptors([0]).dtype == np.float32 and fallback._matrix.dtype == np.float32
+    assert fallback.descriptors([0]).dtype == np.float32 and fallback._raw_rows.dtype == np.float32
     with pytest.raises(ValueError, match="projection"):
         VladIndex(16, RetrievalConfig(search="flat"), projection=VladProjection.fit(np.eye(40, 20), 4))
 
