@@ -22,28 +22,13 @@ import numpy.typing as npt
 
 from loopgnn_ros.core.projection import VladProjection
 
-__all__ = ["SEARCH_KINDS", "ReducedSearch", "float16_to_float32"]
+__all__ = ["SEARCH_KINDS", "ReducedSearch"]
 
 #: faiss index kinds of the reduced-space search
 SEARCH_KINDS = ("flat", "sq16", "hnsw")
 
 I64 = npt.NDArray[np.int64]
 F32 = npt.NDArray[np.float32]
-
-
-_DECODERS: dict[int, faiss.IndexScalarQuantizer] = {}
-
-
-def float16_to_float32(rows: npt.NDArray[np.float16]) -> F32:
-    """Return ``rows.astype(float32)`` (bit-exact) through faiss' SIMD fp16 decoder, ~3x numpy's speed."""
-    rows = np.ascontiguousarray(rows, dtype=np.float16)
-    if rows.ndim != 2 or rows.shape[0] == 0:
-        return rows.astype(np.float32)
-    dim = rows.shape[1]
-    if dim not in _DECODERS:  # an empty index is only used for its (stateless) decoder
-        _DECODERS[dim] = faiss.IndexScalarQuantizer(dim, faiss.ScalarQuantizer.QT_fp16)
-    decoded: F32 = _DECODERS[dim].sa_decode(rows.view(np.uint8))
-    return decoded
 
 
 class ReducedSearch:
