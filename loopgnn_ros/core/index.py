@@ -4,7 +4,7 @@
 
 - ``exact``: brute force on the raw VLAD rows, one matrix-vector product and ``np.argpartition`` per
   query. Memory bound: 50k x 4096 float32 is 800 MB read per query.
-- ``flat`` (default) | ``sq16`` | ``hnsw``: faiss in the vocabulary's PCA space
+- ``flat`` (default) | ``sq16`` | ``sq8`` | ``hnsw``: faiss in the vocabulary's PCA space
   (:mod:`loopgnn_ros.core.reduced_search`), 256-D instead of 4096-D. With ``rerank > 0`` (default
   1000) a shortlist of that many is re-ranked by the exact raw cosine, so the returned similarities are
   exact and the neighbourhood is the exact one unless the shortlist missed some of it.
@@ -38,7 +38,7 @@ __all__ = ["DEFAULT_RETRIEVAL", "RAW_DTYPES", "SEARCHES", "RetrievalConfig", "Vl
 #: values of ``RetrievalConfig.raw_dtype``
 RAW_DTYPES = ("float32", "float16")
 #: values of ``RetrievalConfig.search``: the exact raw search, then the faiss kinds in PCA space
-SEARCHES = ("exact", "flat", "sq16", "hnsw")
+SEARCHES = ("exact", "flat", "sq16", "sq8", "hnsw")
 
 I64 = npt.NDArray[np.int64]
 F32 = npt.NDArray[np.float32]

@@ -7,6 +7,9 @@ inner-product index one keyframe at a time; faiss ids are the index's row number
 
 - ``flat``: exact inner product on float32 rows (``IndexFlatIP``);
 - ``sq16``: exact search on float16 rows (``IndexScalarQuantizer``, half the memory read per query);
+- ``sq8``: 8 bits per dimension (a quarter of the memory read), each dimension's range set from the PCA's
+  variances (:func:`sq8_training_rows`), so the index needs no data to start; the re-rank by the exact raw
+  cosine decides the order, the quantisation only which rows reach the shortlist;
 - ``hnsw``: approximate graph search (``IndexHNSWFlat``) for maps beyond ~100k keyframes.
 
 A query only sees the rows ``[0, end)`` (an ``IDSelectorRange``, the recent window being a suffix of the
@@ -22,13 +25,27 @@ import numpy.typing as npt
 
 from loopgnn_ros.core.projection import VladProjection
 
-__all__ = ["SEARCH_KINDS", "ReducedSearch"]
+__all__ = ["SEARCH_KINDS", "ReducedSearch", "sq8_training_rows"]
 
 #: faiss index kinds of the reduced-space search
-SEARCH_KINDS = ("flat", "sq16", "hnsw")
+SEARCH_KINDS = ("flat", "sq16", "sq8", "hnsw")
 
 I64 = npt.NDArray[np.int64]
 F32 = npt.NDArray[np.float32]
+
+
+def sq8_training_rows(projection: VladProjection, n: int = 20_000, seed: int = 0) -> F32:
+    """Return unit rows spread as projected VLAD rows are (Gaussian with the PCA's variances, normalised).
+
+    ``sq8`` sets each dimension's 8-bit range from them: about 4 standard deviations either side.
+    """
+    variances = np.asarray(projection.eigenvalues, dtype=np.float64)
+    if projection.whiten:  # whitened directions have (about) unit variance, shrunk by the floor
+        variances = np.ones_like(variances)
+    rng = np.random.default_rng(seed)
+    rows = rng.standard_normal((n, projection.dim)) * np.sqrt(np.maximum(variances, 1e-12))
+    rows /= np.linalg.norm(rows, axis=1, keepdims=True)
+    return np.ascontiguousarray(rows, dtype=np.float32)
 
 
 class ReducedSearch:
@@ -55,6 +72,9 @@ class ReducedSearch:
             self._index: faiss.Index = faiss.IndexFlatIP(dim)
         elif kind == "sq16":
             self._index = faiss.IndexScalarQuantizer(dim, faiss.ScalarQuantizer.QT_fp16, ip)
+        elif kind == "sq8":
+            self._index = faiss.IndexScalarQuantizer(dim, faiss.ScalarQuantizer.QT_8bit, ip)
+            self._index.train(sq8_training_rows(projection))
         else:
             self._index = faiss.IndexHNSWFlat(dim, int(hnsw_m), ip)
 

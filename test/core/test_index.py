@@ -133,6 +133,20 @@ def test_faiss_search_equals_exact_numpy_search_in_the_pca_space(search):
             np.testing.assert_allclose(sims, exact[order], atol=1e-5)
 
 
+def test_sq8_shortlist_reranked_is_the_exact_raw_neighbourhood():
+    d, n = 64, 600
+    cfg = RetrievalConfig(exclude_recent=15, min_neighbours=25, max_neighbours=25, search="sq8", rerank=150)
+    x, _, index = _pca_index(d, n, cfg)
+    exact = VladIndex(d, replace(cfg, search="exact", rerank=0, raw_dtype="float32"))
+    for i in range(n):
+        exact.add(i, i * 10**9, x[i])
+    for q in (3, 41, 599):
+        query = x[q] + 0.1 * np.random.default_rng(q).standard_normal(d).astype(np.float32)
+        (ids, sims), (want, want_sims) = index.query(query), exact.query(query)
+        assert set(ids.tolist()) == set(want.tolist())  # 8-bit codes only choose the shortlist ...
+        np.testing.assert_allclose(sims, want_sims, atol=2e-3)  # ... (raw rows in float16: near-ties swap)
+
+
 def test_rerank_returns_the_exact_raw_top_k_with_raw_similarities():
     d, n = 64, 600
     cfg = RetrievalConfig(

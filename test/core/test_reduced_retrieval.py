@@ -28,7 +28,7 @@ def observed() -> tuple[list, list, VladVocabulary]:
     return poses, feats, vocabulary.with_projection(VladProjection.fit(vlads, 24, whiten=True))
 
 
-@pytest.mark.parametrize("search", ["flat", "sq16"])  # exact kinds (a threaded HNSW build may differ)
+@pytest.mark.parametrize("search", ["flat", "sq16", "sq8"])  # deterministic kinds (not a threaded HNSW)
 def test_index_rebuilt_from_the_map_equals_the_live_one(
     observed: tuple[list, list, VladVocabulary], tmp_path: Path, search: str
 ) -> None:
