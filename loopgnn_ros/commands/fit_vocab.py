@@ -45,10 +45,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--out", type=Path, required=True, help="output vocabulary .npz")
     parser.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-    parser.add_argument("--clusters", type=int, default=64, help="number of VLAD centres (default: 64)")
-    parser.add_argument("--seed", type=int, default=0, help="k-means seed (default: 0)")
+    from loopgnn_ros.learn.vocabulary import VocabularyFit
+
+    fit = VocabularyFit()  # the defaults `loopgnn train --per-sequence-vocabulary` fits with (and stride 2)
     parser.add_argument(
-        "--max-descriptors", type=int, default=200_000, help="descriptors clustered at most (default: 200000)"
+        "--clusters", type=int, default=fit.clusters, help="number of VLAD centres (default: %(default)s)"
+    )
+    parser.add_argument("--seed", type=int, default=fit.seed, help="k-means seed (default: %(default)s)")
+    parser.add_argument(
+        "--max-descriptors",
+        type=int,
+        default=fit.max_descriptors,
+        help="descriptors clustered at most (default: %(default)s)",
     )
     parser.add_argument("--stride", type=int, default=1, help="use every N-th keyframe (default: 1)")
     parser.add_argument("--batch-size", type=int, default=8, help="images per extraction batch (default: 8)")
@@ -65,8 +73,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--pca-dim",
         type=int,
-        default=256,
-        help="PCA dimension stored with the vocabulary (0 = none; default 256)",
+        default=fit.pca_dim,
+        help="PCA dimension stored with the vocabulary (0 = none; default %(default)s)",
     )
     parser.add_argument(
         "--whiten", action="store_true", help="whiten the PCA (divide by the component scale)"
@@ -183,40 +191,23 @@ def run(args: argparse.Namespace) -> int:
 
 def _fit_vlad(args: argparse.Namespace, extractor: Any, descriptors: list[np.ndarray]) -> Any:
     """Return the vocabulary (fitted, or ``--keep-centres``) with its PCA; None on a bad command line."""
-    from loopgnn_ros.core.projection import VladProjection
     from loopgnn_ros.core.vlad import VladVocabulary
+    from loopgnn_ros.learn.vocabulary import VocabularyFit, fit_vlad
 
+    kept = None
     if args.keep_centres is not None:
-        vocabulary = VladVocabulary.load(args.keep_centres)
-        if vocabulary.extractor and vocabulary.extractor != extractor.name:
-            _LOG.error("%s was fitted on %s, not %s", args.keep_centres, vocabulary.extractor, extractor.name)
+        kept = VladVocabulary.load(args.keep_centres)
+        if kept.extractor and kept.extractor != extractor.name:
+            _LOG.error("%s was fitted on %s, not %s", args.keep_centres, kept.extractor, extractor.name)
             return None
-    else:
-        vocabulary = VladVocabulary.fit(
-            descriptors,
-            n_clusters=args.clusters,
-            metric=extractor.metric,
-            extractor=extractor.name,
-            seed=args.seed,
-            max_descriptors=args.max_descriptors,
-        )
-    if args.pca_dim <= 0:
-        return vocabulary.with_projection(None)
-    if args.pca_dim >= len(descriptors):
-        _LOG.warning(
-            "no PCA saved: --pca-dim %d needs more than %d fit images (retrieval searches the raw VLAD)",
-            args.pca_dim,
-            len(descriptors),
-        )
-        return vocabulary.with_projection(None)
-    vlads = vocabulary.encode_batch(descriptors)
-    projection = VladProjection.fit(vlads, args.pca_dim, whiten=args.whiten)
-    kept = float(projection.eigenvalues.sum() / max(np.var(vlads, axis=0, ddof=1).sum(), 1e-12))
-    _LOG.info(
-        "PCA %d -> %d (whiten %s) keeps %.1f %% of the variance",
-        vocabulary.dim,
-        args.pca_dim,
-        args.whiten,
-        100 * kept,
+    fit = VocabularyFit(
+        clusters=args.clusters,
+        seed=args.seed,
+        max_descriptors=args.max_descriptors,
+        stride=args.stride,
+        pca_dim=args.pca_dim,
+        whiten=args.whiten,
     )
-    return vocabulary.with_projection(projection)
+    return fit_vlad(
+        descriptors, metric=extractor.metric, extractor=extractor.name, fit=fit, keep_centres=kept
+    )

@@ -31,7 +31,7 @@ if TYPE_CHECKING:
     from loopgnn_ros.core.features import Extractor
     from loopgnn_ros.core.model import LoopGNN, ModelConfig
     from loopgnn_ros.core.vlad import VladVocabulary
-    from loopgnn_ros.learn.dataset import DescriptorCache
+    from loopgnn_ros.learn.dataset import CliquePool, DescriptorCache
 
 __all__ = ["add_arguments", "run"]
 
@@ -77,6 +77,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="synthetic keyframe spacing (default: dataset's)",
     )
     parser.add_argument("--vocabulary", type=Path, default=None, help="VLAD vocabulary (default: shipped)")
+    parser.add_argument(
+        "--per-sequence-vocabulary",
+        action="store_true",
+        help="retrieve and build each training and validation sequence's cliques with a VLAD vocabulary "
+        "fitted on its own keyframes (as `loopgnn fit-vocab --stride 2`; a world's sequences share one)",
+    )
+    parser.add_argument(
+        "--own-vocabulary-probability",
+        type=float,
+        default=1.0,
+        metavar="P",
+        help="with --per-sequence-vocabulary, each training sequence gets its own vocabulary with "
+        "probability P, else --vocabulary's; below 1 it validates on both (default: %(default)s)",
+    )
     add_cache_arguments(parser, "descriptor")
     _add_clique_arguments(parser, RetrievalConfig())
     _add_model_arguments(parser)
@@ -231,6 +245,45 @@ def _vocabulary(
     return vocabulary, vocab_path
 
 
+def _pools(
+    args: argparse.Namespace,
+    train: list[DescriptorCache],
+    val: list[DescriptorCache],
+    vocabulary: VladVocabulary,
+    retrieval: RetrievalConfig,
+) -> tuple[list[CliquePool], list[CliquePool], dict[str, Any]]:
+    """Return the training and validation pools and, with ``--per-sequence-vocabulary``, their record.
+
+    With own vocabularies drawn with probability below 1, every validation sequence is validated twice:
+    with its own vocabulary and with ``vocabulary``.
+    """
+    from loopgnn_ros.learn.dataset import build_pools
+    from loopgnn_ros.learn.vocabulary import OwnVocabularies
+
+    inter = not args.intra_only
+    if not args.per_sequence_vocabulary:
+        return (
+            build_pools(train, vocabulary, retrieval=retrieval, inter_sequence=inter),
+            build_pools(val, vocabulary, retrieval=retrieval, inter_sequence=False),
+            {},
+        )
+    p = args.own_vocabulary_probability
+    cache_dir = cache_dir_of(args)
+    own = OwnVocabularies(vocabulary, probability=p, seed=args.seed, cache_dir=cache_dir)
+    own_val = OwnVocabularies(vocabulary, cache_dir=cache_dir)
+    train_pools = build_pools(train, vocabulary, retrieval=retrieval, inter_sequence=inter, vocabulary_of=own)
+    val_pools = build_pools(val, vocabulary, retrieval=retrieval, inter_sequence=False, vocabulary_of=own_val)
+    if p < 1.0:
+        val_pools += build_pools(val, vocabulary, retrieval=retrieval, inter_sequence=False)
+    record = own.record()
+    record["val_pools"] = dict(own_val.chosen)
+    record["val_with_base_too"] = p < 1.0
+    _LOG.info(
+        "own vocabularies: %s", ", ".join(f"{k} {v}" for k, v in {**own.chosen, **own_val.chosen}.items())
+    )
+    return train_pools, val_pools, record
+
+
 def _model(
     args: argparse.Namespace, vocabulary: VladVocabulary, extractor: Extractor
 ) -> tuple[LoopGNN, ModelConfig] | None:
@@ -277,7 +330,6 @@ def run(args: argparse.Namespace) -> int:
 
     from loopgnn_ros.core.model import save_checkpoint
     from loopgnn_ros.core.model.checkpoint import file_sha256
-    from loopgnn_ros.learn.dataset import build_pools
     from loopgnn_ros.learn.train import TrainConfig, train_model
 
     if not args.inputs and not args.synthetic:
@@ -285,6 +337,9 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if args.model != "loopgnn":
         return _run_whole_image(args)
+    if not 0.0 <= args.own_vocabulary_probability <= 1.0:
+        _LOG.error("--own-vocabulary-probability must be in [0, 1]")
+        return 2
     if args.no_progress:
         disable_progress_bars()
     if args.threads > 0:
@@ -298,8 +353,7 @@ def run(args: argparse.Namespace) -> int:
         max_neighbours=args.max_neighbours,
         exclude_recent=args.exclude_recent,
     )
-    train_pools = build_pools(train, vocabulary, retrieval=retrieval, inter_sequence=not args.intra_only)
-    val_pools = build_pools(val, vocabulary, retrieval=retrieval, inter_sequence=False)
+    train_pools, val_pools, vocabularies = _pools(args, train, val, vocabulary, retrieval)
     n_cliques = sum(len(p.cliques) for p in train_pools)
     _LOG.info(
         "training on %d keyframes (%d sequences, %d worlds), %d cliques; validating on %d keyframes",
@@ -325,11 +379,15 @@ def run(args: argparse.Namespace) -> int:
         train_keypoints=args.train_keypoints,
         freeze_netvlad=args.freeze_netvlad,
         device=args.device,
+        per_sequence_vocabulary=args.per_sequence_vocabulary,
+        own_vocabulary_probability=args.own_vocabulary_probability if args.per_sequence_vocabulary else 1.0,
     )
     result = train_model(model, train_pools, val_pools, config, progress=not args.no_progress)
     out = Path(args.out)
     meta = result.meta(config)
     meta.update(_training_record(args, retrieval, train, val))
+    if vocabularies:
+        meta["per_sequence_vocabulary"] = vocabularies
     save_checkpoint(
         out,
         model,

@@ -11,7 +11,7 @@ from __future__ import annotations
 import importlib
 import logging
 import zipfile
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -23,6 +23,7 @@ from loopgnn_ros.core.clique import Clique, retrieval_cliques
 from loopgnn_ros.core.features import Extractor
 from loopgnn_ros.core.index import DEFAULT_RETRIEVAL, RetrievalConfig
 from loopgnn_ros.core.vlad import VladVocabulary
+from loopgnn_ros.learn.vocabulary import vocabulary_key
 
 if TYPE_CHECKING:
     from loopgnn_ros.data.sources import SourceSpec
@@ -67,6 +68,7 @@ class DescriptorCache:
         gt_poses: ``[N x 4 x 4]`` ``T_world_body`` or None.
         loop_gt: ``[N x N]`` given loop matrix (image folders) or None.
         vlad: ``[N x V]`` VLAD descriptors (set by :meth:`encode`; not cached).
+        vlad_key: digest of the vocabulary ``vlad`` was encoded with (:func:`vocabulary_key`).
     """
 
     name: str
@@ -78,6 +80,7 @@ class DescriptorCache:
     gt_poses: npt.NDArray[np.float64] | None = None
     loop_gt: npt.NDArray[np.bool_] | None = None
     vlad: F32 | None = field(default=None, repr=False)
+    vlad_key: str = field(default="", repr=False)
 
     def __len__(self) -> int:
         """Return the number of keyframes."""
@@ -89,8 +92,11 @@ class DescriptorCache:
         return rows.astype(np.uint8) if _binary_extractor(self.extractor) else rows.astype(np.float32)
 
     def encode(self, vocabulary: VladVocabulary) -> F32:
-        """Compute (and keep) the VLAD descriptors of every keyframe with ``vocabulary``."""
-        self.vlad = vocabulary.encode_batch([self.descriptor_set(i) for i in range(len(self))])
+        """Return the keyframes' VLAD descriptors with ``vocabulary`` (kept while it stays the same)."""
+        key = vocabulary_key(vocabulary)
+        if self.vlad is None or self.vlad_key != key:
+            self.vlad = vocabulary.encode_batch([self.descriptor_set(i) for i in range(len(self))])
+            self.vlad_key = key
         return self.vlad
 
     def labels(self) -> npt.NDArray[np.bool_]:
@@ -317,12 +323,14 @@ class CliquePool:
         offsets: ``[S + 1]`` start of each sequence in the pool's keyframe numbering.
         labels: ``[N x N]`` ground-truth loops over the whole pool.
         cliques: cliques whose node indices number the pool's keyframes.
+        vocabulary_key: digest of the vocabulary its similarities come from (:func:`vocabulary_key`).
     """
 
     caches: list[DescriptorCache]
     offsets: npt.NDArray[np.int64]
     labels: npt.NDArray[np.bool_]
     cliques: list[Clique]
+    vocabulary_key: str = ""
 
     def locate(self, node: int) -> tuple[DescriptorCache, int]:
         """Return the sequence and local index of pool keyframe ``node``."""
@@ -353,18 +361,22 @@ def build_pools(
     *,
     retrieval: RetrievalConfig = DEFAULT_RETRIEVAL,
     inter_sequence: bool = True,
+    vocabulary_of: Callable[[Sequence[DescriptorCache]], VladVocabulary] | None = None,
 ) -> list[CliquePool]:
     """Group sequences by world and build one labelled retrieval clique per keyframe.
 
     With ``inter_sequence`` the candidates of a query come from every sequence of its world (the
-    paper's training protocol); without, only from its own sequence (the test protocol).
+    paper's training protocol); without, only from its own sequence (the test protocol). Retrieval and
+    edge similarities use ``vocabulary``, or ``vocabulary_of(pool's sequences)`` per pool when given
+    (e.g. :class:`~loopgnn_ros.learn.vocabulary.OwnVocabularies`: each pool's own).
     """
     worlds: dict[str, list[DescriptorCache]] = {}
     for cache in caches:
         worlds.setdefault(cache.world if inter_sequence else f"{cache.world}/{cache.name}", []).append(cache)
     pools = []
     for members in worlds.values():
-        vlad = np.concatenate([c.vlad if c.vlad is not None else c.encode(vocabulary) for c in members])
+        vocab = vocabulary if vocabulary_of is None else vocabulary_of(members)
+        vlad = np.concatenate([c.encode(vocab) for c in members])
         sizes = [len(c) for c in members]
         offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         seq_ids = np.repeat(np.arange(len(members)), sizes)
@@ -377,5 +389,5 @@ def build_pools(
             inter_sequence=inter_sequence,
             labels=labels,
         )
-        pools.append(CliquePool(list(members), offsets, labels, cliques))
+        pools.append(CliquePool(list(members), offsets, labels, cliques, vocabulary_key(vocab)))
     return pools

@@ -40,7 +40,12 @@ _LOG = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Optimisation settings (the paper's defaults)."""
+    """Optimisation settings (the paper's defaults).
+
+    ``per_sequence_vocabulary`` and ``own_vocabulary_probability`` record how the pools' VLAD vocabularies
+    were chosen (``loopgnn train --per-sequence-vocabulary``: each pool's own, fitted on its keyframes, with
+    that probability, else the shipped one); the pools are built with them before training.
+    """
 
     epochs: int = 10
     lr: float = 1e-4
@@ -52,6 +57,8 @@ class TrainConfig:
     train_keypoints: int = 1024
     freeze_netvlad: bool = False
     device: str = "cpu"
+    per_sequence_vocabulary: bool = False
+    own_vocabulary_probability: float = 1.0
 
 
 @dataclass
