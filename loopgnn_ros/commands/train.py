@@ -32,6 +32,7 @@ if TYPE_CHECKING:
     from loopgnn_ros.core.model import LoopGNN, ModelConfig
     from loopgnn_ros.core.vlad import VladVocabulary
     from loopgnn_ros.learn.dataset import CliquePool, DescriptorCache
+    from loopgnn_ros.learn.train import TrainConfig
 
 __all__ = ["add_arguments", "run"]
 
@@ -245,6 +246,26 @@ def _vocabulary(
     return vocabulary, vocab_path
 
 
+def _train_config(args: argparse.Namespace) -> TrainConfig:
+    """Return the training-loop settings the flags ask for."""
+    from loopgnn_ros.learn.train import TrainConfig
+
+    return TrainConfig(
+        epochs=args.epochs,
+        lr=args.lr,
+        weight_decay=args.weight_decay,
+        batch_size=args.batch_size,
+        query_weight=args.query_weight,
+        patience=args.patience,
+        seed=args.seed,
+        train_keypoints=args.train_keypoints,
+        freeze_netvlad=args.freeze_netvlad,
+        device=args.device,
+        per_sequence_vocabulary=args.per_sequence_vocabulary,
+        own_vocabulary_probability=args.own_vocabulary_probability if args.per_sequence_vocabulary else 1.0,
+    )
+
+
 def _pools(
     args: argparse.Namespace,
     train: list[DescriptorCache],
@@ -330,7 +351,7 @@ def run(args: argparse.Namespace) -> int:
 
     from loopgnn_ros.core.model import save_checkpoint
     from loopgnn_ros.core.model.checkpoint import file_sha256
-    from loopgnn_ros.learn.train import TrainConfig, train_model
+    from loopgnn_ros.learn.train import train_model
 
     if not args.inputs and not args.synthetic:
         _LOG.error("nothing to train on: give INPUT sequences or --synthetic DATASET")
@@ -368,20 +389,7 @@ def run(args: argparse.Namespace) -> int:
     if built is None:
         return 2
     model, model_config = built
-    config = TrainConfig(
-        epochs=args.epochs,
-        lr=args.lr,
-        weight_decay=args.weight_decay,
-        batch_size=args.batch_size,
-        query_weight=args.query_weight,
-        patience=args.patience,
-        seed=args.seed,
-        train_keypoints=args.train_keypoints,
-        freeze_netvlad=args.freeze_netvlad,
-        device=args.device,
-        per_sequence_vocabulary=args.per_sequence_vocabulary,
-        own_vocabulary_probability=args.own_vocabulary_probability if args.per_sequence_vocabulary else 1.0,
-    )
+    config = _train_config(args)
     result = train_model(model, train_pools, val_pools, config, progress=not args.no_progress)
     out = Path(args.out)
     meta = result.meta(config)
