@@ -193,7 +193,21 @@ def _add_verification_arguments(parser: argparse.ArgumentParser, defaults: EvalS
         "--ransac-threshold",
         type=float,
         default=defaults.ransac_threshold,
-        help="... and every pair whose GNN score is above this (default %(default)s)",
+        help="... and every pair whose GNN score is above this (default %(default)s) ...",
+    )
+    parser.add_argument(
+        "--ransac-budget",
+        type=float,
+        default=defaults.ransac_budget,
+        help="... and every pair following a confirmed loop, these two while at most this fraction of the "
+        "scored pairs is verified in all, the top fraction included (0 = no limit; default %(default)s) ...",
+    )
+    parser.add_argument(
+        "--ransac-running-budget",
+        type=float,
+        default=defaults.ransac_running_budget,
+        help="... and at most this fraction of the pairs of the keyframes visited so far (0 = no limit; "
+        "default %(default)s)",
     )
     parser.add_argument(
         "--score-quantile",
@@ -300,6 +314,8 @@ def _settings(args: argparse.Namespace) -> EvalSettings:
         weights_dir=args.weights_dir,
         ransac_fraction=args.ransac_fraction,
         ransac_threshold=args.ransac_threshold,
+        ransac_budget=args.ransac_budget,
+        ransac_running_budget=args.ransac_running_budget,
         rule=LoopRule(
             score_threshold=args.score_threshold,
             max_verifications=args.max_verifications,

@@ -48,7 +48,12 @@ def test_commands_default_to_the_dataclasses() -> None:
         retrieval.exclude_recent,
     )
     assert (ev.extractor, ev.max_keypoints, ev.device) == (settings.extractor, settings.max_keypoints, "cpu")
-    assert (ev.ransac_fraction, ev.ransac_threshold) == (settings.ransac_fraction, settings.ransac_threshold)
+    assert (ev.ransac_fraction, ev.ransac_threshold, ev.ransac_budget, ev.ransac_running_budget) == (
+        settings.ransac_fraction,
+        settings.ransac_threshold,
+        settings.ransac_budget,
+        settings.ransac_running_budget,
+    )
     tr = _parser(train).parse_args(["--out", "m.pt"])
     assert (tr.retrieval_ratio, tr.min_neighbours, tr.max_neighbours, tr.exclude_recent) == (
         retrieval.retrieval_ratio,

@@ -23,7 +23,14 @@ from loopgnn_ros.learn.methods.runners import cliques_to_pairs, node_accepts, ru
 from loopgnn_ros.learn.methods.scores import PairScores
 from loopgnn_ros.learn.methods.sequence_data import MethodUnavailableError, SequenceData
 
-__all__ = ["GnnMethod", "GnnRansacMethod", "checkpoint_path", "load_gnn_scorer"]
+__all__ = [
+    "GnnMethod",
+    "GnnRansacMethod",
+    "checkpoint_path",
+    "load_gnn_scorer",
+    "select_for_verification",
+    "top_fraction",
+]
 
 _LOG = logging.getLogger(__name__)
 
@@ -176,6 +183,13 @@ def _groups(visit: np.ndarray, query: np.ndarray, *, by_query: bool, chunk: int 
     return list(np.split(visit, starts))
 
 
+def top_fraction(scores: np.ndarray, fraction: float) -> np.ndarray:
+    """Return the indices of the top ``fraction`` of ``scores``, best first (at least one if it is > 0)."""
+    if scores.size == 0 or fraction <= 0:
+        return np.zeros(0, dtype=np.int64)
+    return np.argsort(-scores, kind="stable")[: max(1, math.ceil(fraction * scores.size))]
+
+
 def select_for_verification(scores: np.ndarray, fraction: float, threshold: float) -> np.ndarray:
     """Return the indices to verify, best first: the top ``fraction`` (>= 1) and all above ``threshold``."""
     if scores.size == 0:
@@ -186,16 +200,53 @@ def select_for_verification(scores: np.ndarray, fraction: float, threshold: floa
     return order[: max(top, above)]
 
 
+@dataclasses.dataclass(frozen=True)
+class _Budget:
+    """How many pairs beyond the paper's top fraction the paper protocol may verify (defaults: no limit).
+
+    Attributes:
+        total: at most this many in all.
+        rate: at most this many per pair of the keyframes visited so far (their running share).
+    """
+
+    total: float = math.inf
+    rate: float = math.inf
+
+    @classmethod
+    def of(cls, budget: float, running: float, fraction: float, kept: int, n_pairs: int) -> _Budget:
+        """Return what is left beside the ``kept`` pairs of the top ``fraction`` (0 = no limit).
+
+        At most ``budget`` of the ``n_pairs`` in all, ``kept`` included, and ``running`` of the pairs seen
+        so far, the kept ones counted at their share ``fraction``.
+        """
+        total = max(0, math.floor(budget * n_pairs) - kept) if budget > 0 else math.inf
+        rate = max(0.0, running - fraction) if running > 0 else math.inf
+        return cls(total, rate)
+
+    @property
+    def limited(self) -> bool:
+        """Whether either budget is finite."""
+        return math.isfinite(self.total) or math.isfinite(self.rate)
+
+    def allows(self, extra: int, seen: int) -> bool:
+        """Return whether ``extra`` pairs beyond the kept ones fit, ``seen`` pairs visited so far."""
+        return extra <= self.total and extra <= self.rate * seen
+
+
 class GnnRansacMethod:
     """LoopGNN + RANSAC: verify the pairs the GNN ranks best, follow confirmed loops, rank by the loop rule.
 
     Online protocol: the detector node itself (:func:`run_detector` in ``rule`` mode), so the pairs
     verified per keyframe, their rank and the closures published are exactly the node's
-    (:class:`~loopgnn_ros.core.loop_rule.LoopRule`, ``settings.rule``). Paper protocol (and any
-    ``top_n``): the paper's global pick, the top ``ransac_fraction`` of all scored pairs plus every score
-    above ``ransac_threshold`` (or the ``top_n`` best), visited keyframe by keyframe so that the
-    sequence guide adds the pairs continuing a loop confirmed for a recent keyframe; verified pairs are
-    then ranked and accepted by the same loop rule. Unverified pairs keep their GNN score.
+    (:class:`~loopgnn_ros.core.loop_rule.LoopRule`, ``settings.rule``). Paper protocol: the paper's
+    global pick, the top ``ransac_fraction`` of all scored pairs, always verified; then, keyframe by
+    keyframe and best score first, every score above ``ransac_threshold`` and the pairs the sequence guide
+    suggests (continuing a loop confirmed for a recent keyframe), within two budgets
+    (:class:`_Budget`): at most ``ransac_budget`` of all scored pairs verified in all, the paper's
+    included, and at most ``ransac_running_budget`` of the pairs of the keyframes visited so far. With
+    ``top_n`` the ``top_n`` best scores are verified, plus the loops they start, without a budget (the
+    efficiency curve). Verified pairs are ranked and accepted by the same loop rule; unverified pairs keep
+    their GNN score.
 
     Args:
         model: the GNN model whose scores pick the pairs.
@@ -218,11 +269,13 @@ class GnnRansacMethod:
         base = self.base.run(data)
         if self.top_n is not None:
             chosen = np.argsort(-base.score, kind="stable")[: self.top_n]
-        else:
-            chosen = select_for_verification(
-                base.score, data.settings.ransac_fraction, data.settings.ransac_threshold
-            )
-        return self._verify(data, base, chosen)
+            return self._verify(data, base, chosen, kept=chosen, budget=_Budget())
+        settings = data.settings
+        chosen = select_for_verification(base.score, settings.ransac_fraction, settings.ransac_threshold)
+        kept = top_fraction(base.score, settings.ransac_fraction)
+        shares = (settings.ransac_budget, settings.ransac_running_budget, settings.ransac_fraction)
+        budget = _Budget.of(*shares, kept.size, len(base))
+        return self._verify(data, base, chosen, kept=kept, budget=budget)
 
     def _node(self, data: SequenceData) -> PairScores:
         """Run the detector with the node's loop rule (``guided=False`` turns the sequence guide off)."""
@@ -231,25 +284,39 @@ class GnnRansacMethod:
         guide = None if self.guided else SequenceGuideConfig(depth=0)
         return run_detector(data, scorer, extractor=ext, mode="rule", sequence=guide, desc=self.name)
 
-    def _verify(self, data: SequenceData, base: PairScores, chosen: np.ndarray) -> PairScores:
-        """Verify ``chosen`` plus the pairs the guide suggests; rank and accept them by the loop rule."""
+    def _verify(
+        self, data: SequenceData, base: PairScores, chosen: np.ndarray, *, kept: np.ndarray, budget: _Budget
+    ) -> PairScores:
+        """Verify ``chosen`` plus the pairs the guide suggests; rank and accept them by the loop rule.
+
+        ``kept`` (a subset of ``chosen``) is always verified; the other pairs only while ``budget`` allows.
+        """
         ext = data.settings.extractor
         rule = data.settings.rule
         tic = time.perf_counter()
         seeds = np.zeros(len(base), dtype=bool)
         seeds[chosen] = True
+        keep = np.zeros(len(base), dtype=bool)
+        keep[kept] = True
         guide = SequenceGuide(data.settings.sequence if self.guided else SequenceGuideConfig(depth=0))
+        by_query = guide.config.enabled or budget.limited
         # keyframe by keyframe (the guide only looks back), best score first within a keyframe
-        visit = np.lexsort((-base.score, base.query)) if guide.config.enabled else chosen
+        visit = np.lexsort((-base.score, base.query)) if by_query else chosen
         score = np.asarray(base.score, dtype=np.float64).copy()
         verified = np.zeros(len(base), dtype=bool)
         accepted = np.zeros(len(base), dtype=bool)  # what the node would publish (its accept rule)
         poses = {}
-        for group in data.progress(_groups(visit, base.query, by_query=guide.config.enabled), self.name):
+        extra = seen = 0  # pairs verified beyond ``kept``; pairs of the keyframes visited so far
+        for group in data.progress(_groups(visit, base.query, by_query=by_query), self.name):
             # the guide only looks at earlier keyframes: a keyframe's pairs are chosen before any is verified
-            todo = [
-                int(i) for i in group if seeds[i] or guide.suggests(int(base.query[i]), int(base.match[i]))
-            ]
+            seen += len(group)
+            todo = [int(i) for i in group if keep[i]]
+            for i in group:
+                if not budget.allows(extra + 1, seen):
+                    break
+                if not keep[i] and (seeds[i] or guide.suggests(int(base.query[i]), int(base.match[i]))):
+                    todo.append(int(i))
+                    extra += 1
             outcomes = data.verify_many(ext, [(int(base.query[i]), int(base.match[i])) for i in todo])
             for idx, outcome in zip(todo, outcomes, strict=True):
                 confirmed = rule.confirms(outcome.accepted, outcome.T_query_match)
@@ -260,12 +327,13 @@ class GnnRansacMethod:
                 if outcome.T_query_match is not None:
                     poses[idx] = outcome.T_query_match
         _LOG.debug(
-            "%s: verified %d of %d pairs (%d by score, %d following a loop)",
+            "%s: verified %d of %d pairs (%d of the top fraction, %d more by score, %d following a loop)",
             data.name,
             verified.sum(),
             len(base),
-            seeds.sum(),
-            guide.suggested,
+            np.count_nonzero(keep),
+            np.count_nonzero(verified & seeds & ~keep),
+            np.count_nonzero(verified & ~seeds),
         )
         return PairScores(
             base.query,

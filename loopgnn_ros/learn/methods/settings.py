@@ -44,11 +44,17 @@ class EvalSettings:
         ransac_fraction: in the paper protocol loopgnn-ransac verifies this fraction of the scored pairs,
             best first (the paper's top 0.5 %) ...
         ransac_threshold: ... plus every pair scoring above this ...
+        ransac_budget: ... and the pairs following a confirmed loop (``sequence``), these two within budgets:
+            at most this fraction of the scored pairs verified in all, the top fraction's included (0 = no
+            limit; the top fraction itself is never cut) ...
+        ransac_running_budget: ... and at most this fraction of the pairs of the keyframes visited so far,
+            the top fraction counted at its share (0 = no limit), so that early revisits do not spend the
+            whole budget. Both chosen on the validation worlds (README "Heavy-replica test worlds").
         rule: the detector's loop rule (``core.loop_rule``): which candidates loopgnn-ransac verifies per
             keyframe in the online protocol, and, in both protocols, how a verified pair ranks and which
             pairs the node would publish (the closure columns). Default: the detector's defaults.
-        sequence: ... plus the pairs continuing a loop it confirmed for a recent keyframe (the detector's
-            sequence-guided verification; ``depth = 0`` verifies the paper's top-N only).
+        sequence: which confirmed loops guide verification of the next keyframes, in both protocols (the
+            detector's sequence-guided verification; ``depth = 0`` verifies the paper's pick only).
         verification_threads: threads the verifying rows (xfeat-ransac, loopgnn-ransac) verify on (the
             detector's ``verification_threads`` in the online protocol): same outcome, less wall time.
         allow_fit: fit missing VLAD / BoW vocabularies on the evaluated frames (with a warning).
@@ -69,6 +75,8 @@ class EvalSettings:
     weights_dir: Path | None = None
     ransac_fraction: float = 0.005
     ransac_threshold: float = 0.9
+    ransac_budget: float = 0.2
+    ransac_running_budget: float = 0.4
     rule: LoopRule = field(default_factory=_node_rule)
     sequence: SequenceGuideConfig = field(default_factory=SequenceGuideConfig)
     verification_threads: int = 1
@@ -82,6 +90,9 @@ class EvalSettings:
             raise ValueError(f"protocol must be one of {PROTOCOLS}, not {self.protocol!r}")
         if not 0.0 <= self.ransac_fraction <= 1.0:
             raise ValueError(f"ransac_fraction must be in [0, 1], got {self.ransac_fraction}")
+        for name in ("ransac_budget", "ransac_running_budget"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         if self.extractor_backend not in BACKENDS:
             raise ValueError(f"extractor_backend must be one of {BACKENDS}, not {self.extractor_backend!r}")
         if self.verification_threads < 1:
