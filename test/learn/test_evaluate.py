@@ -388,6 +388,8 @@ def test_gnn_rows_through_the_scorer_interface(sequence, checkpoints, feature_ca
         vocabulary=None,
         checkpoints=checkpoints,
         ransac_fraction=0.05,
+        ransac_budget=0.0,  # the paper pick unbounded here; its budgets: test_paper_pick.py
+        ransac_running_budget=0.0,
         sequence=SequenceGuideConfig(depth=3, width=2, min_inlier_ratio=0.5),
         cache_dir=feature_cache,
     )
