@@ -10,8 +10,9 @@ accepted it, its rotation is within ``max_rotation_deg`` and its verified score 
 ``min_verified_score``.
 
 The online protocol of ``loopgnn evaluate`` runs the detector itself, so it applies this rule verbatim;
-the paper protocol picks the pairs to verify from the whole sequence (the paper's top 0.5 %) and then
-scores and accepts them with the same :meth:`LoopRule.rank` and :meth:`LoopRule.accepts`.
+the paper protocol picks the pairs to verify from the whole sequence (the paper's top 0.5 %, then, within
+a budget, higher scores and followed loops: ``GnnRansacMethod``) and then scores and accepts them with the
+same :meth:`LoopRule.rank` and :meth:`LoopRule.accepts`.
 """
 
 from __future__ import annotations

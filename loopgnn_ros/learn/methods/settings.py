@@ -49,7 +49,9 @@ class EvalSettings:
             limit; the top fraction itself is never cut) ...
         ransac_running_budget: ... and at most this fraction of the pairs of the keyframes visited so far,
             the top fraction counted at its share (0 = no limit), so that early revisits do not spend the
-            whole budget. Both chosen on the validation worlds (README "Heavy-replica test worlds").
+            whole budget. Both chosen on the three validation worlds of README "The loop rule" (the
+            highest AP on the worst of them; 20 % makes the ≥ 5x fewer pairs than xfeat-ransac hold by
+            construction).
         rule: the detector's loop rule (``core.loop_rule``): which candidates loopgnn-ransac verifies per
             keyframe in the online protocol, and, in both protocols, how a verified pair ranks and which
             pairs the node would publish (the closure columns). Default: the detector's defaults.
