@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from loopgnn_ros.commands.evaluate_flags import add_verification_arguments
 from loopgnn_ros.commands.sources import (
     SourceError,
     add_cache_arguments,
@@ -17,7 +18,7 @@ from loopgnn_ros.commands.sources import (
     iter_sequences,
 )
 from loopgnn_ros.core.index import RAW_DTYPES, SEARCHES, RetrievalConfig
-from loopgnn_ros.core.loop_rule import VERIFIED_SCORES, LoopRule
+from loopgnn_ros.core.loop_rule import LoopRule
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
 from loopgnn_ros.core.verify import VerificationConfig
 
@@ -57,7 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     _add_retrieval_arguments(parser, defaults.retrieval)
     _add_weights_arguments(parser)
-    _add_verification_arguments(parser, defaults)
+    add_verification_arguments(parser, defaults)
     parser.add_argument(
         "--experiment",
         choices=("efficiency", "neighbourhood", "extractor"),
@@ -173,120 +174,6 @@ def _add_weights_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _add_verification_arguments(parser: argparse.ArgumentParser, defaults: EvalSettings) -> None:
-    """Declare which pairs the verifying rows verify, and on how many threads."""
-    rule = defaults.rule
-    parser.add_argument(
-        "--score-threshold",
-        type=float,
-        default=rule.score_threshold,
-        help="online protocol, as the detector node: loopgnn-ransac verifies each keyframe's candidates "
-        "whose GNN score is at least this, best first (default %(default)s) ...",
-    )
-    parser.add_argument(
-        "--max-verifications",
-        type=int,
-        default=rule.max_verifications,
-        help="... at most this many per keyframe, followed loops included (0 = no limit; "
-        "default %(default)s)",
-    )
-    parser.add_argument(
-        "--ransac-fraction",
-        type=float,
-        default=defaults.ransac_fraction,
-        help="paper protocol: loopgnn-ransac verifies this fraction of all scored pairs, best first "
-        "(the paper's; default %(default)s) ...",
-    )
-    parser.add_argument(
-        "--ransac-threshold",
-        type=float,
-        default=defaults.ransac_threshold,
-        help="... and every pair whose GNN score is above this (default %(default)s) ...",
-    )
-    parser.add_argument(
-        "--ransac-budget",
-        type=float,
-        default=defaults.ransac_budget,
-        help="... and every pair following a confirmed loop, these two while at most this fraction of the "
-        "scored pairs is verified in all, the top fraction included (0 = no limit; default %(default)s) ...",
-    )
-    parser.add_argument(
-        "--ransac-running-budget",
-        type=float,
-        default=defaults.ransac_running_budget,
-        help="... and at most this fraction of the pairs of the keyframes visited so far (0 = no limit; "
-        "default %(default)s)",
-    )
-    parser.add_argument(
-        "--score-quantile",
-        type=float,
-        default=rule.score_quantile,
-        help="online protocol (the node's rule): also verify pairs among this best fraction of every "
-        "GNN score seen so far, the paper's top 0.5 %% made causal (0 = off; default %(default)s)",
-    )
-    parser.add_argument(
-        "--verified-score",
-        choices=VERIFIED_SCORES,
-        default=rule.verified_score,
-        help="how a verified pair ranks (both protocols, and the node): 1 + inlier ratio (the paper's), "
-        "1 + its GNN score (RANSAC only gates) or 1 + their weighted mean (fused, --gnn-weight); "
-        "rejected pairs score 0 (default %(default)s)",
-    )
-    parser.add_argument(
-        "--gnn-weight",
-        type=float,
-        default=rule.gnn_weight,
-        help="weight of the GNN score in the fused verified score, 1 + (1 - w) inlier ratio + w score "
-        "(default %(default)s)",
-    )
-    parser.add_argument(
-        "--min-verified-score",
-        type=float,
-        default=rule.min_verified_score,
-        help="the node's accept rule (closure columns): a RANSAC-accepted pair is published when its "
-        "verified score is at least this (default %(default)s)",
-    )
-    parser.add_argument(
-        "--max-rotation-deg",
-        type=float,
-        default=rule.max_rotation_deg,
-        help="... and its estimated rotation at most this (0 = no limit; default %(default)s)",
-    )
-    parser.add_argument(
-        "--verification-threads",
-        type=int,
-        default=defaults.verification_threads,
-        help="threads the xfeat-ransac and loopgnn-ransac rows verify on (same outcome; the time column "
-        "is then wall time on that many threads)",
-    )
-    _add_verify_arguments(parser)
-    _add_sequence_arguments(parser, defaults)
-
-
-def _add_sequence_arguments(parser: argparse.ArgumentParser, defaults: EvalSettings) -> None:
-    """Declare which pairs loopgnn-ransac verifies because they continue a loop (the sequence guide)."""
-    guide = defaults.sequence
-    parser.add_argument(
-        "--sequence-depth",
-        type=int,
-        default=guide.depth,
-        help="loopgnn-ransac also verifies pairs continuing a loop it accepted for one of the last this "
-        "many keyframes (0 = the paper's top-N only)",
-    )
-    parser.add_argument(
-        "--sequence-width",
-        type=int,
-        default=guide.width,
-        help="... whose match is within this many keyframes of that loop's match",
-    )
-    parser.add_argument(
-        "--sequence-min-inlier-ratio",
-        type=float,
-        default=guide.min_inlier_ratio,
-        help="... if that loop was accepted with at least this inlier ratio",
-    )
-
-
 def _settings(args: argparse.Namespace) -> EvalSettings:
     from loopgnn_ros.learn.methods.settings import EvalSettings
 
@@ -345,24 +232,6 @@ def _settings(args: argparse.Namespace) -> EvalSettings:
         device=args.device,
         progress=not args.no_progress,
         cache_dir=cache_dir_of(args),
-    )
-
-
-def _add_verify_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add the verification settings (core.verify.VerificationConfig) the evaluation exposes."""
-    verification = VerificationConfig()
-    parser.add_argument(
-        "--verify-keypoints",
-        type=int,
-        default=verification.max_keypoints,
-        help="match only each image's this many highest-scoring keypoints in verification "
-        "(0 = all; default %(default)s)",
-    )
-    parser.add_argument(
-        "--verify-ratio-iterations",
-        action=argparse.BooleanOptionalAction,
-        default=verification.ratio_iterations,
-        help="cap RANSAC iterations at what a pair at the accepting inlier ratio needs (default %(default)s)",
     )
 
 
