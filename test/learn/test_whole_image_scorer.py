@@ -72,3 +72,10 @@ def test_wrong_or_missing_checkpoint(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="is a loopcnn checkpoint, not calc"):
         create_scorer("calc", shipped_whole_image_path("loopcnn"))
     assert isinstance(create_scorer("loopcnn", tmp_path / "none.pt"), VerifyAllScorer)  # a warned fallback
+
+
+def test_the_shipped_nclt_calc_loads_as_a_node_scorer() -> None:
+    path = shipped_whole_image_path("calc").with_name("calc_nclt.pt")
+    scorer = create_scorer("calc", path)
+    assert isinstance(scorer, ImageScorer) and scorer.name == "calc"
+    assert load_describer(path).meta.get("train_images") == 1477  # the 4 NCLT train worlds
