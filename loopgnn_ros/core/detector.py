@@ -346,7 +346,9 @@ class LoopDetector:
         timings["total"] = (time.perf_counter() - start) * 1e3
         return DetectionResult(keyframe.id, candidates, closures, timings)
 
-    def _embed(self, features: Features, image: npt.NDArray[np.uint8] | None) -> Any:
+    def _embed(
+        self, features: Features, image: npt.NDArray[np.uint8] | None
+    ) -> npt.NDArray[np.float32] | None:
         if not self.scorer.needs_embedding or not isinstance(self.scorer, ImageScorer):
             return self.scorer.embed(features) if self.scorer.needs_embedding else None
         if image is None:
