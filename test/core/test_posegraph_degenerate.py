@@ -13,7 +13,7 @@ import pytest
 from posegraph_synth import arbitrary_direction_loops, ate, circle_world, keyframes, loops, revisit_world
 
 from loopgnn_ros.core.geometry import camera_relative_pose, make_pose, relative_pose
-from loopgnn_ros.core.posegraph import LoopOutcome, PoseGraph, PoseGraphConfig, graph, isam
+from loopgnn_ros.core.posegraph import LoopOutcome, PoseGraph, PoseGraphConfig, admission, isam
 from loopgnn_ros.core.types import Keyframe, LoopClosure
 
 N = 30  # keyframes per lap of the revisit world
@@ -118,7 +118,7 @@ def test_a_really_indeterminate_loop_is_rolled_back(monkeypatch: pytest.MonkeyPa
 
     Before the fix the first such loop left its factor inside iSAM2 and every later keyframe raised too.
     """
-    monkeypatch.setattr(graph, "MIN_DIRECTION_BASELINE", 0.0)
+    monkeypatch.setattr(admission, "MIN_DIRECTION_BASELINE", 0.0)
     poses, kfs, closures = revisit(0.0)
     pg = run(PoseGraph(), kfs, closures)
     assert len(pg) == 2 * N and pg.stats.loops == 10

@@ -68,6 +68,11 @@ class PoseGraphConfig:
         low=0,
         high=16,
     )
+    reduce_graph: bool = setting(
+        False,
+        "reduced pose graph: a keyframe a metric loop localises in a mapped place hangs from the variables "
+        "already there instead of adding one, so the graph grows with the places, not with the time",
+    )
     relinearize_threshold: float = setting(0.01, "iSAM2 relinearisation threshold", low=0.0)
     relinearize_skip: int = setting(1, "iSAM2: relinearise every this many updates", low=1)
     extra_isam2_updates: int = setting(2, "extra iSAM2 iterations after a loop changes the graph", low=0)

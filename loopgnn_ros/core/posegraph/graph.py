@@ -41,7 +41,7 @@ from __future__ import annotations
 import logging
 from collections import deque
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -50,15 +50,18 @@ import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.geometry import invert, is_valid_pose
+from loopgnn_ros.core.posegraph.admission import LoopAdmission, _Localisation, _Node
 from loopgnn_ros.core.posegraph.config import PoseGraphConfig
 from loopgnn_ros.core.posegraph.errors import InvalidInputError
 from loopgnn_ros.core.posegraph.gnc import GuardedLoop
 from loopgnn_ros.core.posegraph.isam import LoopSolver
-from loopgnn_ros.core.posegraph.noise import MIN_DIRECTION_BASELINE, loop_factors, odometry_noise
 from loopgnn_ros.core.posegraph.noise import key as _key
+from loopgnn_ros.core.posegraph.noise import (
+    odometry_noise,
+)
 from loopgnn_ros.core.posegraph.noise import pose3 as _pose3
-from loopgnn_ros.core.posegraph.results import LoopEdge, LoopForm, LoopOutcome, PoseGraphStats
-from loopgnn_ros.core.posegraph.scale import best_triangulation, metric_loop
+from loopgnn_ros.core.posegraph.reduction import GraphReduction
+from loopgnn_ros.core.posegraph.results import LoopEdge, LoopOutcome, PoseGraphStats
 from loopgnn_ros.core.posegraph.sessions import SessionBook
 from loopgnn_ros.core.posegraph.store import PoseGraphStore
 from loopgnn_ros.core.types import Keyframe, LoopClosure, StampedPose
@@ -70,14 +73,7 @@ _LOG = logging.getLogger(__name__)
 FloatArray = npt.NDArray[np.float64]
 
 
-@dataclass
-class _Node:
-    keyframe: Keyframe
-    camera_odom: FloatArray  # T_odom_camera from the odometry pose
-    loops: list[int] = field(default_factory=list)
-
-
-class PoseGraph:
+class PoseGraph(LoopAdmission):
     """Incremental (iSAM2) pose graph over keyframes, with persistence of its measurements."""
 
     def __init__(self, config: PoseGraphConfig | None = None, store: PoseGraphStore | None = None) -> None:
@@ -111,6 +107,9 @@ class PoseGraph:
         self.sessions = SessionBook()
         self.stats = PoseGraphStats()
         self._solver = LoopSolver(self.config, self.stats, self._loop_failed)
+        self._reduction = GraphReduction() if self.config.reduce_graph else None
+        self._loop_seq = 0  # loops indexed for triangulation, in order
+        self._localisations: list[_Localisation] = []  # of the unsettled keyframe (reduced graph)
 
     @property
     def body_t_camera(self) -> FloatArray:
@@ -221,8 +220,14 @@ class PoseGraph:
         node = _Node(keyframe=keyframe, camera_odom=pose @ self._ext)
         prev = self._nodes[self._order[-1]] if self._order else None
         new_session = prev is not None and int(keyframe.session) != int(prev.keyframe.session)
-        factor, initial = self._chain_factor(prev, node, new_session)
-        self._solver.add_variable(_key(kid), factor, initial)  # a failed update is rolled back inside
+        self.settle()
+        if self._reduction is not None and prev is not None and not new_session:
+            noise = odometry_noise(self.config, prev.keyframe, node.keyframe, self._ext_inv)
+            delta = invert(prev.camera_odom) @ node.camera_odom
+            self._reduction.extend(prev.keyframe.id, kid, delta, np.asarray(noise.covariance()))
+        else:
+            factor, initial = self._chain_factor(prev, node, new_session)
+            self._solver.add_variable(_key(kid), factor, initial)  # a failed update is rolled back inside
         self._nodes[kid] = node
         self._order.append(kid)
         self.sessions.add(kid, int(keyframe.session))
@@ -245,7 +250,7 @@ class PoseGraph:
         if prev is None or new_session:
             loose = [cfg.session_prior_sigma_rot] * 3 + [cfg.session_prior_sigma_trans] * 3
             tight = [cfg.prior_sigma_rot] * 3 + [cfg.prior_sigma_trans] * 3
-            at = _pose3(node.camera_odom) if prev is None else self._solver.pose(_key(prev.keyframe.id))
+            at = _pose3(node.camera_odom) if prev is None else self._camera_pose(prev.keyframe.id)
             noise = gtsam.noiseModel.Diagonal.Sigmas(loose if new_session else tight)
             if new_session:
                 _LOG.info(
@@ -257,7 +262,7 @@ class PoseGraph:
         delta = invert(prev.camera_odom) @ node.camera_odom
         noise = odometry_noise(cfg, prev.keyframe, node.keyframe, self._ext_inv)
         factor = gtsam.BetweenFactorPose3(_key(prev.keyframe.id), key, _pose3(delta), noise)
-        return factor, self._solver.pose(_key(prev.keyframe.id)).compose(_pose3(delta))
+        return factor, self._camera_pose(prev.keyframe.id).compose(_pose3(delta))
 
     # ------------------------------------------------------------------ loops
     @property
@@ -304,34 +309,6 @@ class PoseGraph:
         self._solver.commit(ready)
         return outcomes
 
-    def _admit(self, closure: LoopClosure, batch: list[GuardedLoop]) -> LoopOutcome:
-        """Append a ready loop's factor to ``batch``, or record it as redundant; return the outcome."""
-        if not self._redundant(closure, batch):
-            batch.append(self._new_loop(closure))
-            return LoopOutcome.ADDED
-        q, m = int(closure.query_id), int(closure.match_id)
-        self._forms[q, m] = LoopForm.REDUNDANT
-        self._loop_pairs.add((q, m))
-        self._records.append(closure)
-        self.stats.loops_redundant += 1
-        if self._store is not None:
-            self._store.append_loop(closure, LoopForm.REDUNDANT)
-        return LoopOutcome.REDUNDANT
-
-    def _redundant(self, closure: LoopClosure, batch: Sequence[GuardedLoop]) -> bool:
-        """Return True if the graph already joins the loop's keyframes within ``loop_redundancy_hops``.
-
-        The path may use odometry and the loops the guard accepts or the batch brings in; a stored form
-        repeats the decision of the run that wrote it.
-        """
-        q, m = int(closure.query_id), int(closure.match_id)
-        form = self._forms.get((q, m))
-        hops = self.config.loop_redundancy_hops
-        if form is not None or hops == 0:
-            return form is LoopForm.REDUNDANT
-        extra = {id(loop) for loop in batch}
-        return self._solver.index.joined_within(_key(q), _key(m), hops, self._solver.base_factors, extra)
-
     @staticmethod
     def check_loop(closure: LoopClosure) -> None:
         """Check that a loop closure can enter a graph (whatever the graph holds).
@@ -372,78 +349,6 @@ class PoseGraph:
                 self._admit(closure, loops)
         self._solver.commit(loops)
 
-    def _odometry_camera_delta(self, a: int, b: int) -> FloatArray | None:
-        if not self.sessions.same_session(a, b):
-            return None  # odometry of two sessions is in unrelated frames
-        return invert(self._nodes[a].camera_odom) @ self._nodes[b].camera_odom
-
-    def _triangulated_scale(self, closure: LoopClosure) -> tuple[float, float] | None:
-        """Return ``(distance, ray angle in radians)`` of the best-conditioned triangulation, or None."""
-        w, q = self.config.triangulation_window, int(closure.query_id)
-        near = sorted(entry for q2 in range(q - w, q + w + 1) for entry in self._by_query.get(q2, ()))
-        others = (c for _, c in near)  # in insertion order, as every loop would be
-        return best_triangulation(self.config, closure, others, self._odometry_camera_delta)
-
-    def _new_loop(self, closure: LoopClosure) -> GuardedLoop:
-        """Build a loop's factor (metric if triangulated) and record it; :meth:`_commit` optimises."""
-        cfg = self.config
-        q, m = int(closure.query_id), int(closure.match_id)
-        T = np.asarray(closure.T_query_match, dtype=np.float64).copy()
-        scale: float | None = None
-        metric = bool(closure.metric_scale)
-        trans_cov = np.eye(3) * cfg.loop_sigma_trans**2
-        if not metric and cfg.scale_from_triangulation:
-            triangulated = self._triangulated_scale(closure)
-            if triangulated is not None:
-                scale, angle = triangulated
-                T, trans_cov = metric_loop(cfg, T, scale, angle)
-                metric = True
-        form = self._forms.get((q, m))
-        if form is None:
-            form = (
-                LoopForm.ROTATION_ONLY
-                if not metric and self._cameras_coincide(q, m)
-                else LoopForm.AS_MEASURED
-            )
-            self._forms[q, m] = form
-        rotation_only = not metric and form is LoopForm.ROTATION_ONLY
-        factor, gaussian = loop_factors(
-            cfg, q, m, T, metric=metric, trans_cov=trans_cov, rotation_only=rotation_only
-        )
-        loop = GuardedLoop(
-            closure=closure,
-            factor=factor,
-            gaussian=gaussian,
-            metric=metric,
-            scale=scale,
-            rotation_only=rotation_only,
-            failed=form is LoopForm.FAILED,
-        )
-        self._by_query.setdefault(q, []).append((len(self._solver.loops), closure))
-        self._solver.add_loop(loop)
-        self._loop_pairs.add((q, m))
-        self.stats.loops += 1
-        self.stats.loops_metric += int(metric)
-        self.stats.loops_triangulated += int(scale is not None)
-        self.stats.loops_rotation_only += int(rotation_only)
-        self.stats.loops_failed += int(loop.failed)
-        self._records.append(closure)
-        if self._store is not None:
-            self._store.append_loop(closure, form)
-        return loop
-
-    def _cameras_coincide(self, q: int, m: int) -> bool:
-        """Return True if the cameras of ``q`` and ``m`` are closer than ``MIN_DIRECTION_BASELINE`` now."""
-        gap = self._solver.pose(_key(q)).translation() - self._solver.pose(_key(m)).translation()
-        return float(np.linalg.norm(gap)) < MIN_DIRECTION_BASELINE
-
-    def _loop_failed(self, loop: GuardedLoop) -> None:
-        """Record that a loop is left out for good, so that a rebuild leaves it out too."""
-        pair = (int(loop.closure.query_id), int(loop.closure.match_id))
-        self._forms[pair] = LoopForm.FAILED
-        if self._store is not None:
-            self._store.set_loop_form(*pair, LoopForm.FAILED)
-
     # ------------------------------------------------------------------ results
     def _values(self) -> gtsam.Values:
         return self._solver.values()
@@ -453,7 +358,17 @@ class PoseGraph:
         if not self._order:
             return {}
         values = self._values()
-        return {kid: values.atPose3(_key(kid)).matrix() @ self._ext_inv for kid in self._order}
+        if self._reduction is None:
+            return {kid: values.atPose3(_key(kid)).matrix() @ self._ext_inv for kid in self._order}
+        anchors: dict[int, FloatArray] = {}
+        out: dict[int, FloatArray] = {}
+        for kid in self._order:
+            att = self._reduction.attachment(kid)
+            at = anchors.get(att.anchor)
+            if at is None:
+                at = anchors[att.anchor] = values.atPose3(_key(att.anchor)).matrix()
+            out[kid] = at @ att.offset @ self._ext_inv
+        return out
 
     def trajectory(self) -> list[StampedPose]:
         """Return the optimised keyframe poses sorted by stamp."""
@@ -471,7 +386,7 @@ class PoseGraph:
         if not self._order:
             return None
         kid = self._order[-1]
-        map_body = self._values().atPose3(_key(kid)).matrix() @ self._ext_inv
+        map_body = self._camera_pose(kid).matrix() @ self._ext_inv
         return np.asarray(map_body @ invert(np.asarray(self._nodes[kid].keyframe.pose)), dtype=np.float64)
 
     def odometry_edges(self) -> list[tuple[int, int]]:

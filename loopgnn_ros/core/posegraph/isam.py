@@ -144,7 +144,8 @@ class LoopSolver:
     def add_variable(self, key: int, factor: Any, initial: gtsam.Pose3) -> None:
         """Add a keyframe's variable with its prior or odometry factor; a rollback keeps both."""
         self.base_factors.append(factor)
-        self.index.add_variable(key)
+        tied = [k for k in factor_keys(factor) if k != key]
+        self.index.add_variable(key, tied[0] if tied else None)
         self._initial.insert(key, initial)
         values = gtsam.Values()
         values.insert(key, initial)

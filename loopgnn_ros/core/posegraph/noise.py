@@ -14,8 +14,10 @@ from loopgnn_ros.core.types import Keyframe
 __all__ = [
     "FREE_TRANSLATION_SIGMA",
     "MIN_DIRECTION_BASELINE",
+    "between_factors",
     "covariance_valid",
     "key",
+    "loop_covariance",
     "loop_factors",
     "odometry_noise",
     "pose3",
@@ -93,6 +95,24 @@ def robust(cfg: PoseGraphConfig, base: Any) -> Any:
     return gtsam.noiseModel.Robust.Create(m, base)
 
 
+def loop_covariance(
+    cfg: PoseGraphConfig, trans_cov: FloatArray, *, rotation_only: bool = False
+) -> FloatArray:
+    """Return the 6x6 covariance (rotation, translation) of a metric or rotation-only loop measurement."""
+    cov = np.zeros((6, 6))
+    cov[:3, :3] = np.eye(3) * cfg.loop_sigma_rot**2
+    cov[3:, 3:] = np.eye(3) * FREE_TRANSLATION_SIGMA**2 if rotation_only else trans_cov
+    return cov
+
+
+def between_factors(cfg: PoseGraphConfig, a: int, b: int, T: FloatArray, cov: FloatArray) -> tuple[Any, Any]:
+    """Return a ``BetweenFactorPose3`` on gtsam keys ``a -> b`` with the robust kernel and without it."""
+    noise = gtsam.noiseModel.Gaussian.Covariance(np.asarray(cov, dtype=np.float64))
+    measured = pose3(T)
+    factor = gtsam.BetweenFactorPose3(a, b, measured, robust(cfg, noise))
+    return factor, gtsam.BetweenFactorPose3(a, b, measured, noise)
+
+
 def loop_factors(
     cfg: PoseGraphConfig,
     q: int,
@@ -109,26 +129,16 @@ def loop_factors(
     ``EssentialMatrixConstraint`` on rotation and translation direction, a ``rotation_only`` one (scale-free
     between coincident cameras) a ``BetweenFactorPose3`` on the rotation with a free, zero translation.
     """
-    factor: Any
-    gaussian: Any
-    noise: Any
     if rotation_only:
         sigmas = [cfg.loop_sigma_rot] * 3 + [FREE_TRANSLATION_SIGMA] * 3
         noise = gtsam.noiseModel.Diagonal.Sigmas(np.asarray(sigmas, dtype=np.float64))
         measured = gtsam.Pose3(gtsam.Rot3(T[:3, :3]), np.zeros(3))
-        factor = gtsam.BetweenFactorPose3(key(q), key(m), measured, robust(cfg, noise))
-        gaussian = gtsam.BetweenFactorPose3(key(q), key(m), measured, noise)
-    elif metric:
-        cov = np.zeros((6, 6))
-        cov[:3, :3] = np.eye(3) * cfg.loop_sigma_rot**2
-        cov[3:, 3:] = trans_cov
-        noise = gtsam.noiseModel.Gaussian.Covariance(cov)
-        factor = gtsam.BetweenFactorPose3(key(q), key(m), pose3(T), robust(cfg, noise))
-        gaussian = gtsam.BetweenFactorPose3(key(q), key(m), pose3(T), noise)
-    else:
-        t = T[:3, 3] / np.linalg.norm(T[:3, 3])
-        essential = gtsam.EssentialMatrix(gtsam.Rot3(T[:3, :3]), gtsam.Unit3(t))
-        noise = gtsam.noiseModel.Diagonal.Sigmas([cfg.loop_sigma_rot] * 3 + [cfg.loop_sigma_direction] * 2)
-        factor = gtsam.EssentialMatrixConstraint(key(q), key(m), essential, robust(cfg, noise))
-        gaussian = gtsam.EssentialMatrixConstraint(key(q), key(m), essential, noise)
-    return factor, gaussian
+        rotation = gtsam.BetweenFactorPose3(key(q), key(m), measured, robust(cfg, noise))
+        return rotation, gtsam.BetweenFactorPose3(key(q), key(m), measured, noise)
+    if metric:
+        return between_factors(cfg, key(q), key(m), T, loop_covariance(cfg, trans_cov))
+    t = T[:3, 3] / np.linalg.norm(T[:3, 3])
+    essential = gtsam.EssentialMatrix(gtsam.Rot3(T[:3, :3]), gtsam.Unit3(t))
+    noise = gtsam.noiseModel.Diagonal.Sigmas([cfg.loop_sigma_rot] * 3 + [cfg.loop_sigma_direction] * 2)
+    factor: Any = gtsam.EssentialMatrixConstraint(key(q), key(m), essential, robust(cfg, noise))
+    return factor, gtsam.EssentialMatrixConstraint(key(q), key(m), essential, noise)

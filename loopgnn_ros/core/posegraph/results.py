@@ -59,6 +59,7 @@ class PoseGraphStats:
         gnc_runs: GNC runs of the outlier guard.
         quick_rejections: new loops rejected without GNC (far outside a consistent, looped window).
         gnc_failures: GNC runs that failed (the loop set was kept).
+        keyframes_merged: keyframes of a reduced graph settled into a mapped place (no variable of their own).
     """
 
     keyframes: int = 0
@@ -75,3 +76,4 @@ class PoseGraphStats:
     gnc_runs: int = 0
     quick_rejections: int = 0
     gnc_failures: int = 0
+    keyframes_merged: int = 0

@@ -18,7 +18,6 @@ import gtsam
 import numpy as np
 
 from loopgnn_ros.core.posegraph.gnc import GuardedLoop, factor_keys
-from loopgnn_ros.core.posegraph.noise import key as _key
 
 __all__ = ["GraphIndex", "LocalProblem", "border_prior", "loop_keys"]
 
@@ -36,19 +35,32 @@ class GraphIndex:
     """Keyframe order and the loops at each keyframe: what the guard's windows are cut from.
 
     ``base_factors[p]`` (kept by :class:`~.isam.LoopSolver`) is the prior or odometry factor that brought in
-    the variable at position ``p``; an odometry factor ties positions ``p - 1`` and ``p``.
+    the variable at position ``p``; an odometry factor ties ``p`` to its parent: position ``p - 1`` in a full
+    graph, the variable a keyframe hung from in a reduced one (:mod:`.reduction`).
     """
 
     def __init__(self) -> None:
         self.keys: list[int] = []
         self._position: dict[int, int] = {}
+        self._parent: list[int | None] = []  # position of the variable each odometry factor starts at
+        self._children: dict[int, list[int]] = {}
         self._loops_at: dict[int, list[GuardedLoop]] = {}
         self._order: dict[int, int] = {}  # id(loop) -> insertion number
 
-    def add_variable(self, key: int) -> None:
-        """Append a variable (a keyframe's camera pose)."""
-        self._position[key] = len(self.keys)
+    def add_variable(self, key: int, parent: int | None = None) -> None:
+        """Append a variable (a keyframe's camera pose); ``parent`` is the key its odometry factor ties to."""
+        p = len(self.keys)
+        self._position[key] = p
         self.keys.append(key)
+        up = None if parent is None else self._position[parent]
+        self._parent.append(up)
+        if up is not None:
+            self._children.setdefault(up, []).append(p)
+
+    def _chained(self, p: int) -> list[int]:
+        """Return the positions odometry factors tie to position ``p``: its parent and its children."""
+        up = self._parent[p]
+        return ([] if up is None else [up]) + self._children.get(p, [])
 
     def add_loop(self, loop: GuardedLoop) -> None:
         """Index a loop under both of its keyframes."""
@@ -110,12 +122,7 @@ class GraphIndex:
         return False
 
     def _neighbours(self, key: int, base_factors: Sequence[Any], extra: set[int]) -> list[int]:
-        p = self._position[key]
-        out = []
-        if p > 0 and _is_between(base_factors[p]):
-            out.append(self.keys[p - 1])
-        if p + 1 < len(self.keys) and _is_between(base_factors[p + 1]):
-            out.append(self.keys[p + 1])
+        out = [self.keys[c] for c in self._chained(self._position[key])]
         for loop in self._loops_at.get(key, ()):
             if (loop.active or id(loop) in extra) and not loop.failed:
                 q, m = loop_keys(loop)
@@ -124,9 +131,9 @@ class GraphIndex:
 
     def border(self, positions: set[int]) -> list[int]:
         """Return the keys just outside ``positions`` that odometry ties to them (a window's border)."""
-        n, out = len(self.keys), set[int]()
+        out = set[int]()
         for p in positions:
-            out.update(b for b in (p - 1, p + 1) if 0 <= b < n and b not in positions)
+            out.update(b for b in self._chained(p) if b not in positions)
         return [self.keys[b] for b in sorted(out)]
 
     def local_problem(
@@ -138,15 +145,16 @@ class GraphIndex:
         """Return the guard's problem on ``positions`` (live loops only; ``anchor(key)`` holds a border)."""
         problem = LocalProblem()
         border: set[int] = set()
-        n = len(self.keys)
         for p in sorted(positions):
             problem.base_factors.append(base_factors[p])
             problem.keys.add(self.keys[p])
-            if p > 0 and p - 1 not in positions and _is_between(base_factors[p]):
-                border.add(p - 1)
-            if p + 1 < n and p + 1 not in positions and _is_between(base_factors[p + 1]):
-                problem.base_factors.append(base_factors[p + 1])
-                border.add(p + 1)
+            up = self._parent[p]
+            if up is not None and up not in positions:
+                border.add(up)
+            for child in self._children.get(p, ()):
+                if child not in positions:
+                    problem.base_factors.append(base_factors[child])
+                    border.add(child)
         for p in sorted(border):
             problem.base_factors.append(anchor(self.keys[p]))
             problem.keys.add(self.keys[p])
@@ -160,12 +168,9 @@ class GraphIndex:
 
 
 def loop_keys(loop: GuardedLoop) -> tuple[int, int]:
-    """Return the gtsam keys of a loop's query and match camera poses."""
-    return _key(loop.closure.query_id), _key(loop.closure.match_id)
-
-
-def _is_between(factor: Any) -> bool:
-    return len(factor_keys(factor)) == 2
+    """Return the gtsam keys a loop's factor ties: its keyframes', or in a reduced graph their anchors'."""
+    a, b = factor_keys(loop.factor)
+    return a, b
 
 
 def border_prior(key: int, pose: gtsam.Pose3, covariance: np.ndarray | None) -> Any:
