@@ -20,6 +20,7 @@ pose_graph:
     gnc_inlier_probability: 0.99  # chi-square quantile of the per-loop inlier threshold (0, 1)
     guard_window: 30  # outlier guard: keyframes either side of a new loop's ends it checks and judges (0: all) [0, inf)
     loop_redundancy_hops: 0  # a loop whose keyframes odometry and accepted loops already join within this many factors is kept in the file but not inserted (0: insert every loop) [0, 16]
+    reduce_graph: false  # reduced pose graph: a keyframe a metric loop localises in a mapped place hangs from the variables already there instead of adding one, so the graph grows with the places, not with the time
     relinearize_threshold: 0.01  # iSAM2 relinearisation threshold [0, inf)
     relinearize_skip: 1  # iSAM2: relinearise every this many updates [1, inf)
     extra_isam2_updates: 2  # extra iSAM2 iterations after a loop changes the graph [0, inf)
@@ -54,3 +55,4 @@ pose_graph:
     queue_depth: 1000  # history depth of the RELIABLE input subscriptions [1, 100000]
     max_queued_loops: 1000  # loop closures waiting for the graph; the oldest is dropped when full (see /diagnostics) [1, 1e+06]
     diagnostics_period_s: 1.0  # period of /diagnostics (s) [0.05, 3600]
+    path_period_s: 1.0  # least time between two publications of ~/path and ~/graph_markers (s; 0: after every update); a path holds every keyframe, so its cost grows with the map [0, 3600]

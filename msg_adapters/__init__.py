@@ -39,6 +39,7 @@ from msg_adapters.poses import (
     stamped_pose_from_msg,
     stamped_pose_to_odometry,
     stamped_pose_to_pose_stamped,
+    stamped_poses_to_pose_stamped,
 )
 from msg_adapters.stamps import header_stamp_ns, make_header, ns_to_stamp, restamp_cdr_header, stamp_to_ns
 from msg_adapters.transforms import matrix_to_transform_stamped, tf_message, transform_stamped_to_matrix
@@ -92,6 +93,7 @@ __all__ = [
     "stamped_pose_from_msg",
     "stamped_pose_to_odometry",
     "stamped_pose_to_pose_stamped",
+    "stamped_poses_to_pose_stamped",
     "tf_message",
     "transform_stamped_to_matrix",
 ]

@@ -50,6 +50,13 @@ class PoseGraphNodeConfig:
         high=1000000,
     )
     diagnostics_period_s: float = setting(1.0, "period of /diagnostics (s)", low=0.05, high=3600.0)
+    path_period_s: float = setting(
+        1.0,
+        "least time between two publications of ~/path and ~/graph_markers (s; 0: after every update); "
+        "a path holds every keyframe, so its cost grows with the map",
+        low=0.0,
+        high=3600.0,
+    )
 
     def __post_init__(self) -> None:
         validate(self)

@@ -12,6 +12,7 @@ joined to the first by a loop closure are reported in ``/diagnostics`` and drawn
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import Counter, deque
@@ -73,6 +74,8 @@ class PoseGraphNode(Node):
         self.inbox = Inbox(nc.max_queued_loops)
         self.update_ms: deque[float] = deque(maxlen=1000)
         self._graph_lock = threading.Lock()
+        self._unpublished = False  # the graph changed since ~/path was last published
+        self._published_at = -math.inf
         reliable = QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=nc.queue_depth, reliability=ReliabilityPolicy.RELIABLE
         )
@@ -135,12 +138,18 @@ class PoseGraphNode(Node):
         while self._running:
             batch = self.inbox.take(timeout=0.2)
             if not batch:
+                if self._unpublished and self._path_due():
+                    with self._graph_lock:
+                        self._publish()
                 continue
             try:
                 with self._graph_lock:
                     tic = time.perf_counter()
                     changed = self._apply(batch)
-                    if changed:
+                    self._unpublished |= changed
+                    if changed and self.tf is not None:
+                        self.tf.update(self.graph.map_t_odom())
+                    if self._unpublished and self._path_due():
                         self._publish()
                     self.update_ms.append((time.perf_counter() - tic) * 1e3)
             except Exception as exc:  # the context went away under a busy worker: stop quietly
@@ -235,19 +244,25 @@ class PoseGraphNode(Node):
             self._log("info", "adopted the camera extrinsic of the loop closure messages")
 
     # --------------------------------------------------------------- outputs
+    def _path_due(self) -> bool:
+        return time.monotonic() - self._published_at >= self.node_config.path_period_s
+
     def _publish(self) -> None:
+        """Publish the path, the markers and the ``map -> odom`` correction of the graph as it is now."""
         frame = self.node_config.map_frame
-        trajectory = self.graph.trajectory()
+        est = self.graph.estimate()
+        trajectory = self.graph.trajectory(est)
         path = PathMsg()
         path.header = ma.make_header(trajectory[-1].stamp_ns if trajectory else 0, frame)
-        path.poses = [ma.stamped_pose_to_pose_stamped(p, frame_id=frame) for p in trajectory]
+        path.poses = ma.stamped_poses_to_pose_stamped(trajectory, frame_id=frame)
         self.pub_path.publish(path)
-        self.pub_markers.publish(self._markers(path.header))
+        self.pub_markers.publish(self._markers(path.header, est))
         if self.tf is not None:
             self.tf.update(self.graph.map_t_odom())
+        self._unpublished = False
+        self._published_at = time.monotonic()
 
-    def _markers(self, header: Any) -> Any:
-        est = self.graph.estimate()
+    def _markers(self, header: Any, est: dict[int, Any]) -> Any:
 
         def lines(ns: int, name: str, pairs: Sequence[tuple[int, int]], rgba: tuple[float, ...]) -> Any:
             points = [
@@ -261,9 +276,10 @@ class PoseGraphNode(Node):
         loose = set(self.graph.unanchored_sessions())
         odometry = self.graph.odometry_edges()
         unanchored = [(a, b) for a, b in odometry if self.graph.sessions.session_of(a) in loose]
+        anchored = [e for e in odometry if e not in set(unanchored)] if unanchored else odometry
         array = MarkerArray()
         array.markers = [
-            lines(0, "odometry", [e for e in odometry if e not in set(unanchored)], (0.2, 0.4, 1.0)),
+            lines(0, "odometry", anchored, (0.2, 0.4, 1.0)),
             lines(1, "loops", accepted, (0.1, 0.9, 0.2)),
             lines(2, "rejected_loops", rejected, (1.0, 0.1, 0.1)),
             lines(3, "unanchored_sessions", unanchored, (1.0, 0.6, 0.0)),
@@ -349,9 +365,12 @@ class PoseGraphNode(Node):
         if rest:
             with self._graph_lock:
                 try:
-                    self._apply(rest)
+                    self._unpublished |= self._apply(rest)
                 finally:
                     self.inbox.done()
+        if self._unpublished and self.context.ok():
+            with self._graph_lock:
+                self._publish()
         self._log(
             "info", f"stopped: {len(self.graph)} keyframes, {self.graph.stats.loops} loops in the graph"
         )

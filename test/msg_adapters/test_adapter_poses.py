@@ -5,7 +5,7 @@ import pytest
 from rosbags.typesys import Stores, get_typestore
 
 import msg_adapters as ma
-from loopgnn_ros.core.geometry import make_pose
+from loopgnn_ros.core.geometry import make_pose, quaternion_to_matrix
 from loopgnn_ros.core.types import StampedPose
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -48,6 +48,31 @@ def test_pose_stamped_round_trip(factory):
     assert got.stamp_ns == 99
     np.testing.assert_allclose(got.pose, POSE, atol=1e-12)
     np.testing.assert_array_equal(ma.stamped_pose_from_msg(msg).covariance, np.zeros((6, 6)))
+
+
+def test_many_poses_at_once_equal_one_by_one(factory):
+    """The path conversion gives the messages of the one-by-one one, and refuses what it refuses."""
+    rng = np.random.default_rng(0)
+    poses = []
+    for _k in range(50):
+        q = rng.normal(size=4)
+        pose = np.eye(4)
+        pose[:3, :3] = quaternion_to_matrix(q / np.linalg.norm(q))
+        pose[:3, 3] = rng.normal(size=3)
+        poses.append(StampedPose(stamp_ns=int(rng.integers(-(10**12), 10**18)), pose=pose))
+    many = ma.stamped_poses_to_pose_stamped(poses, frame_id="map", factory=factory)
+    for sent, msg in zip(poses, many, strict=True):
+        one = ma.stamped_pose_to_pose_stamped(sent, frame_id="map", factory=factory)
+        assert msg.header.frame_id == "map" and msg.header.stamp == one.header.stamp
+        got = [getattr(msg.pose.orientation, a) for a in "xyzw"]
+        np.testing.assert_allclose(got, [getattr(one.pose.orientation, a) for a in "xyzw"], atol=1e-12)
+        np.testing.assert_allclose(ma.pose_stamped_to_stamped_pose(msg).pose, sent.pose, atol=1e-12)
+    assert ma.stamped_poses_to_pose_stamped([], factory=factory) == []
+    bad = [*poses[:3], StampedPose(stamp_ns=1, pose=np.full((4, 4), np.nan))]
+    with pytest.raises(ma.MessageConversionError):
+        ma.stamped_poses_to_pose_stamped(bad, factory=factory)
+    with pytest.raises(ma.MessageConversionError):
+        ma.stamped_poses_to_pose_stamped([StampedPose(stamp_ns=2**62, pose=np.eye(4))], factory=factory)
 
 
 def test_serialised_odometry_round_trip():

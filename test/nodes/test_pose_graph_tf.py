@@ -91,9 +91,9 @@ class _Io:
 
 
 def _settled(io: _Io, spin_until: Any) -> bool:
-    """Return True once no new Path arrived for a second (every loop closure is in)."""
+    """Return True once no new Path arrived for 2.5 s (every loop closure is in; paths come once a second)."""
     count = len(io.paths)
-    spin_until(io.node, lambda: len(io.paths) > count, timeout_s=1.0)
+    spin_until(io.node, lambda: len(io.paths) > count, timeout_s=2.5)
     return len(io.paths) == count
 
 

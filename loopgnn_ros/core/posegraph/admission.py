@@ -142,8 +142,6 @@ class LoopAdmission:
         assert self._reduction is not None
         q, m = int(closure.query_id), int(closure.match_id)
         measured = self._measure(closure)
-        if measured.form is LoopForm.REDUNDANT:
-            return self._left_out(closure)
         if not measured.metric and not measured.rotation_only:
             measured = self._scaled_by_estimate(q, m, measured)
         cov = loop_covariance(self.config, measured.trans_cov, rotation_only=measured.rotation_only)
@@ -262,10 +260,12 @@ class LoopAdmission:
                 T, trans_cov = metric_loop(cfg, T, scale, angle)
                 metric = True
         form = self._forms.get((q, m))
-        if form is None:
+        shape = form
+        if shape is None or shape is LoopForm.REDUNDANT:  # a left-out loop may still settle a keyframe
             coincide = not metric and self._cameras_coincide(q, m)
-            form = LoopForm.ROTATION_ONLY if coincide else LoopForm.AS_MEASURED
-        rotation_only = not metric and form is LoopForm.ROTATION_ONLY
+            shape = LoopForm.ROTATION_ONLY if coincide else LoopForm.AS_MEASURED
+        rotation_only = not metric and shape is LoopForm.ROTATION_ONLY
+        form = shape if form is None else form
         return _Measured(T, metric, scale, trans_cov, form, rotation_only)
 
     def _new_loop(

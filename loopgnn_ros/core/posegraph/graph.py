@@ -188,6 +188,11 @@ class PoseGraph(LoopAdmission):
     def __len__(self) -> int:
         return len(self._order)
 
+    @property
+    def variable_count(self) -> int:
+        """Return the camera-pose variables of the graph: every keyframe, or in a reduced graph fewer."""
+        return len(self._solver.base_factors)
+
     def __contains__(self, keyframe_id: object) -> bool:
         return keyframe_id in self._nodes
 
@@ -370,9 +375,9 @@ class PoseGraph(LoopAdmission):
             out[kid] = at @ att.offset @ self._ext_inv
         return out
 
-    def trajectory(self) -> list[StampedPose]:
-        """Return the optimised keyframe poses sorted by stamp."""
-        est = self.estimate()
+    def trajectory(self, estimate: dict[int, FloatArray] | None = None) -> list[StampedPose]:
+        """Return the optimised keyframe poses sorted by stamp (of ``estimate``, else of :meth:`estimate`)."""
+        est = self.estimate() if estimate is None else estimate
         poses = [StampedPose(self._nodes[k].keyframe.stamp_ns, est[k]) for k in self._order]
         return sorted(poses, key=lambda p: p.stamp_ns)
 
