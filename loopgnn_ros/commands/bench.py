@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 from loopgnn_ros.core.features.base import BACKENDS
 from loopgnn_ros.core.index import RAW_DTYPES, SEARCHES
 from loopgnn_ros.core.store import DESCRIPTOR_DTYPES
+from loopgnn_ros.learn.bench.soak import REDUCED_POSE_GRAPH
 
 if TYPE_CHECKING:
     from loopgnn_ros.learn.bench import BenchConfig
@@ -149,6 +150,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=600.0,
         help="how long the soak waits for the pose graph to catch up",
     )
+    parser.add_argument(
+        "--soak-pose-graph-param",
+        action="append",
+        default=None,
+        metavar="NAME:=VALUE",
+        help="a pose graph node parameter of the soak run (repeatable; replaces the default "
+        f"{' '.join(REDUCED_POSE_GRAPH)}; 'none' for the node's own defaults)",
+    )
 
 
 def _add_live_arguments(parser: argparse.ArgumentParser) -> None:
@@ -230,6 +239,16 @@ def _live_config(args: argparse.Namespace) -> LiveConfig:
     )
 
 
+def _pose_graph_params(given: list[str] | None) -> tuple[str, ...]:
+    if given is None:
+        return REDUCED_POSE_GRAPH
+    params = tuple(p for p in given if p != "none")
+    for param in params:
+        if ":=" not in param:
+            raise ValueError(f"--soak-pose-graph-param {param!r}: expected NAME:=VALUE")
+    return params
+
+
 def _soak(args: argparse.Namespace) -> int:
     from loopgnn_ros.learn.bench.soak import SoakConfig, format_soak, run_soak
 
@@ -241,6 +260,7 @@ def _soak(args: argparse.Namespace) -> int:
             scorer=args.scorer,
             workdir=args.workdir,
             settle_timeout_s=args.soak_settle_s,
+            pose_graph_params=_pose_graph_params(args.soak_pose_graph_param),
         )
     except ValueError as exc:
         _LOG.error("%s", exc)

@@ -330,6 +330,8 @@ class PoseGraphNode(Node):
             "loops_failed": str(stats.loops_failed),
             "isam_failures": str(stats.isam_failures),
             "loops_redundant": str(stats.loops_redundant),
+            "variables": str(self.graph.variable_count),
+            "keyframes_merged": str(stats.keyframes_merged),
             "quick_rejections": str(stats.quick_rejections),
             "gnc_runs": str(stats.gnc_runs),
             "loops_pending": str(self.graph.pending_loops),

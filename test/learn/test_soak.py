@@ -53,3 +53,8 @@ def test_a_short_soak_keeps_its_books(ros_domain: int, tmp_path: Path) -> None:
     for key in ("rss_kb_per_keyframe", "latency_ms_per_1000_keyframes", "queue_depth_per_1000_keyframes"):
         assert np.isfinite(soak[key])
     assert all(s["rss_kb"] > 0 and s["pose_graph_rss_kb"] > 0 for s in soak["samples"])
+    # the reduced graph: revisits hang from the places of lap 1, and the loops undo the odometry's drift
+    assert soak["pose_graph_params"] == ["reduce_graph:=true", "loop_redundancy_hops:=2"]
+    assert 0 < soak["pose_graph_variables"] < soak["pose_graph_keyframes"] / 2
+    assert soak["pose_graph_poses"] == 200
+    assert soak["pose_graph_ate_m"] < 0.5 * soak["odometry_ate_m"]

@@ -28,7 +28,7 @@ from loopgnn_ros.core.posegraph.noise import (
 )
 from loopgnn_ros.core.posegraph.noise import key as _key
 from loopgnn_ros.core.posegraph.noise import pose3 as _pose3
-from loopgnn_ros.core.posegraph.reduction import Attachment, GraphReduction, merge_attachment
+from loopgnn_ros.core.posegraph.reduction import Attachment, GraphReduction, fuse, merge_attachment
 from loopgnn_ros.core.posegraph.results import LoopForm, LoopOutcome, PoseGraphStats
 from loopgnn_ros.core.posegraph.scale import best_triangulation, metric_loop
 from loopgnn_ros.core.posegraph.sessions import SessionBook
@@ -212,7 +212,11 @@ class LoopAdmission:
             if ratio <= best_ratio:
                 best, best_ratio = loc, ratio
         if best is not None:
-            red.merge(kid, merge_attachment(red.attachment(best.match_id), best.T, best.covariance))
+            by_loop = merge_attachment(red.attachment(best.match_id), best.T, best.covariance)
+            odometry = red.attachment(kid)  # where the odometry puts it, seen from the loop's anchor:
+            anchor = self._solver.pose(_key(by_loop.anchor)).inverse()
+            predicted = anchor.compose(self._attached_pose(odometry)).matrix()
+            red.merge(kid, fuse(by_loop, predicted, odometry.covariance))
             self.stats.keyframes_merged += 1
             return
         att = red.promote(kid)

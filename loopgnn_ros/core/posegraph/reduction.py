@@ -28,7 +28,7 @@ import gtsam
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["Attachment", "GraphReduction", "compose_covariance", "merge_attachment"]
+__all__ = ["Attachment", "GraphReduction", "compose_covariance", "fuse", "merge_attachment"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -71,6 +71,18 @@ def merge_attachment(match: Attachment, T_query_match: FloatArray, loop_cov: Flo
     ad = _adjoint(T)
     cov = ad @ (match.covariance + loop_cov) @ ad.T
     return Attachment(match.anchor, match.offset @ np.linalg.inv(T), _symmetric(cov))
+
+
+def fuse(first: Attachment, offset: FloatArray, covariance: FloatArray) -> Attachment:
+    """Return ``first`` fused with a second estimate of the same offset (same anchor): one Gauss-Newton step.
+
+    ``δ = (Σ₁⁻¹ + Σ₂⁻¹)⁻¹ Σ₂⁻¹ Log(T₁⁻¹ T₂)``, ``T = T₁ Exp(δ)``, ``Σ = (Σ₁⁻¹ + Σ₂⁻¹)⁻¹``.
+    """
+    info_1, info_2 = np.linalg.inv(first.covariance), np.linalg.inv(_symmetric(covariance))
+    cov = np.linalg.inv(info_1 + info_2)
+    gap = np.asarray(gtsam.Pose3.Logmap(gtsam.Pose3(np.linalg.inv(first.offset) @ offset)), dtype=np.float64)
+    step = gtsam.Pose3.Expmap(cov @ info_2 @ gap).matrix()
+    return Attachment(first.anchor, np.asarray(first.offset @ step, dtype=np.float64), _symmetric(cov))
 
 
 class GraphReduction:

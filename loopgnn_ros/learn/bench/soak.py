@@ -34,9 +34,13 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-__all__ = ["SoakConfig", "cylinder_view", "format_soak", "run_soak", "slope"]
+__all__ = ["REDUCED_POSE_GRAPH", "SoakConfig", "cylinder_view", "format_soak", "run_soak", "slope"]
 
 _LOG = logging.getLogger(__name__)
+
+
+#: the pose graph settings for a long run on one map: revisits merge, loops the graph already implies stay out
+REDUCED_POSE_GRAPH = ("reduce_graph:=true", "loop_redundancy_hops:=2")
 
 
 @dataclass(frozen=True)
@@ -53,6 +57,8 @@ class SoakConfig:
     keyframe_timeout_s: float = 60.0
     settle_timeout_s: float = 600.0
     workdir: Path | None = None
+    #: ``name:=value`` parameters of the pose graph node: by default the reduced graph a long run needs
+    pose_graph_params: tuple[str, ...] = REDUCED_POSE_GRAPH
 
     def __post_init__(self) -> None:
         if self.keyframes < 1 or self.places < 8 or self.sample_every < 1:
@@ -230,6 +236,9 @@ class _SoakRun:
     def _start_pose_graph(self) -> subprocess.Popen[bytes]:
         code = "from loopgnn_ros.nodes.pose_graph_node import main; main()"
         args = ["-p", f"map_path:={self.workdir / 'soak_graph.db'}", "-p", "publish_tf:=false"]
+        args += ["-p", f"trajectory_path:={self.workdir / 'soak_trajectory.tum'}"]
+        for param in self.config.pose_graph_params:
+            args += ["-p", param]
         env = {**os.environ, "ROS_DOMAIN_ID": str(self.domain)}
         with (self.workdir / "soak_pose_graph.log").open("wb") as log:
             return subprocess.Popen(
@@ -290,6 +299,7 @@ class _SoakRun:
         rng = np.random.default_rng(cfg.seed)
         t0, dt = 1_000_000_000_000, 100_000_000
         started = time.perf_counter()
+        self.sent: list[tuple[int, npt.NDArray[np.float64], npt.NDArray[np.float64]]] = []
         for k in range(cfg.keyframes):
             variant, stamp = k % variants, t0 + k * dt
             if k:
@@ -297,13 +307,41 @@ class _SoakRun:
             noise = rng.integers(-4, 5, views[variant].shape)
             image = np.clip(views[variant].astype(np.int16) + noise, 0, 255).astype(np.uint8)
             pub_odom.publish(ma.stamped_pose_to_odometry(_stamped(stamp, odom)))
+            self.sent.append((stamp, truth[variant], odom))
             pub_image.publish(ma.array_to_image_msg(image, stamp_ns=stamp, frame_id="camera"))
             self._spin_until(lambda k=k: self._handled() > k, cfg.keyframe_timeout_s)
             if (k + 1) % cfg.sample_every == 0:
                 self._sample(k + 1, time.perf_counter() - started)
         done = self.detector.keyframes_done
         self._spin_until(lambda: self._graph_value("keyframes") >= done, self.config.settle_timeout_s)
-        return self._result(time.perf_counter() - started)
+        elapsed = time.perf_counter() - started
+        return {**self._result(elapsed), **self._accuracy()}
+
+    def _accuracy(self) -> dict[str, Any]:
+        """Return the ATE of the pose graph's trajectory (its ``~/save_trajectory``) and of the odometry."""
+        from std_srvs.srv import Trigger
+
+        client = self.feeder.create_client(Trigger, "/pose_graph/save_trajectory")
+        if not client.wait_for_service(timeout_sec=30.0):
+            return {"pose_graph_ate_m": None, "odometry_ate_m": None}
+        future = client.call_async(Trigger.Request())
+        self._spin_until(future.done, 300.0)
+        path = self.workdir / "soak_trajectory.tum"
+        if not future.done() or not path.exists():
+            return {"pose_graph_ate_m": None, "odometry_ate_m": None}
+        rows = np.atleast_2d(np.loadtxt(path))
+        truth = {stamp: pose[:3, 3] for stamp, pose, _ in self.sent}
+        odom = {stamp: pose[:3, 3] for stamp, _, pose in self.sent}
+        stamps = [round(float(t) * 1e9) for t in rows[:, 0]]
+        found = [(i, s) for i, s in enumerate(stamps) if s in truth]
+        est = np.array([rows[i, 1:4] for i, _ in found])
+        gt = np.array([truth[s] for _, s in found])
+        drift = np.array([odom[s] for _, s in found])
+
+        def rms(a: npt.NDArray[np.float64]) -> float:
+            return round(float(np.sqrt(np.mean(np.sum((a - gt) ** 2, axis=1)))), 4)
+
+        return {"pose_graph_ate_m": rms(est), "odometry_ate_m": rms(drift), "pose_graph_poses": len(found)}
 
     def _handled(self) -> int:
         det = self.detector
@@ -352,6 +390,8 @@ class _SoakRun:
             "pose_graph_loops": int(self._graph_value("loops")),
             "pose_graph_loops_rejected": int(self._graph_value("loops_rejected")),
             "pose_graph_dropped_loops": int(self._graph_value("dropped_loops")),
+            "pose_graph_variables": int(self._graph_value("variables")),
+            "pose_graph_params": list(self.config.pose_graph_params),
             "image_size": self.config.image_size,
             "max_keypoints": self.config.max_keypoints,
             "scorer": self.config.scorer,
@@ -400,6 +440,10 @@ def format_soak(result: dict[str, Any]) -> str:
             f"slope {result['latency_ms_per_1000_keyframes']} ms per 1000 keyframes",
             f"soak: pose graph update p50 {first.get('pose_graph_update_ms_p50', 0)} -> "
             f"{last.get('pose_graph_update_ms_p50', 0)} ms, {result['pose_graph_keyframes']} keyframes, "
-            f"{result['pose_graph_loops']} loops, {result['pose_graph_dropped_loops']} dropped",
+            f"{result['pose_graph_loops']} loops, {result['pose_graph_dropped_loops']} dropped, "
+            f"{result.get('pose_graph_variables', 0)} variables "
+            f"({' '.join(result.get('pose_graph_params', [])) or 'defaults'})",
+            f"soak: ATE {result.get('pose_graph_ate_m')} m optimised, "
+            f"{result.get('odometry_ate_m')} m odometry",
         ]
     )
