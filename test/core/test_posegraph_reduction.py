@@ -202,3 +202,20 @@ def test_fusing_two_estimates_weighs_them_by_their_information() -> None:
     tight = fuse(first, other, cov * 1e-6)
     np.testing.assert_allclose(tight.offset, other, atol=1e-5)
     assert tight.anchor == 2
+
+
+def test_a_reduced_file_reopened_as_a_full_graph_gets_every_loop(tmp_path: Path) -> None:
+    """The loops a reduced run left out are not left out by a graph that leaves nothing out."""
+    gt, odom = laps_world(laps=3)
+    loops = lap_loops(gt, metric=True, seed=4)
+    path = tmp_path / "graph.db"
+    with drive(PoseGraph.open(path, REDUCED), odom, loops) as reduced:
+        assert reduced.stats.loops_redundant > 0
+    total = sum(len(v) for v in loops.values())
+    with PoseGraph.open(path, PoseGraphConfig()) as full:
+        assert full.stats.loops == total and full.stats.loops_redundant == 0
+        assert full.variable_count == len(gt)
+        full_ate = ate(gt, full.estimate())
+    with PoseGraph.open(path, REDUCED) as again:  # and back: the reduced decisions are made afresh
+        assert again.variable_count < len(gt) / 2
+        assert ate(gt, again.estimate()) < 1.25 * full_ate

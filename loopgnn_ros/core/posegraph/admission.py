@@ -120,13 +120,17 @@ class LoopAdmission:
         """Return True if the graph already joins the loop's keyframes within ``loop_redundancy_hops``.
 
         The path may use odometry and the loops the guard accepts or the batch brings in; a stored form
-        repeats the decision of the run that wrote it. In a reduced graph the path joins the anchors.
+        repeats the decision of the run that wrote it, unless this graph leaves nothing out (a file thinned
+        by another run, opened with ``loop_redundancy_hops`` 0 and no reduction, gets every loop). In a
+        reduced graph the path joins the anchors.
         """
         q, m = int(closure.query_id), int(closure.match_id)
         form = self._forms.get((q, m))
         hops = self.config.loop_redundancy_hops
-        if form is not None or hops == 0:
+        if form is not None and (hops or self._reduction is not None):
             return form is LoopForm.REDUNDANT
+        if hops == 0:
+            return False
         if self._reduction is not None:
             q, m = self._reduction.attachment(q).anchor, self._reduction.attachment(m).anchor
         extra = {id(loop) for loop in batch}
@@ -269,7 +273,7 @@ class LoopAdmission:
             coincide = not metric and self._cameras_coincide(q, m)
             shape = LoopForm.ROTATION_ONLY if coincide else LoopForm.AS_MEASURED
         rotation_only = not metric and shape is LoopForm.ROTATION_ONLY
-        form = shape if form is None else form
+        form = shape if form in (None, LoopForm.REDUNDANT) else form  # left out: :meth:`_left_out` says so
         return _Measured(T, metric, scale, trans_cov, form, rotation_only)
 
     def _new_loop(
