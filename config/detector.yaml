@@ -96,3 +96,4 @@ detector:
     device: cpu  # torch device of the extractor and scorer (cpu, cuda, cuda:0)
     num_threads: 0  # torch and BLAS CPU threads (0 = library defaults) [0, 1024]
     diagnostics_period_s: 1.0  # period of /diagnostics (s) [0.05, 3600]
+    markers_period_s: 1.0  # least time between two ~/loop_markers messages (s; 0: one per keyframe with closures); the marker holds every loop closure, so its size grows with the map [0, 3600]

@@ -126,6 +126,13 @@ class DetectorNodeConfig:
     device: str = setting("cpu", "torch device of the extractor and scorer (cpu, cuda, cuda:0)")
     num_threads: int = setting(0, "torch and BLAS CPU threads (0 = library defaults)", low=0, high=1024)
     diagnostics_period_s: float = setting(1.0, "period of /diagnostics (s)", low=0.05, high=3600.0)
+    markers_period_s: float = setting(
+        1.0,
+        "least time between two ~/loop_markers messages (s; 0: one per keyframe with closures); the "
+        "marker holds every loop closure, so its size grows with the map",
+        low=0.0,
+        high=3600.0,
+    )
 
     def __post_init__(self) -> None:
         validate(self)

@@ -13,6 +13,7 @@ parameters in :mod:`~loopgnn_ros.nodes.detector_config`, loading in :mod:`~loopg
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import Counter, deque
@@ -48,7 +49,7 @@ from loopgnn_ros.core.types import CameraIntrinsics, Features, Keyframe
 from loopgnn_ros.nodes.detector_build import build_detector
 from loopgnn_ros.nodes.detector_config import DetectorNodeConfig, detector_settings
 from loopgnn_ros.nodes.diagnostics import detector_diagnostics, diagnostic_array
-from loopgnn_ros.nodes.markers import line_list
+from loopgnn_ros.nodes.markers import EdgeLines
 from loopgnn_ros.nodes.params import declare_parameters, read_parameters, reject_unknown_parameters
 from loopgnn_ros.nodes.runner import run_node
 from loopgnn_ros.nodes.work_queue import DropOldestQueue
@@ -105,12 +106,15 @@ class DetectorNode(Node):
         side = self.config.image_width or self.config.image_height
         placeholder = CameraIntrinsics(1.0, 1.0, 0.0, 0.0, side, side)
         self.detector = build_detector(self.config, nc, self._prepared(placeholder))
-        self._positions: dict[int, npt.NDArray[np.float64]] = {
-            kf.id: kf.pose[:3, 3].copy() for kf in self.detector.store.keyframes()
-        }
-        self._edges: list[tuple[int, int]] = [
-            (c.query_id, c.match_id) for c in self.detector.store.closures()
-        ]
+        self._lines = EdgeLines()  # the loop closures' marker, in the odometry frame
+        self._markers_lock = threading.Lock()
+        self._markers_new, self._markers_at = False, -math.inf
+        for kf in self.detector.store.keyframes():
+            self._lines.add_position(kf.id, kf.pose[:3, 3])
+        self._closures_loaded = 0
+        for c in self.detector.store.closures():
+            self._lines.add_edge(c.query_id, c.match_id)
+            self._closures_loaded += 1
         self._frame_id = "odom"
         last = self.detector.store.max_id()
         self.sessions = SessionTracker(
@@ -128,7 +132,7 @@ class DetectorNode(Node):
         self.queue: DropOldestQueue[_Work] = DropOldestQueue(nc.queue_size)
         self.skipped: Counter[str] = Counter()
         self.keyframes_done = 0
-        self.closures_done = len(self._edges)
+        self.closures_done = self._closures_loaded
         # per stage, and "in_node": from the work queue to publication (queue and hand-off waits included)
         self.latency: dict[str, deque[float]] = {s: deque(maxlen=1000) for s in (*STAGES, "in_node")}
         self._lock = threading.Lock()
@@ -171,6 +175,7 @@ class DetectorNode(Node):
         # wall-clock period: with use_sim_time a ROS-time timer stops when the bag (and /clock) ends
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(nc.diagnostics_period_s, self._publish_diagnostics, clock=steady)
+        self.create_timer(0.2, self._publish_markers, clock=steady)
 
     # --------------------------------------------------------------- intrinsics
     def _prepared(self, raw: CameraIntrinsics) -> CameraIntrinsics:
@@ -302,10 +307,12 @@ class DetectorNode(Node):
 
     def _publish(self, keyframe: Keyframe, work: _Work, result: DetectionResult) -> None:
         self.pub_keyframes.publish(ma.keyframe_to_msg(keyframe, work.frame_id, work.child_frame_id))
-        self._positions[keyframe.id] = keyframe.pose[:3, 3].copy()
+        with self._markers_lock:
+            self._lines.add_position(keyframe.id, keyframe.pose[:3, 3])
+            for closure in result.closures:
+                self._lines.add_edge(closure.query_id, closure.match_id)
         for closure in result.closures:
             self.pub_closures.publish(ma.loop_closure_to_msg(closure, work.frame_id, self.body_t_camera))
-            self._edges.append((closure.query_id, closure.match_id))
             self.get_logger().info(
                 f"loop {closure.query_id} -> {closure.match_id}: score {closure.score:.2f}, "
                 f"inliers {closure.inliers} ({closure.inlier_ratio:.2f})"
@@ -317,23 +324,22 @@ class DetectorNode(Node):
                 self.latency.setdefault(stage, deque(maxlen=1000)).append(value)
             self.latency["in_node"].append((time.monotonic() - work.queued_at) * 1e3)
         if result.closures:
-            self.pub_markers.publish(self._markers())
+            self._publish_markers(new=True)
 
-    def _markers(self) -> MarkerArray:
-        points: list[tuple[float, float, float]] = []
-        for query_id, match_id in self._edges:
-            for kf in (query_id, match_id):
-                p = self._positions.get(kf)
-                if p is None:
-                    break
-                points.append((float(p[0]), float(p[1]), float(p[2])))
-        if len(points) % 2:
-            points.pop()
-        header = Header(frame_id=self._frame_id, stamp=self.get_clock().now().to_msg())
-        marker = line_list(header, "loop_closures", 0, points, width=0.1, rgba=(1.0, 0.2, 0.2, 1.0))
-        array = MarkerArray()
-        array.markers.append(marker)
-        return array
+    def _publish_markers(self, new: bool = False) -> None:
+        """Publish the loop closures' marker if it changed and ``markers_period_s`` has passed."""
+        with self._markers_lock:
+            self._markers_new |= new
+            period = self.node_config.markers_period_s
+            if not self._markers_new or time.monotonic() - self._markers_at < period:
+                return
+            header = Header(frame_id=self._frame_id, stamp=self.get_clock().now().to_msg())
+            array = MarkerArray()
+            array.markers.append(
+                self._lines.marker(header, "loop_closures", 0, width=0.1, rgba=(1.0, 0.2, 0.2, 1.0))
+            )
+            self._markers_new, self._markers_at = False, time.monotonic()
+        self.pub_markers.publish(array)
 
     # --------------------------------------------------------------- services, diagnostics
     def _on_save_map(self, request: Any, response: Any) -> Any:
