@@ -192,13 +192,13 @@ def test_a_loop_between_attached_keyframes_is_put_on_their_anchors() -> None:
 
 
 def test_fusing_two_estimates_weighs_them_by_their_information() -> None:
-    """Known answer: equal covariances meet halfway; a far tighter second estimate wins."""
+    """Known answer: equal covariances meet halfway and keep their certainty; a far tighter estimate wins."""
     cov = np.eye(6) * 1e-2
     first = Attachment(2, make_pose([1.0, 0.0, 0.0], np.eye(3)), cov)
     other = make_pose([1.2, 0.4, 0.0], np.eye(3))
     half = fuse(first, other, cov)
     np.testing.assert_allclose(half.offset[:3, 3], [1.1, 0.2, 0.0], atol=1e-9)
-    np.testing.assert_allclose(half.covariance, cov / 2, atol=1e-9)
+    np.testing.assert_allclose(half.covariance, cov, atol=1e-9)
     tight = fuse(first, other, cov * 1e-6)
     np.testing.assert_allclose(tight.offset, other, atol=1e-5)
     assert tight.anchor == 2

@@ -74,15 +74,19 @@ def merge_attachment(match: Attachment, T_query_match: FloatArray, loop_cov: Flo
 
 
 def fuse(first: Attachment, offset: FloatArray, covariance: FloatArray) -> Attachment:
-    """Return ``first`` fused with a second estimate of the same offset (same anchor): one Gauss-Newton step.
+    """Return ``first`` fused with another estimate of the same offset (same anchor): covariance intersection.
 
-    ``δ = (Σ₁⁻¹ + Σ₂⁻¹)⁻¹ Σ₂⁻¹ Log(T₁⁻¹ T₂)``, ``T = T₁ Exp(δ)``, ``Σ = (Σ₁⁻¹ + Σ₂⁻¹)⁻¹``.
+    The odometry's prediction of a keyframe and the loop that settles it are correlated through the chain of
+    earlier merges, so the fusion must not grow more confident with every merge (a Kalman update would, and
+    the chain would then follow the odometry's drift): covariance intersection with equal weights,
+    ``δ = (Σ₁⁻¹ + Σ₂⁻¹)⁻¹ Σ₂⁻¹ Log(T₁⁻¹ T₂)``, ``T = T₁ Exp(δ)``, ``Σ = 2 (Σ₁⁻¹ + Σ₂⁻¹)⁻¹``: one Gauss-Newton
+    step, and two equally certain estimates keep their certainty.
     """
     info_1, info_2 = np.linalg.inv(first.covariance), np.linalg.inv(_symmetric(covariance))
     cov = np.linalg.inv(info_1 + info_2)
     gap = np.asarray(gtsam.Pose3.Logmap(gtsam.Pose3(np.linalg.inv(first.offset) @ offset)), dtype=np.float64)
     step = gtsam.Pose3.Expmap(cov @ info_2 @ gap).matrix()
-    return Attachment(first.anchor, np.asarray(first.offset @ step, dtype=np.float64), _symmetric(cov))
+    return Attachment(first.anchor, np.asarray(first.offset @ step, dtype=np.float64), _symmetric(2.0 * cov))
 
 
 class GraphReduction:
