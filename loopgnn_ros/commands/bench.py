@@ -134,6 +134,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workdir", type=Path, default=None, help="where map files go (default: a temp dir)")
     parser.add_argument("--keep-maps", action="store_true", help="keep the map files in --workdir")
     parser.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    _add_soak_arguments(parser)
+
+
+def _add_soak_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--soak",
         type=int,

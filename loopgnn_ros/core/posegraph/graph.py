@@ -34,6 +34,10 @@ short a baseline is noise, and the ``EssentialMatrixConstraint`` is singular the
 NaN at 0). An iSAM2 update that raises anyway is rolled back by a rebuild without the loops it brought in,
 which are left out for good (:mod:`.isam`). The store keeps each loop's :class:`LoopForm`, so a restart
 repeats these decisions.
+
+How a loop enters (its form, redundancy, anchors) is :mod:`.admission`. With ``reduce_graph`` a revisiting
+keyframe settles into the variables of the place it revisits instead of adding one (:mod:`.reduction`), so
+the graph grows with the places, not with the time.
 """
 
 from __future__ import annotations
