@@ -66,7 +66,7 @@ class _Measured:
 
 @dataclass(frozen=True)
 class _Localisation:
-    """A metric loop of an unsettled keyframe that could settle it into a mapped place (reduced graph)."""
+    """A loop of an unsettled keyframe that could settle it into a mapped place (reduced graph)."""
 
     match_id: int
     T: FloatArray  # T_query_match
@@ -139,8 +139,8 @@ class LoopAdmission:
     def _admit_between_anchors(self, closure: LoopClosure, batch: list[GuardedLoop]) -> LoopOutcome:
         """Admit a loop with an attached end (reduced graph) as a factor between the anchors, if it can be.
 
-        A scale-free loop is left out; a loop between keyframes on one anchor, or one the graph already
-        joins, is left out too, and a metric one of the unsettled keyframe that agrees with the estimate
+        A scale-free loop takes its length from the estimate; a loop between keyframes on one anchor, or one
+        the graph already joins, is left out, but one of the unsettled keyframe that agrees with the estimate
         within its inlier threshold may still settle it (:meth:`settle`).
         """
         assert self._reduction is not None
@@ -195,8 +195,9 @@ class LoopAdmission:
         """Settle the newest keyframe of a reduced graph: into a mapped place, or as a variable of its own.
 
         :meth:`add_keyframe` calls it for the keyframe before; the loops of a keyframe must be in by then.
-        Merged when one of its metric loops localises it: inserted and accepted by the guard, or left out and
-        within its inlier threshold at its arrival (the one furthest inside it wins). A no-op otherwise.
+        Merged when one of its loops localises it: inserted and accepted by the guard, or left out and within
+        its inlier threshold at its arrival (the one furthest inside it wins); the loop's pose is fused with
+        the odometry's prediction. A no-op when nothing is unsettled.
         """
         red = self._reduction
         if red is None or red.undecided is None:

@@ -5,9 +5,10 @@ variable by a fixed *offset* (``X_k = X_anchor · T_anchor_k``) with the offset'
 from the previous keyframe composed onto that keyframe's attachment. When the next keyframe arrives, the
 graph settles the keyframe (:meth:`~loopgnn_ros.core.posegraph.PoseGraph.settle`):
 
-- **merged**: a metric loop closure of the keyframe that the guard accepts, or that the graph already
-  implies within its chi² threshold, localises it in the map; it stays attached, now to the anchor of the
-  loop's match, through the loop (``T_B_k = T_B_m · T_k_m⁻¹``), and the chain goes on from there;
+- **merged**: a loop closure of the keyframe that the guard accepts, or that the graph already implies
+  within its chi² threshold, localises it in the map; it stays attached, now to the anchor of the loop's
+  match, through the loop (``T_B_k = T_B_m · T_k_m⁻¹``) fused with the odometry's prediction
+  (:func:`fuse`), and the chain goes on from there;
 - **a new variable** otherwise (exploration, or no loop to trust): a ``BetweenFactorPose3`` from its anchor
   with the offset as measurement and the offset's covariance, the odometry factor of a reduced graph.
 
@@ -16,8 +17,8 @@ A loop closure between attached keyframes enters as a factor between their ancho
 grows with the places mapped, not with the time spent in them: Johannsson et al., "Temporally scalable
 visual SLAM using a reduced pose graph" (ICRA 2013), and RTAB-Map's ``Mem/ReduceGraph``. What a merge gives
 up: the accepted loop is baked into the chain (a later rejection of it by the guard does not undo the
-merge), and a scale-free loop that triangulation could not make metric cannot be expressed between anchors:
-it enters only between two variables.
+merge), repeated loops between places already joined are dropped rather than averaged, and a scale-free
+loop that triangulation could not make metric takes its length from the current estimate.
 """
 
 from __future__ import annotations
