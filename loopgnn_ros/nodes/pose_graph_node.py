@@ -276,7 +276,8 @@ class PoseGraphNode(Node):
         loose = set(self.graph.unanchored_sessions())
         odometry = self.graph.odometry_edges()
         unanchored = [(a, b) for a, b in odometry if self.graph.sessions.session_of(a) in loose]
-        anchored = [e for e in odometry if e not in set(unanchored)] if unanchored else odometry
+        loose_edges = set(unanchored)
+        anchored = [e for e in odometry if e not in loose_edges]
         array = MarkerArray()
         array.markers = [
             lines(0, "odometry", anchored, (0.2, 0.4, 1.0)),
