@@ -45,7 +45,7 @@ detector:
     max_closures: 3  # accepted loops kept per keyframe, most inliers first (0 = all) [0, 10000]
     sequence:
       depth: 2  # loops accepted for the last this many keyframes guide verification (0 = off) [0, 100000]
-      width: 3  # verify candidates within this many ids of a guiding loop's match, whatever their score [0, 100000]
+      width: 2  # verify candidates within this many ids of a guiding loop's match, whatever their score [0, 100000]
       min_inlier_ratio: 0.85  # inlier ratio a loop needs to guide [0, 1]
     verification_threads: 1  # threads verifying a keyframe's candidates (same result, less latency) [1, 64]
     vocabulary:

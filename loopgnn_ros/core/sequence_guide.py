@@ -27,8 +27,7 @@ class SequenceGuideConfig:
 
     The defaults were chosen, with the loop rule's (:class:`~loopgnn_ros.core.loop_rule.LoopRule`), on
     three synthetic validation worlds (not the test ones): the most AP for loopgnn-ransac on the worst
-    of them with at least 5x fewer pairs verified than xfeat-ransac. ``width`` 3 (2 before) raised that
-    worst AP by 1.9 points online and 1.8 under the paper protocol (README "The loop rule").
+    of them with at least 5x fewer pairs verified than xfeat-ransac.
 
     Attributes:
         depth: accepted loops of the last ``depth`` keyframe ids guide a new keyframe (0 = off).
@@ -40,7 +39,7 @@ class SequenceGuideConfig:
         2, "loops accepted for the last this many keyframes guide verification (0 = off)", low=0, high=100000
     )
     width: int = setting(
-        3,
+        2,
         "verify candidates within this many ids of a guiding loop's match, whatever their score",
         low=0,
         high=100000,
