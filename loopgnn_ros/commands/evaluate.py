@@ -222,7 +222,11 @@ def _settings(args: argparse.Namespace) -> EvalSettings:
             score_quantile=args.score_quantile,
         ),
         sequence=SequenceGuideConfig(
-            args.sequence_depth, args.sequence_width, args.sequence_min_inlier_ratio
+            args.sequence_depth,
+            args.sequence_width,
+            args.sequence_min_inlier_ratio,
+            args.sequence_rank_width,
+            args.sequence_rank_step,
         ),
         verification=VerificationConfig(
             max_keypoints=args.verify_keypoints, ratio_iterations=args.verify_ratio_iterations

@@ -149,3 +149,17 @@ def _add_sequence_arguments(parser: argparse.ArgumentParser, defaults: EvalSetti
         default=guide.min_inlier_ratio,
         help="... if that loop was accepted with at least this inlier ratio",
     )
+    parser.add_argument(
+        "--sequence-rank-width",
+        type=int,
+        default=guide.rank_width,
+        help="loopgnn-ransac (both protocols, and the node) ranks an unverified pair within this many "
+        "keyframes of a match RANSAC confirmed for the same query at that inlier ratio just below it "
+        "(0 = unverified pairs keep their GNN score)",
+    )
+    parser.add_argument(
+        "--sequence-rank-step",
+        type=float,
+        default=guide.rank_step,
+        help="... lower by this per keyframe apart",
+    )

@@ -13,12 +13,13 @@ import logging
 import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from loopgnn_ros.core import detection
 from loopgnn_ros.core.clique import cosine_similarity
 from loopgnn_ros.core.detection import Candidate, DetectionResult, closure_covariance
 from loopgnn_ros.core.features import BACKENDS, EXTRACTOR_NAMES, Extractor, check_backend, extractor_metric
@@ -457,18 +458,19 @@ class LoopDetector:
         outcomes = dict(zip(to_verify, verified, strict=True))
         candidates: list[Candidate] = []
         closures: list[LoopClosure] = []
+        confirmed: list[bool] = []
         for k in order:
             match_id, score, sim = int(ids[k]), float(scores[k]), float(sims[k])
             result = outcomes.get(k)
+            confirmed.append(result is not None and rule.confirms(result.accepted, result.T_query_match))
             if result is None:
                 accepted = cfg.accept_unverified and score >= cfg.score_threshold
-                candidates.append(Candidate(match_id, sim, score, False, 0.0, accepted))
+                candidates.append(Candidate(match_id, sim, score, False, 0.0, accepted, score))
                 continue
             ratio = float(result.inlier_ratio)
             accepted = rule.accepts(score, result.accepted, ratio, result.T_query_match)
             # the guide follows what RANSAC confirmed, whether or not the accept rule publishes it
-            confirmed = rule.confirms(result.accepted, result.T_query_match)
-            self.guide.observe(keyframe.id, match_id, confirmed, ratio)
+            self.guide.observe(keyframe.id, match_id, confirmed[-1], ratio)
             candidates.append(
                 Candidate(
                     match_id, sim, score, True, ratio, accepted, rule.rank(score, result.accepted, ratio)
@@ -490,10 +492,5 @@ class LoopDetector:
                         inliers=int(result.inliers),
                     )
                 )
-        if cfg.max_closures > 0 and len(closures) > cfg.max_closures:
-            closures = sorted(closures, key=lambda c: -c.inliers)[: cfg.max_closures]
-            kept = {c.match_id for c in closures}
-            candidates = [
-                c if c.match_id in kept or not c.accepted else replace(c, accepted=False) for c in candidates
-            ]
-        return candidates, closures
+        candidates = detection.rank_neighbours(cfg.sequence, candidates, confirmed)
+        return detection.cap_closures(candidates, closures, cfg.max_closures)

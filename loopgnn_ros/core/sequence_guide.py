@@ -9,6 +9,12 @@ lies within ``width`` keyframe ids of one of them, whatever its score. This is t
 check of DBoW2-style loop detectors turned into a verification budget rule: it only decides *which* pairs
 are verified, never accepts a pair without RANSAC, and uses the past only, so the live detector and the
 offline evaluation share it.
+
+The same context ranks what is not verified: the neighbours ``m ± d`` of a match RANSAC confirmed
+strongly for the keyframe itself lie a few metres from it along the map, so a candidate among them is
+most likely a loop too. :func:`neighbour_ranks` ranks such an unverified candidate just below its
+confirmed neighbour (``rank_step`` per id apart, within ``rank_width`` ids). Only the ranking of the
+pairs changes (AP); nothing unverified becomes a loop closure.
 """
 
 from __future__ import annotations
@@ -16,9 +22,12 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 
+import numpy as np
+import numpy.typing as npt
+
 from loopgnn_ros.core.settings import setting, validate
 
-__all__ = ["SequenceGuide", "SequenceGuideConfig"]
+__all__ = ["SequenceGuide", "SequenceGuideConfig", "neighbour_ranks"]
 
 
 @dataclass(frozen=True)
@@ -32,7 +41,11 @@ class SequenceGuideConfig:
     Attributes:
         depth: accepted loops of the last ``depth`` keyframe ids guide a new keyframe (0 = off).
         width: a candidate is suggested if its id is within ``width`` of such a loop's match id.
-        min_inlier_ratio: only loops accepted with at least this inlier ratio guide.
+        min_inlier_ratio: only loops accepted with at least this inlier ratio guide (and rank their
+            neighbours).
+        rank_width: an unverified candidate within this many ids of a match RANSAC confirmed for the same
+            keyframe (at ``min_inlier_ratio``) ranks just below it (:func:`neighbour_ranks`; 0 = off).
+        rank_step: ... by this much per id apart.
     """
 
     depth: int = setting(
@@ -45,6 +58,19 @@ class SequenceGuideConfig:
         high=100000,
     )
     min_inlier_ratio: float = setting(0.85, "inlier ratio a loop needs to guide", low=0.0, high=1.0)
+    rank_width: int = setting(
+        5,
+        "rank an unverified candidate within this many ids of a match confirmed for the same keyframe "
+        "just below it (0 = off)",
+        low=0,
+        high=100000,
+    )
+    rank_step: float = setting(
+        0.05,
+        "... lower by this per id apart (the rank of an accepted pair is 1 + its score)",
+        low=0.0,
+        high=1.0,
+    )
 
     def __post_init__(self) -> None:
         if self.depth < 0 or self.width < 0:  # the wording the evaluate CLI reports; then the ranges
@@ -93,3 +119,45 @@ class SequenceGuide:
         if self.config.enabled and accepted and inlier_ratio >= self.config.min_inlier_ratio:
             self._loops.append((int(query_id), int(match_id)))
             self._forget(query_id)
+
+
+def neighbour_ranks(
+    config: SequenceGuideConfig,
+    *,
+    match_ids: npt.ArrayLike,
+    ranks: npt.ArrayLike,
+    verified: npt.ArrayLike,
+    inlier_ratios: npt.ArrayLike,
+    confirmed: npt.ArrayLike,
+) -> npt.NDArray[np.float64]:
+    """Return one keyframe's candidate ranks, each unverified one near a strong loop of it ranked below it.
+
+    A candidate ``m'`` that was not verified, within ``1 <= |m' - m| <= rank_width`` ids of a match
+    ``m`` RANSAC confirmed for the same keyframe with an inlier ratio of at least ``min_inlier_ratio``,
+    ranks ``rank(m) - rank_step * |m' - m|`` (the best such ``m``), never below its own rank.
+
+    Args:
+        config: ``rank_width``, ``rank_step`` and ``min_inlier_ratio``.
+        match_ids: ``[K]`` the keyframe's candidate ids.
+        ranks: ``[K]`` their ranks: :meth:`LoopRule.rank` if verified, else the clique score.
+        verified: ``[K]`` which were verified.
+        inlier_ratios: ``[K]`` RANSAC inlier ratios of the verified ones.
+        confirmed: ``[K]`` which RANSAC confirmed (:meth:`LoopRule.confirms`).
+    """
+    out = np.asarray(ranks, dtype=np.float64).copy()
+    verified_mask = np.asarray(verified, dtype=bool)
+    strong = (
+        verified_mask
+        & np.asarray(confirmed, dtype=bool)
+        & (np.asarray(inlier_ratios, dtype=np.float64) >= config.min_inlier_ratio)
+    )
+    todo = ~verified_mask
+    if config.rank_width <= 0 or not strong.any() or not todo.any():
+        return out
+    ids = np.asarray(match_ids, dtype=np.int64)
+    gap = np.abs(ids[todo, None] - ids[None, strong])  # [unverified, strong]
+    lifted = np.where(
+        (gap >= 1) & (gap <= config.rank_width), out[None, strong] - config.rank_step * gap, -np.inf
+    )
+    out[todo] = np.maximum(out[todo], lifted.max(axis=1))
+    return out

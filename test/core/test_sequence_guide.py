@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
-from loopgnn_ros.core.sequence_guide import SequenceGuide, SequenceGuideConfig
+from loopgnn_ros.core.sequence_guide import SequenceGuide, SequenceGuideConfig, neighbour_ranks
 
 
 def test_follows_a_confirmed_loop_within_depth_and_width() -> None:
@@ -47,3 +48,35 @@ def test_disabled_guide_and_bad_input() -> None:
     for bad in ({"depth": -1}, {"width": -2}, {"min_inlier_ratio": 1.5}):
         with pytest.raises(ValueError):
             SequenceGuideConfig(**bad)
+
+
+def test_neighbour_ranks_known_answer() -> None:
+    config = SequenceGuideConfig(min_inlier_ratio=0.85, rank_width=5, rank_step=0.05)
+    # a strong loop to 10 (rank 1.9), a weak one to 40, a rejected pair to 22, unverified candidates
+    ids = [10, 12, 16, 14, 40, 41, 22, 23, 9]
+    ranks = [1.9, 0.5, 0.7, 0.95, 1.8, 0.3, 0.0, 0.2, 0.99]
+    verified = [True, False, False, False, True, False, True, False, False]
+    ratios = [0.95, 0, 0, 0, 0.8, 0, 0.2, 0, 0]
+    confirmed = [True, False, False, False, True, False, False, False, False]
+    got = neighbour_ranks(
+        config, match_ids=ids, ranks=ranks, verified=verified, inlier_ratios=ratios, confirmed=confirmed
+    )
+    want = [1.9, 1.8, 0.7, 1.7, 1.8, 0.3, 0.0, 0.2, 1.85]
+    # 12 and 14 and 9 sit 2, 4 and 1 ids from the strong loop; 16 is 6 away; 41 is next to a weak loop;
+    # a rejected pair (22) lifts nothing and verified pairs keep their rank
+    np.testing.assert_allclose(got, want)
+    off = SequenceGuideConfig(rank_width=0)
+    same = neighbour_ranks(
+        off, match_ids=ids, ranks=ranks, verified=verified, inlier_ratios=ratios, confirmed=confirmed
+    )
+    np.testing.assert_allclose(same, ranks)
+    # the best of two strong loops wins, and a rank is never lowered
+    two = neighbour_ranks(
+        config,
+        match_ids=[5, 7, 9, 6],
+        ranks=[1.6, 1.95, 0.1, 1.99],
+        verified=[True, True, False, False],
+        inlier_ratios=[0.9, 0.99, 0, 0],
+        confirmed=[True, True, False, False],
+    )
+    np.testing.assert_allclose(two, [1.6, 1.95, 1.85, 1.99])

@@ -390,7 +390,7 @@ def test_gnn_rows_through_the_scorer_interface(sequence, checkpoints, feature_ca
         ransac_fraction=0.05,
         ransac_budget=0.0,  # the paper pick unbounded here; its budgets: test_paper_pick.py
         ransac_running_budget=0.0,
-        sequence=SequenceGuideConfig(depth=3, width=2, min_inlier_ratio=0.5),
+        sequence=SequenceGuideConfig(depth=3, width=2, min_inlier_ratio=0.5, rank_width=0),
         cache_dir=feature_cache,
     )
     # an untrained GNN's scores sit in a narrow band: the node's rule verifies its top fifth, 3 a keyframe
@@ -448,6 +448,7 @@ def test_gnn_rows_through_the_scorer_interface(sequence, checkpoints, feature_ca
     np.testing.assert_array_equal(strict.verified, gated.verified)
     np.testing.assert_array_equal(strict.accepted, gated.accepted & (gated.score - 1.0 >= cut))
     assert 0 < strict.accepted.sum() < gated.accepted.sum()
+    _check_neighbour_ranks(result.data, settings, ransac)
     # verifying on two threads (loopgnn-ransac always, xfeat-ransac in both protocols) changes nothing
     single = evaluate_sequence(sequence, [create_method("xfeat-ransac")], settings).runs["xfeat-ransac"].pairs
     threaded_settings = dataclasses.replace(settings, verification_threads=2)
@@ -457,6 +458,34 @@ def test_gnn_rows_through_the_scorer_interface(sequence, checkpoints, feature_ca
         assert got.keys() == want.keys()
         np.testing.assert_array_equal(got.score, want.score)
         np.testing.assert_array_equal(got.verified, want.verified)
+
+
+def _check_neighbour_ranks(data, settings, plain):
+    """Unverified pairs next to a strong loop of their query rank just below it; nothing else changes."""
+    width, step = 3, 0.05
+    sequence = dataclasses.replace(settings.sequence, rank_width=width, rank_step=step)
+    data.settings = dataclasses.replace(settings, sequence=sequence)
+    ranked = GnnRansacMethod().run(data)
+    assert ranked.keys() == plain.keys()
+    np.testing.assert_array_equal(ranked.verified, plain.verified)
+    np.testing.assert_array_equal(ranked.accepted, plain.accepted)
+    np.testing.assert_array_equal(ranked.score[plain.verified], plain.score[plain.verified])
+    expected = plain.score.copy()
+    strong = {}  # query -> [(match, rank)] of the loops RANSAC confirmed at the guide's inlier ratio
+    for i in np.flatnonzero(plain.verified):
+        q, m = int(plain.query[i]), int(plain.match[i])
+        outcome = data.verify("xfeat", q, m)
+        strong_loop = outcome.inlier_ratio >= sequence.min_inlier_ratio
+        if outcome.accepted and outcome.T_query_match is not None and strong_loop:
+            strong.setdefault(q, []).append((m, float(plain.score[i])))
+    for i in np.flatnonzero(~plain.verified):
+        q, m = int(plain.query[i]), int(plain.match[i])
+        near = [r - step * abs(m - c) for c, r in strong.get(q, []) if 1 <= abs(m - c) <= width]
+        expected[i] = max([expected[i], *near])
+    np.testing.assert_allclose(ranked.score, expected, atol=1e-6)
+    assert (ranked.score > plain.score + 1e-9).any(), "no unverified pair sat next to a strong loop"
+    assert np.all(ranked.score[~plain.verified] < 2.0)  # below the loop they sit next to
+    data.settings = settings
 
 
 def _run_cli(args):

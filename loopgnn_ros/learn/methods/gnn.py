@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from loopgnn_ros.core.index import RetrievalConfig
-from loopgnn_ros.core.sequence_guide import SequenceGuide, SequenceGuideConfig
+from loopgnn_ros.core.sequence_guide import SequenceGuide, SequenceGuideConfig, neighbour_ranks
 from loopgnn_ros.learn.methods.runners import cliques_to_pairs, node_accepts, run_detector
 from loopgnn_ros.learn.methods.scores import PairScores
 from loopgnn_ros.learn.methods.sequence_data import MethodUnavailableError, SequenceData
@@ -183,6 +183,30 @@ def _groups(visit: np.ndarray, query: np.ndarray, *, by_query: bool, chunk: int 
     return list(np.split(visit, starts))
 
 
+def _rank_neighbours(
+    config: SequenceGuideConfig,
+    base: PairScores,
+    *,
+    score: np.ndarray,
+    verified: np.ndarray,
+    ratios: np.ndarray,
+    confirmed: np.ndarray,
+) -> None:
+    """Rank, in place, each query's unverified pairs next to a strong loop of it (the node's rule)."""
+    if config.rank_width <= 0 or not confirmed.any():
+        return
+    for group in _groups(np.argsort(base.query, kind="stable"), base.query, by_query=True):
+        if confirmed[group].any():
+            score[group] = neighbour_ranks(
+                config,
+                match_ids=base.match[group],
+                ranks=score[group],
+                verified=verified[group],
+                inlier_ratios=ratios[group],
+                confirmed=confirmed[group],
+            )
+
+
 def top_fraction(scores: np.ndarray, fraction: float) -> np.ndarray:
     """Return the indices of the top ``fraction`` of ``scores``, best first (at least one if it is > 0)."""
     if scores.size == 0 or fraction <= 0:
@@ -281,7 +305,7 @@ class GnnRansacMethod:
         """Run the detector with the node's loop rule (``guided=False`` turns the sequence guide off)."""
         ext = data.settings.extractor
         scorer = load_gnn_scorer(data, self.base.model, ext)
-        guide = None if self.guided else SequenceGuideConfig(depth=0)
+        guide = None if self.guided else SequenceGuideConfig(depth=0, rank_width=0)
         return run_detector(data, scorer, extractor=ext, mode="rule", sequence=guide, desc=self.name)
 
     def _verify(
@@ -298,7 +322,8 @@ class GnnRansacMethod:
         seeds[chosen] = True
         keep = np.zeros(len(base), dtype=bool)
         keep[kept] = True
-        guide = SequenceGuide(data.settings.sequence if self.guided else SequenceGuideConfig(depth=0))
+        config = data.settings.sequence if self.guided else SequenceGuideConfig(depth=0, rank_width=0)
+        guide = SequenceGuide(config)
         by_query = guide.config.enabled or budget.limited
         # keyframe by keyframe (the guide only looks back), best score first within a keyframe
         visit = np.lexsort((-base.score, base.query)) if by_query else chosen
@@ -306,6 +331,8 @@ class GnnRansacMethod:
         verified = np.zeros(len(base), dtype=bool)
         accepted = np.zeros(len(base), dtype=bool)  # what the node would publish (its accept rule)
         poses = {}
+        confirmed = np.zeros(len(base), dtype=bool)
+        ratios = np.zeros(len(base), dtype=np.float64)
         extra = seen = 0  # pairs verified beyond ``kept``; pairs of the keyframes visited so far
         for group in data.progress(_groups(visit, base.query, by_query=by_query), self.name):
             # the guide only looks at earlier keyframes: a keyframe's pairs are chosen before any is verified
@@ -319,13 +346,17 @@ class GnnRansacMethod:
                     extra += 1
             outcomes = data.verify_many(ext, [(int(base.query[i]), int(base.match[i])) for i in todo])
             for idx, outcome in zip(todo, outcomes, strict=True):
-                confirmed = rule.confirms(outcome.accepted, outcome.T_query_match)
-                guide.observe(int(base.query[idx]), int(base.match[idx]), confirmed, outcome.inlier_ratio)
+                confirmed[idx] = rule.confirms(outcome.accepted, outcome.T_query_match)
+                ratios[idx] = outcome.inlier_ratio
+                guide.observe(
+                    int(base.query[idx]), int(base.match[idx]), confirmed[idx], outcome.inlier_ratio
+                )
                 score[idx] = rule.rank(float(base.score[idx]), outcome.accepted, outcome.inlier_ratio)
                 verified[idx] = True
                 accepted[idx] = node_accepts(rule, float(base.score[idx]), outcome)
                 if outcome.T_query_match is not None:
                     poses[idx] = outcome.T_query_match
+        _rank_neighbours(config, base, score=score, verified=verified, ratios=ratios, confirmed=confirmed)
         _LOG.debug(
             "%s: verified %d of %d pairs (%d of the top fraction, %d more by score, %d following a loop)",
             data.name,

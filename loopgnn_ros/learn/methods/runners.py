@@ -152,8 +152,8 @@ def run_detector(
         by_match = {c.match_id: c for c in result.closures}
         for cand in result.candidates:
             key = (i, int(cand.match_id))
-            if not cand.verified:
-                records.append((*key, float(cand.score)))
+            if not cand.verified:  # its clique score, or its rank beside a strong loop of the keyframe
+                records.append((*key, float(cand.rank) if mode == "rule" else float(cand.score)))
                 continue
             closure = by_match.get(cand.match_id)
             ransac_accepted = cand.rank > 0  # the rank is 0 exactly when RANSAC rejected the pair
