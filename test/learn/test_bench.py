@@ -134,6 +134,13 @@ def test_quick_bench_writes_the_json_schema(tmp_path: Path) -> None:
     assert [t["name"] for t in results["targets"]] == [t.name for t in TARGETS]
     assert {t["status"] for t in results["targets"]} <= {"pass", "miss", "not measured"}
     assert not list((tmp_path / "work").glob("*.db"))  # maps removed unless --keep-maps
+    # an approximate search of the PCA space also reports the recall of that space's exact top-K
+    out_sq8 = tmp_path / "bench_sq8.json"
+    argv_sq8 = [*argv[:4], "60", *argv[5:], "--search", "sq8", "--json", str(out_sq8), "--no-progress"]
+    assert main(argv_sq8) == 0
+    only = json.loads(out_sq8.read_text())["sizes"]["60"]["retrieval_only_ms"]
+    assert only["search"] == "sq8" and set(only) >= {"flat", "recall_of_flat", "recall_of_exact"}
+    assert 0.9 <= only["recall_of_flat"] <= 1.0  # 8-bit codes of 60 rows: the shortlist holds them all
 
 
 @pytest.mark.ros

@@ -119,6 +119,7 @@ def format_report(results: dict[str, Any]) -> str:
             f"(map entries, {entry['features_stored']}), "
             f"{entry['disk']['real_keyframe_kb']:.1f} KB/kf (real keyframes), "
             f"{only['search']} recall of the exact raw top-K {only['recall_of_exact']:.3f}"
+            + (f", of the exact PCA top-K {only['recall_of_flat']:.3f}" if "recall_of_flat" in only else "")
         )
         lines.append("")
     live = results.get("live")

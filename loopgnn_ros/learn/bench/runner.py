@@ -34,6 +34,9 @@ from loopgnn_ros.learn.bench.live import LiveConfig, run_live
 from loopgnn_ros.learn.bench.maps import MAP_START_NS, SourceFrames, build_map, render_source
 from loopgnn_ros.learn.bench.report import evaluate_targets
 
+#: searches that approximate the exact search of the vocabulary's PCA space (``flat``)
+APPROXIMATE_SEARCHES = ("sq16", "sq8", "hnsw")
+
 __all__ = ["BENCH_SCHEMA_VERSION", "latency_stats", "rss_bytes", "run_bench"]
 
 _LOG = logging.getLogger(__name__)
@@ -102,8 +105,8 @@ def _retrieval_comparison(
 ) -> dict[str, Any]:
     """Time retrieval alone: the detector's search, and the exact raw search (whose top-K it recalls).
 
-    With an approximate search (``hnsw``) the recall of the exact top-K of the PCA space (``flat``) is
-    reported too.
+    With an approximate search of the PCA space (``sq8``, ``sq16``, ``hnsw``) the recall of that space's
+    exact top-K (``flat``, the space the detector searches) is reported too.
     """
     searched = []
     for vec in queries:
@@ -112,7 +115,7 @@ def _retrieval_comparison(
         searched.append((time.perf_counter() - tic) * 1e3)
     retrieval = detector.config.retrieval
     references = {"exact": dataclasses.replace(retrieval, search="exact", rerank=0, raw_dtype="float32")}
-    if retrieval.search == "hnsw":
+    if retrieval.search in APPROXIMATE_SEARCHES:
         references["flat"] = dataclasses.replace(retrieval, search="flat")
     out: dict[str, Any] = {
         "search": retrieval.search,
