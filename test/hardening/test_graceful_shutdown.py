@@ -107,7 +107,9 @@ def test_sigterm_and_sigint_flush_the_map_and_the_graph_and_a_restart_resumes(
         acked = acks()
         assert 5 <= len(acked) < STEPS, "the stop must come mid-run, with keyframes still queued"
         assert "SIGTERM: stopping the detector" in log and "queued keyframes not processed" in log
-        assert io.wait(spin_until, lambda: graph_size() == len(acked), 30.0), (graph_size(), len(acked))
+        if not io.wait(spin_until, lambda: graph_size() == len(acked), 30.0):
+            graph_log = _stop(first_graph, signal.SIGINT)  # its log says where the keyframe went
+            pytest.fail(f"the pose graph has {graph_size()} of {len(acked)} keyframes:\n{graph_log[-4000:]}")
         _stop(first_graph, signal.SIGINT)
         with MapStore(map_path) as store:  # exactly the acknowledged keyframes: none lost, none extra
             assert [(kf.id, kf.stamp_ns) for kf in store.keyframes()] == acked
