@@ -53,6 +53,7 @@ pose_graph:
     trajectory_path: pose_graph_trajectory.tum  # TUM file written by the ~/save_trajectory service
     extrinsic_from_messages: true  # adopt the extrinsic carried by LoopClosure messages when it differs from body_t_camera
     queue_depth: 1000  # history depth of the RELIABLE input subscriptions [1, 100000]
+    transient_local_inputs: true  # TRANSIENT_LOCAL input subscriptions: a graph that starts after the detector still receives the detector's last 1000 keyframes and closures; false to listen to VOLATILE publishers
     max_queued_loops: 1000  # loop closures waiting for the graph; the oldest is dropped when full (see /diagnostics) [1, 1e+06]
     diagnostics_period_s: 1.0  # period of /diagnostics (s) [0.05, 3600]
     path_period_s: 1.0  # least time between two publications of ~/path and ~/graph_markers (s; 0: after every update); a path holds every keyframe, so its cost grows with the map [0, 3600]

@@ -30,7 +30,7 @@ from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType, JumpThreshold, TimeJump
 from rclpy.duration import Duration
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 from std_msgs.msg import Header
 from std_srvs.srv import Trigger
@@ -54,7 +54,10 @@ from loopgnn_ros.nodes.params import declare_parameters, read_parameters, reject
 from loopgnn_ros.nodes.runner import run_node
 from loopgnn_ros.nodes.work_queue import DropOldestQueue
 
-__all__ = ["INTERFACES", "DetectorNode", "create_node", "help_text", "main"]
+__all__ = ["INTERFACES", "OUTPUT_HISTORY", "DetectorNode", "create_node", "help_text", "main"]
+
+#: keyframes and loop closures kept (TRANSIENT_LOCAL) for subscribers that match after they were published
+OUTPUT_HISTORY = 1000
 
 
 @dataclass(frozen=True)
@@ -159,8 +162,16 @@ class DetectorNode(Node):
         reliable = QoSProfile(
             history=HistoryPolicy.KEEP_LAST, depth=50, reliability=ReliabilityPolicy.RELIABLE
         )
-        self.pub_keyframes = self.create_publisher(KeyframeMsg, "~/keyframes", reliable)
-        self.pub_closures = self.create_publisher(LoopClosureMsg, "~/loop_closures", reliable)
+        # the outputs keep their history for subscribers that match late (discovery under load, a pose
+        # graph started after the detector); VOLATILE subscribers are served as before
+        kept = QoSProfile(
+            history=HistoryPolicy.KEEP_LAST,
+            depth=OUTPUT_HISTORY,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL,
+        )
+        self.pub_keyframes = self.create_publisher(KeyframeMsg, "~/keyframes", kept)
+        self.pub_closures = self.create_publisher(LoopClosureMsg, "~/loop_closures", kept)
         self.pub_markers = self.create_publisher(MarkerArray, "~/loop_markers", 10)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         if nc.image_transport == "compressed":
@@ -383,6 +394,7 @@ class DetectorNode(Node):
                     "map_write_failures": str(self.detector.store.write_failures),
                     "map_keyframes_in_memory": str(self.detector.store.in_memory_keyframes),
                     "vocabulary": self.detector.vocabulary_state,
+                    "keyframe_subscribers": str(self.pub_keyframes.get_subscription_count()),
                 },
             )
 
@@ -437,6 +449,7 @@ INTERFACES = (
     "sensor_msgs/CompressedImage)",
     "subscribes  <camera_info_topic> (sensor_msgs/CameraInfo), <odometry_topic> (nav_msgs/Odometry)",
     "publishes   ~/keyframes (loopgnn_interfaces/Keyframe), ~/loop_closures (loopgnn_interfaces/LoopClosure)",
+    f"            reliable, transient local: the last {OUTPUT_HISTORY} reach a subscriber that joins late",
     "publishes   ~/loop_markers (visualization_msgs/MarkerArray), /diagnostics "
     "(diagnostic_msgs/DiagnosticArray)",
     "service     ~/save_map (std_srvs/Trigger): flush the map file",

@@ -43,6 +43,11 @@ class PoseGraphNodeConfig:
         True, "adopt the extrinsic carried by LoopClosure messages when it differs from body_t_camera"
     )
     queue_depth: int = setting(1000, "history depth of the RELIABLE input subscriptions", low=1, high=100000)
+    transient_local_inputs: bool = setting(
+        True,
+        "TRANSIENT_LOCAL input subscriptions: a graph that starts after the detector still receives the "
+        "detector's last 1000 keyframes and closures; false to listen to VOLATILE publishers",
+    )
     max_queued_loops: int = setting(
         1000,
         "loop closures waiting for the graph; the oldest is dropped when full (see /diagnostics)",

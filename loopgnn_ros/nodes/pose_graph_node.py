@@ -77,7 +77,12 @@ class PoseGraphNode(Node):
         self._unpublished = False  # the graph changed since ~/path was last published
         self._published_at = -math.inf
         reliable = QoSProfile(
-            history=HistoryPolicy.KEEP_LAST, depth=nc.queue_depth, reliability=ReliabilityPolicy.RELIABLE
+            history=HistoryPolicy.KEEP_LAST,
+            depth=nc.queue_depth,
+            reliability=ReliabilityPolicy.RELIABLE,
+            durability=DurabilityPolicy.TRANSIENT_LOCAL
+            if nc.transient_local_inputs
+            else DurabilityPolicy.VOLATILE,
         )
         latched = QoSProfile(
             history=HistoryPolicy.KEEP_LAST,
@@ -375,7 +380,9 @@ class PoseGraphNode(Node):
             with self._graph_lock:
                 self._publish()
         self._log(
-            "info", f"stopped: {len(self.graph)} keyframes, {self.graph.stats.loops} loops in the graph"
+            "info",
+            f"stopped: {len(self.graph)} keyframes, {self.graph.stats.loops} loops in the graph (received "
+            f"{self.received['keyframes']} keyframes, {self.received['loop_closures']} loop closures)",
         )
         self.graph.close()
 

@@ -107,7 +107,7 @@ class DetectorIo:
         from loopgnn_interfaces.msg import Keyframe as KeyframeMsg
         from loopgnn_interfaces.msg import LoopClosure as LoopClosureMsg
         from nav_msgs.msg import Odometry
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
+        from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
         from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
         self.node = rclpy.create_node(name, context=context)
@@ -119,8 +119,11 @@ class DetectorIo:
         self.keyframes: list[Any] = []
         self.closures: list[Any] = []
         self.diagnostics: list[dict[str, str]] = []
-        self.node.create_subscription(KeyframeMsg, "/detector/keyframes", self.keyframes.append, qos)
-        self.node.create_subscription(LoopClosureMsg, "/detector/loop_closures", self.closures.append, qos)
+        kept = QoSProfile(  # the detector's kept history reaches this node too if it matches late
+            depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+        )
+        self.node.create_subscription(KeyframeMsg, "/detector/keyframes", self.keyframes.append, kept)
+        self.node.create_subscription(LoopClosureMsg, "/detector/loop_closures", self.closures.append, kept)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
 
     def _on_diag(self, msg: Any) -> None:

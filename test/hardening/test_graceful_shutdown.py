@@ -46,6 +46,30 @@ def _stop(process: Any, sig: signal.Signals) -> str:
     return text
 
 
+def _expect_graph_size(
+    io: DetectorIo,
+    spin_until: Any,
+    graph_size: Any,
+    expected: int,
+    *,
+    graph: Any,
+    detector_log: str,
+    path: Path,
+) -> None:
+    """Wait for the pose graph's path to hold ``expected`` keyframes; on a miss, fail with both logs."""
+    from loopgnn_ros.core.posegraph import PoseGraph
+
+    if io.wait(spin_until, lambda: graph_size() == expected, 30.0):
+        return
+    graph_log = _stop(graph, signal.SIGINT)  # its log says where the keyframe went
+    with PoseGraph.open(path) as stored:
+        ids = stored.keyframe_ids
+    pytest.fail(
+        f"the pose graph has {graph_size()} of {expected} keyframes (ids {ids}).\n"
+        f"pose graph:\n{graph_log[-4000:]}\ndetector:\n{detector_log[-3000:]}"
+    )
+
+
 def test_sigterm_and_sigint_flush_the_map_and_the_graph_and_a_restart_resumes(
     ros_context: Any, ros_process: Any, spin_until: Any, tmp_path: Path, repo_env: None
 ) -> None:
@@ -107,9 +131,9 @@ def test_sigterm_and_sigint_flush_the_map_and_the_graph_and_a_restart_resumes(
         acked = acks()
         assert 5 <= len(acked) < STEPS, "the stop must come mid-run, with keyframes still queued"
         assert "SIGTERM: stopping the detector" in log and "queued keyframes not processed" in log
-        if not io.wait(spin_until, lambda: graph_size() == len(acked), 30.0):
-            graph_log = _stop(first_graph, signal.SIGINT)  # its log says where the keyframe went
-            pytest.fail(f"the pose graph has {graph_size()} of {len(acked)} keyframes:\n{graph_log[-4000:]}")
+        _expect_graph_size(
+            io, spin_until, graph_size, len(acked), graph=first_graph, detector_log=log, path=graph_path
+        )
         _stop(first_graph, signal.SIGINT)
         with MapStore(map_path) as store:  # exactly the acknowledged keyframes: none lost, none extra
             assert [(kf.id, kf.stamp_ns) for kf in store.keyframes()] == acked
@@ -130,11 +154,15 @@ def test_sigterm_and_sigint_flush_the_map_and_the_graph_and_a_restart_resumes(
         publish_lap(1)
         assert io.wait(spin_until, lambda: len(io.keyframes) >= STEPS // 2, 120.0), len(io.keyframes)
         assert io.wait(spin_until, lambda: bool(io.closures), 30.0), "no loop against the reloaded map"
-        after = acks()
-        _stop(second, signal.SIGINT)
-        io.pause(spin_until, 0.5)
-        after = acks()
-        assert io.wait(spin_until, lambda: graph_size() == len(acked) + len(after), 30.0)
+        log = _stop(second, signal.SIGINT)
+        with MapStore(map_path) as store:  # what the detector acknowledged, in this run and the first
+            stored = [(kf.id, kf.stamp_ns) for kf in store.keyframes()]
+        assert stored[: len(acked)] == acked
+        after = stored[len(acked) :]
+        assert io.wait(spin_until, lambda: acks() == after, 30.0), (acks(), stored)
+        _expect_graph_size(
+            io, spin_until, graph_size, len(stored), graph=second_graph, detector_log=log, path=graph_path
+        )
         _stop(second_graph, signal.SIGTERM)
     finally:
         io.node.destroy_node()

@@ -217,16 +217,17 @@ def test_the_pose_graph_notices_a_reset_the_detector_did_not_report(
     from loopgnn_interfaces.msg import Keyframe as KeyframeMsg
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
-    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
     from loopgnn_ros.core.types import Keyframe
     from loopgnn_ros.nodes.pose_graph_node import PoseGraphNode
 
     node = PoseGraphNode(context=ros_context, parameter_overrides=[Parameter("publish_tf", value=False)])
     io = rclpy.create_node("session_io", context=ros_context)
-    pub = io.create_publisher(
-        KeyframeMsg, "/detector/keyframes", QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
+    kept = QoSProfile(  # the detector's outputs: reliable, transient local
+        depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
     )
+    pub = io.create_publisher(KeyframeMsg, "/detector/keyframes", kept)
     executor = SingleThreadedExecutor(context=ros_context)
     for n in (node, io):
         executor.add_node(n)

@@ -57,7 +57,7 @@ def _offline_ate(gt: np.ndarray, kfs: list[Keyframe], closures: list[LoopClosure
 class _Io:
     """Test-side node: publishes Keyframe/LoopClosure messages and records the pose graph's Path."""
 
-    def __init__(self, context: Any, prefix: str) -> None:
+    def __init__(self, context: Any, prefix: str, *, kept: bool = True) -> None:
         import rclpy
         from loopgnn_interfaces.msg import Keyframe as KeyframeMsg
         from loopgnn_interfaces.msg import LoopClosure as LoopClosureMsg
@@ -67,7 +67,8 @@ class _Io:
         from visualization_msgs.msg import MarkerArray
 
         self.node = rclpy.create_node("pose_graph_test_io", context=context)
-        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        durability = DurabilityPolicy.TRANSIENT_LOCAL if kept else DurabilityPolicy.VOLATILE  # the detector's
+        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=durability)
         latched = QoSProfile(
             depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
         )
@@ -171,6 +172,60 @@ def test_node_optimises_over_dds(ros_context, spin_until, tmp_path: Path) -> Non
         assert spin_until(executor, future.done, 10.0)
         assert future.result().success, future.result().message
         assert len(tum.read_text().splitlines()) == len(kfs)
+    finally:
+        executor.shutdown()
+        node.shutdown()
+        node.destroy_node()
+        io.node.destroy_node()
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("kept", [True, False], ids=["late-joiner", "volatile"])
+def test_node_receives_what_was_published_before_it_started(ros_context, spin_until, kept: bool) -> None:
+    """A graph started after the detector gets its kept history; ``transient_local_inputs: false`` takes a
+    VOLATILE publisher (which keeps nothing for it: only what comes after the match arrives)."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from loopgnn_ros.nodes.pose_graph_node import create_node
+
+    _, kfs, closures = _world()
+    by_query = {c.query_id: c for c in closures}
+    io = _Io(ros_context, "/late", kept=kept)
+    early = 12
+    for kf in kfs[:early]:  # nobody listens yet
+        io.keyframe(kf)
+        if kf.id in by_query:
+            io.loop(by_query[kf.id])
+    node = create_node(
+        context=ros_context,
+        parameter_overrides=[
+            Parameter("keyframes_topic", value="/late/keyframes"),
+            Parameter("loop_closures_topic", value="/late/loop_closures"),
+            Parameter("transient_local_inputs", value=kept),
+            Parameter("path_period_s", value=0.0),
+        ],
+    )
+    executor = SingleThreadedExecutor(context=ros_context)
+    executor.add_node(node)
+    executor.add_node(io.node)
+    try:
+        assert spin_until(executor, io.matched, timeout_s=20.0)
+        if kept:
+            assert spin_until(executor, lambda: io.path_size() == early, 20.0), io.path_size()
+            assert node.graph.stats.loops == sum(q < early for q in by_query)
+            rest = kfs[early:]
+        else:
+            spin_until(executor, lambda: False, 1.0)
+            assert io.path_size() == 0 and node.received["keyframes"] == 0  # VOLATILE: gone
+            rest = kfs
+        for kf in rest:
+            io.keyframe(kf)
+            if kf.id in by_query:
+                io.loop(by_query[kf.id])
+        assert spin_until(executor, lambda: io.path_size() == len(kfs), 20.0), io.path_size()
+        assert spin_until(executor, lambda: node.graph.stats.loops == len(closures), 10.0)
+        assert sum(node.skipped.values()) == 0, node.skipped
     finally:
         executor.shutdown()
         node.shutdown()

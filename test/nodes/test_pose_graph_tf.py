@@ -47,7 +47,9 @@ class _Io:
         from tf2_msgs.msg import TFMessage
 
         self.node = rclpy.create_node("tf_test_io", context=context)
-        qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        qos = QoSProfile(  # the detector's outputs: reliable, transient local
+            depth=1000, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
+        )
         latched = QoSProfile(
             depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL
         )
