@@ -121,6 +121,8 @@ def test_sigterm_and_sigint_flush_the_map_and_the_graph_and_a_restart_resumes(
         first = ros_process(detector, cwd=str(REPO))
         assert io.wait(spin_until, io.connected, 90.0), "the detector did not come up"
         assert io.wait(spin_until, graph_listens, 90.0), "the pose graph does not listen to the detector"
+        # the detector's own count of matched subscribers (this test and the graph), from its diagnostics
+        assert io.wait(spin_until, lambda: io.diag("keyframe_subscribers") >= 2, 30.0), io.diagnostics[-1:]
         for _ in range(3):
             io.camera_info(t0 - dt)
             io.pause(spin_until, 0.3)
