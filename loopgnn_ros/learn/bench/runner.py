@@ -24,6 +24,7 @@ import numpy.typing as npt
 
 from loopgnn_ros.core.detector import STAGES, DetectorConfig, LoopDetector
 from loopgnn_ros.core.index import RetrievalConfig, VladIndex
+from loopgnn_ros.core.reduced_search import SEARCH_KINDS
 from loopgnn_ros.core.scoring import CliqueScorer
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
 from loopgnn_ros.core.store import MapStore
@@ -33,9 +34,6 @@ from loopgnn_ros.learn.bench.config import BenchConfig
 from loopgnn_ros.learn.bench.live import LiveConfig, run_live
 from loopgnn_ros.learn.bench.maps import MAP_START_NS, SourceFrames, build_map, render_source
 from loopgnn_ros.learn.bench.report import evaluate_targets
-
-#: searches that approximate the exact search of the vocabulary's PCA space (``flat``)
-APPROXIMATE_SEARCHES = ("sq16", "sq8", "hnsw")
 
 __all__ = ["BENCH_SCHEMA_VERSION", "latency_stats", "rss_bytes", "run_bench"]
 
@@ -115,7 +113,7 @@ def _retrieval_comparison(
         searched.append((time.perf_counter() - tic) * 1e3)
     retrieval = detector.config.retrieval
     references = {"exact": dataclasses.replace(retrieval, search="exact", rerank=0, raw_dtype="float32")}
-    if retrieval.search in APPROXIMATE_SEARCHES:
+    if retrieval.search in SEARCH_KINDS and retrieval.search != "flat":  # approximates flat
         references["flat"] = dataclasses.replace(retrieval, search="flat")
     out: dict[str, Any] = {
         "search": retrieval.search,
