@@ -12,9 +12,11 @@ inner-product index one keyframe at a time; faiss ids are the index's row number
   cosine decides the order, the quantisation only which rows reach the shortlist;
 - ``hnsw``: approximate graph search (``IndexHNSWFlat``) for maps beyond ~100k keyframes.
 
-A query only sees the rows ``[0, end)`` (an ``IDSelectorRange``, the recent window being a suffix of the
-map) and asks for enough results that the ineligible rows inside the range cannot crowd out the wanted
-ones.
+A query only sees the rows ``[0, end)``, the recent window being a suffix of the map, and asks for enough
+results that the ineligible rows cannot crowd out the wanted ones. A short suffix (at most
+:data:`SUFFIX_FILTERED` rows, the usual ``exclude_recent`` window) is searched with the rest and filtered out
+afterwards; only a longer one is excluded inside faiss by an ``IDSelectorRange``, whose per-row check makes
+faiss's scalar-quantizer scan ~1.6x slower (``sq8`` at 50k rows: 4.3 against 2.7 ms).
 """
 
 from __future__ import annotations
@@ -25,10 +27,13 @@ import numpy.typing as npt
 
 from loopgnn_ros.core.projection import VladProjection
 
-__all__ = ["SEARCH_KINDS", "ReducedSearch", "sq8_training_rows"]
+__all__ = ["SEARCH_KINDS", "SUFFIX_FILTERED", "ReducedSearch", "sq8_training_rows"]
 
 #: faiss index kinds of the reduced-space search
 SEARCH_KINDS = ("flat", "sq16", "sq8", "hnsw")
+
+#: longest ineligible suffix of the map that is searched and filtered out rather than excluded in faiss
+SUFFIX_FILTERED = 256
 
 I64 = npt.NDArray[np.int64]
 F32 = npt.NDArray[np.float32]
@@ -98,18 +103,20 @@ class ReducedSearch:
         if end <= 0 or count <= 0:
             return np.zeros(0, np.int64), np.zeros(0, np.float32)
         blocked = end - int(np.count_nonzero(eligible[:end]))
-        want = min(int(count) + blocked, end)
+        suffix = len(self) - end
+        filtered = suffix <= SUFFIX_FILTERED
+        want = min(int(count) + blocked + (suffix if filtered else 0), len(self) if filtered else end)
         query = self.projection.transform(np.asarray(vec, dtype=np.float32).reshape(1, -1))
-        selector = faiss.IDSelectorRange(0, end)
         if self.kind == "hnsw":
             hnsw = faiss.SearchParametersHNSW()
             hnsw.efSearch = max(self.hnsw_ef, want)
             params: faiss.SearchParameters = hnsw
         else:
             params = faiss.SearchParameters()
-        params.sel = selector
+        if not filtered:
+            params.sel = faiss.IDSelectorRange(0, end)
         sims, rows = self._index.search(query, want, params=params)
         rows, sims = rows[0].astype(np.int64), sims[0].astype(np.float32)
-        keep = rows >= 0
+        keep = (rows >= 0) & (rows < end)
         keep[keep] = eligible[rows[keep]]
         return rows[keep][:count], sims[keep][:count]

@@ -5,6 +5,7 @@ import pytest
 
 from loopgnn_ros.core.index import RetrievalConfig, VladIndex
 from loopgnn_ros.core.projection import VladProjection
+from loopgnn_ros.core.reduced_search import SUFFIX_FILTERED
 
 
 def _unit(rng, n, d):
@@ -113,18 +114,26 @@ def _pca_index(d: int, n: int, cfg: RetrievalConfig, seed: int = 4):
     return x, projection, index
 
 
-@pytest.mark.parametrize("search", ["flat", "sq16", "hnsw"])
-def test_faiss_search_equals_exact_numpy_search_in_the_pca_space(search):
+@pytest.mark.parametrize("search", ["flat", "sq16", "sq8", "hnsw"])
+@pytest.mark.parametrize("recent", [15, SUFFIX_FILTERED + 44])  # filtered after the search | a faiss selector
+def test_faiss_search_equals_exact_numpy_search_in_the_pca_space(search, recent):
     d, n = 64, 600
-    cfg = RetrievalConfig(exclude_recent=15, min_neighbours=25, max_neighbours=25, search=search, rerank=0)
+    cfg = RetrievalConfig(
+        exclude_recent=recent, min_neighbours=25, max_neighbours=25, search=search, rerank=0
+    )
     x, projection, index = _pca_index(d, n, cfg)
     y = projection.transform(x)
-    for q in (3, 41, 599):
+    for q in (3, 41, 250, 599):  # 599 (and 250 for the long window) is a row of the recent window itself
         query = x[q] + 0.1 * np.random.default_rng(q).standard_normal(d).astype(np.float32)
         ids, sims = index.query(query)
+        assert len(ids) == 25 and ids.max() < n - recent
         # the known answer: numpy brute force on the projected rows outside the recent window
-        exact = y[: n - 15] @ projection.transform(query)
-        order = np.lexsort((np.arange(n - 15), -exact))[:25]
+        exact = y[: n - recent] @ projection.transform(query)
+        order = np.lexsort((np.arange(n - recent), -exact))[:25]
+        if search == "sq8":  # 8-bit rows: the order is the codes', the similarities agree to 2e-2
+            assert len(set(ids.tolist()) & set(order.tolist())) >= 22
+            np.testing.assert_allclose(sims, exact[ids], atol=2e-2)
+            continue
         if search == "sq16":  # float16 rows: near-ties may swap, the similarities agree to 1e-3
             np.testing.assert_allclose(sims, exact[ids], atol=1e-3)
             np.testing.assert_allclose(sims, exact[order], atol=1e-3)
