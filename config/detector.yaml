@@ -18,7 +18,7 @@ detector:
       max_neighbours: 100  # neighbourhood cap (keyframes) [1, 10000]
       exclude_recent: 20  # keyframes just before the query that are never candidates [0, 1e+06]
       exclude_recent_s: 0.0  # seconds before the query whose keyframes are never candidates [0, 1e+09]
-      search: flat  # exact raw-VLAD search, or faiss in the PCA space (exact | flat | sq16 | sq8 | hnsw)
+      search: sq8  # exact raw-VLAD search, or faiss in the PCA space (exact | flat | sq16 | sq8 | hnsw)
       rerank: 1000  # PCA shortlist re-ranked by the exact raw cosine (0 = rank by PCA cosine) [0, 100000]
       raw_dtype: float16  # precision of the raw VLAD rows in RAM with a PCA search (exact: float32) (float32 | float16)
     verification:

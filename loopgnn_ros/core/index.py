@@ -4,10 +4,13 @@
 
 - ``exact``: brute force on the raw VLAD rows, one matrix-vector product and ``np.argpartition`` per
   query. Memory bound: 50k x 4096 float32 is 800 MB read per query.
-- ``flat`` (default) | ``sq16`` | ``sq8`` | ``hnsw``: faiss in the vocabulary's PCA space
+- ``sq8`` (default) | ``flat`` | ``sq16`` | ``hnsw``: faiss in the vocabulary's PCA space
   (:mod:`loopgnn_ros.core.reduced_search`), 256-D instead of 4096-D. With ``rerank > 0`` (default
   1000) a shortlist of that many is re-ranked by the exact raw cosine, so the returned similarities are
-  exact and the neighbourhood is the exact one unless the shortlist missed some of it.
+  exact and the neighbourhood is the exact one unless the shortlist missed some of it. ``sq8``'s 8-bit
+  rows only choose the shortlist (0.995 of ``flat``'s exact PCA top-K at 50k, the same recall of the raw
+  top-K), in a quarter of ``flat``'s memory read; a map no larger than the shortlist is re-ranked whole,
+  whatever the kind.
 
 The raw rows are always kept (the GNN's edge input is their cosine, :meth:`VladIndex.descriptors`), as
 float32 or, with a PCA search, float16 (``raw_dtype``: half the RAM).
@@ -57,7 +60,7 @@ class RetrievalConfig:
         exclude_recent: the keyframes just added before the query (by count) are never candidates.
         exclude_recent_s: nor are keyframes within this many seconds before the query stamp.
         search: ``exact`` raw-VLAD brute force, or a faiss index kind in the vocabulary's PCA space
-            (default ``flat``; a vocabulary without a PCA falls back to ``exact``, :meth:`for_projection`).
+            (default ``sq8``; a vocabulary without a PCA falls back to ``exact``, :meth:`for_projection`).
         rerank: with a PCA search, re-rank a shortlist of this many by the exact raw cosine (0 = rank by
             the PCA cosine; at least ``K`` are always shortlisted). The default 1000 recalls 0.999 of the
             exact raw neighbourhood on a 4.5k-keyframe map of real features (300: 0.97; PCA alone: 0.54).
@@ -75,7 +78,7 @@ class RetrievalConfig:
         0.0, "seconds before the query whose keyframes are never candidates", low=0.0, high=1e9
     )
 
-    search: str = setting("flat", "exact raw-VLAD search, or faiss in the PCA space", choices=SEARCHES)
+    search: str = setting("sq8", "exact raw-VLAD search, or faiss in the PCA space", choices=SEARCHES)
     rerank: int = setting(
         1000, "PCA shortlist re-ranked by the exact raw cosine (0 = rank by PCA cosine)", low=0, high=100000
     )

@@ -130,17 +130,20 @@ def test_quick_bench_writes_the_json_schema(tmp_path: Path) -> None:
         assert entry["disk"]["map_bytes"] > int(size) * 50_000
         only = entry["retrieval_only_ms"]
         assert set(only) >= {"search", "searched", "exact", "recall_of_exact"}
-        assert only["search"] == "flat" and 0.0 <= only["recall_of_exact"] <= 1.0
+        # the default search approximates flat's PCA space, so it also reports the recall of flat's top-K
+        assert only["search"] == "sq8" and set(only) >= {"flat", "recall_of_flat"}
+        assert 0.0 <= only["recall_of_exact"] <= 1.0
+        assert 0.9 <= only["recall_of_flat"] <= 1.0  # 8-bit codes of 60 rows: the shortlist holds them all
     assert [t["name"] for t in results["targets"]] == [t.name for t in TARGETS]
     assert {t["status"] for t in results["targets"]} <= {"pass", "miss", "not measured"}
     assert not list((tmp_path / "work").glob("*.db"))  # maps removed unless --keep-maps
-    # an approximate search of the PCA space also reports the recall of that space's exact top-K
-    out_sq8 = tmp_path / "bench_sq8.json"
-    argv_sq8 = [*argv[:4], "60", *argv[5:], "--search", "sq8", "--json", str(out_sq8), "--no-progress"]
-    assert main(argv_sq8) == 0
-    only = json.loads(out_sq8.read_text())["sizes"]["60"]["retrieval_only_ms"]
-    assert only["search"] == "sq8" and set(only) >= {"flat", "recall_of_flat", "recall_of_exact"}
-    assert 0.9 <= only["recall_of_flat"] <= 1.0  # 8-bit codes of 60 rows: the shortlist holds them all
+    # the exact search of the PCA space is its own reference: only the raw one's recall is reported
+    out_flat = tmp_path / "bench_flat.json"
+    argv_flat = [*argv[:4], "60", *argv[5:], "--search", "flat", "--json", str(out_flat), "--no-progress"]
+    assert main(argv_flat) == 0
+    only = json.loads(out_flat.read_text())["sizes"]["60"]["retrieval_only_ms"]
+    assert only["search"] == "flat" and "recall_of_flat" not in only
+    assert 0.0 <= only["recall_of_exact"] <= 1.0
 
 
 @pytest.mark.ros
