@@ -49,7 +49,7 @@ detector:
       min_inlier_ratio: 0.85  # inlier ratio a loop needs to guide [0, 1]
       rank_width: 5  # rank an unverified candidate within this many ids of a match confirmed for the same keyframe just below it (0 = off) [0, 100000]
       rank_step: 0.05  # ... lower by this per id apart (the rank of an accepted pair is 1 + its score) [0, 1]
-    verification_threads: 1  # threads verifying a keyframe's candidates (same result, less latency) [1, 64]
+    verification_threads: 2  # threads verifying a keyframe's candidates (same result, less latency) [1, 64]
     vocabulary:
       adapt_after: 0  # refit the VLAD vocabulary on the map's own keyframes once it holds this many (0 = never) [0, inf)
       stride: 2  # every N-th keyframe's descriptors are clustered [1, 1000]

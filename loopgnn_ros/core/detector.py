@@ -90,8 +90,10 @@ class DetectorConfig:
             from many neighbouring keyframes does not flood the pose graph; a bound, not a tuned value.
         sequence: which candidates below ``score_threshold`` are verified anyway because they continue
             a loop confirmed for one of the last keyframes (``sequence.depth = 0`` turns it off).
-        verification_threads: verify a keyframe's candidates on this many threads (OpenCV and NumPy
-            release the GIL); the outcome does not depend on it, only the latency.
+        verification_threads: verify a keyframe's candidates on this many threads, each pair's matching and
+            geometry on one (NumPy's product and OpenCV's estimator release the GIL); the outcome does not
+            depend on it, only the latency. 2 by default: on two cores the live node keeps up with more
+            keyframes that way (README "Performance").
         vocabulary: live adaptation of the VLAD vocabulary to the scene
             (:mod:`loopgnn_ros.core.vocabulary_adaptation`; off by default).
     """
@@ -151,7 +153,7 @@ class DetectorConfig:
     )
     sequence: SequenceGuideConfig = field(default_factory=SequenceGuideConfig)
     verification_threads: int = setting(
-        1, "threads verifying a keyframe's candidates (same result, less latency)", low=1, high=64
+        2, "threads verifying a keyframe's candidates (same result, less latency)", low=1, high=64
     )
     vocabulary: VocabularyConfig = field(default_factory=VocabularyConfig)
 
@@ -408,8 +410,8 @@ class LoopDetector:
     def _verify_all(self, query_id: int, features: Features, match_ids: list[int]) -> list[Verification]:
         """Verify the query against each match, in order.
 
-        The query is normalised once and matched against each candidate; each pair's geometry runs on
-        ``verification_threads`` threads.
+        The query is normalised once; each pair's matching and geometry run on ``verification_threads``
+        threads.
         """
         cfg = self.config
         map_fn: Any = map

@@ -203,20 +203,33 @@ def _check_pair(a: np.ndarray, b: np.ndarray) -> bool:
     return True
 
 
+def _query_matcher(
+    desc_q: np.ndarray, metric: str, config: VerificationConfig
+) -> Callable[[np.ndarray], npt.NDArray[np.int64]]:
+    """Return a function giving :func:`mutual_matches` of ``desc_q`` with one candidate's descriptors.
+
+    Cosine descriptors of the query are normalised once, here; the function may run on several threads
+    at once (NumPy's product releases the GIL).
+    """
+    q = np.asarray(desc_q)
+    if metric != "cosine" or q.ndim != 2 or len(q) == 0:
+        return lambda d: mutual_matches(q, d, metric, config)
+    unit_q = _unit_rows(q)
+
+    def match(d: np.ndarray) -> npt.NDArray[np.int64]:
+        if not _check_pair(q, np.asarray(d)):
+            return _empty_matches()
+        return _cosine_mutual(unit_q, _unit_rows(d), config.cosine_threshold)
+
+    return match
+
+
 def _matches_many(
     desc_q: np.ndarray, descs: Sequence[np.ndarray], metric: str, config: VerificationConfig
 ) -> list[npt.NDArray[np.int64]]:
     """Return :func:`mutual_matches` of ``desc_q`` with each of ``descs`` (the query normalised once)."""
-    q = np.asarray(desc_q)
-    if metric != "cosine" or q.ndim != 2 or len(q) == 0:
-        return [mutual_matches(q, d, metric, config) for d in descs]
-    unit_q = _unit_rows(q)
-    return [
-        _cosine_mutual(unit_q, _unit_rows(d), config.cosine_threshold)
-        if _check_pair(q, np.asarray(d))
-        else _empty_matches()
-        for d in descs
-    ]
+    match = _query_matcher(desc_q, metric, config)
+    return [match(d) for d in descs]
 
 
 def mutual_matches(
@@ -327,19 +340,20 @@ def verify_many(  # noqa: PLR0917 - verify_pair's signature with several candida
     """Verify the query against each candidate (:func:`verify_pair` of each, in order).
 
     The query's top keypoints and normalised descriptors are computed once and matched against each
-    candidate in blocks. ``map_fn`` runs the per-pair geometry
-    (e.g. a thread pool's ``map``); ``K_match`` is every candidate's intrinsics (None = ``K_query``).
+    candidate in blocks. ``map_fn`` runs each pair's matching and geometry, the whole cost of a pair
+    (e.g. a thread pool's ``map``: NumPy's product and OpenCV's estimator release the GIL); ``K_match`` is
+    every candidate's intrinsics (None = ``K_query``).
     """
     Kq = np.asarray(K_query, dtype=np.float64).reshape(3, 3)
     Km = Kq if K_match is None else np.asarray(K_match, dtype=np.float64).reshape(3, 3)
     q = top_keypoints(query, config.max_keypoints)
     ms = [top_keypoints(m, config.max_keypoints) for m in matches]
-    found = _matches_many(q.descriptors, [m.descriptors for m in ms], metric, config)
+    match = _query_matcher(q.descriptors, metric, config)
 
-    def geometry(i: int) -> Verification:
-        return _verify_matches(q, ms[i], found[i], Kq, Km, config)
+    def one_pair(i: int) -> Verification:
+        return _verify_matches(q, ms[i], match(ms[i].descriptors), Kq, Km, config)
 
-    return list(map_fn(geometry, range(len(ms))))
+    return list(map_fn(one_pair, range(len(ms))))
 
 
 def _verify_matches(  # noqa: PLR0917

@@ -1,3 +1,5 @@
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 
 import numpy as np
@@ -244,8 +246,6 @@ def _assert_same(a, b):
 
 @pytest.mark.parametrize("config", [VerificationConfig(), VerificationConfig(max_keypoints=300)])
 def test_verify_many_gives_each_pair_the_outcome_of_verify_pair(config):
-    from concurrent.futures import ThreadPoolExecutor
-
     query, match, _, _ = _scene(0)
     _, other, _, _ = _scene(1)  # another scene: a false candidate
     _, hard, _, _ = _scene(0, outlier_fraction=0.7)
@@ -262,6 +262,28 @@ def test_verify_many_gives_each_pair_the_outcome_of_verify_pair(config):
         threaded = verify_many(query, candidates, K, None, "cosine", config, map_fn=pool.map)
     for v, s in zip(threaded, single, strict=True):
         _assert_same(v, s)
+
+
+def test_a_pool_runs_each_pairs_matching_too(monkeypatch):
+    """The descriptor product is most of a pair's cost: it runs on the pool's threads, not before them."""
+    from loopgnn_ros.core import verify
+
+    query, match, _, _ = _scene(0)
+    _, other, _, _ = _scene(1)
+    threads: list[int] = []
+    cosine_mutual = verify._cosine_mutual
+
+    def recorded(*args, **kwargs):
+        threads.append(threading.get_ident())
+        return cosine_mutual(*args, **kwargs)
+
+    monkeypatch.setattr(verify, "_cosine_mutual", recorded)
+    with ThreadPoolExecutor(2, thread_name_prefix="verify-test") as pool:
+        outcomes = verify_many(
+            query, [match, other, match], K, None, "cosine", VerificationConfig(), pool.map
+        )
+    assert [o.accepted for o in outcomes] == [True, False, True]
+    assert len(threads) == 3 and threading.get_ident() not in threads
 
 
 def test_ratio_iterations_follow_the_accepting_ratio():

@@ -183,11 +183,16 @@ def test_live_modes_and_options() -> None:
     import argparse
 
     from loopgnn_ros.commands import bench as bench_command
+    from loopgnn_ros.core.detector import DetectorConfig
     from loopgnn_ros.learn.bench.live import LiveConfig, LiveMode
 
-    for name in ("pipelined", "sequential", "pipelined:2", "sequential:3"):
+    for name in ("pipelined", "sequential", "pipelined:1", "sequential:3"):
         assert LiveMode.parse(name).name == name
-    assert LiveMode.parse("sequential:2") == LiveMode(pipelined=False, verification_threads=2)
+    assert LiveMode.parse("sequential:1") == LiveMode(pipelined=False, verification_threads=1)
+    # a mode without :N runs the detector's own default threads, and its name says no more
+    threads = DetectorConfig().verification_threads
+    assert LiveMode.parse("pipelined") == LiveMode(True, threads)
+    assert LiveMode(True, threads).name == "pipelined"
     for bad in ("parallel", "pipelined:x", "pipelined:0"):
         with pytest.raises(ValueError, match=r"live mode|threads"):
             LiveMode.parse(bad)

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+from loopgnn_ros.core.detector import DetectorConfig
 from loopgnn_ros.core.features.base import check_backend
 from loopgnn_ros.core.index import RetrievalConfig
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
@@ -73,7 +74,7 @@ class BenchConfig:
     rerank: int = RetrievalConfig().rerank
     raw_dtype: str = RetrievalConfig().raw_dtype
     sequence_depth: int = SequenceGuideConfig().depth
-    verification_threads: int = 1
+    verification_threads: int = DetectorConfig().verification_threads
     descriptor_dtype: str = DetectorNodeConfig().map_descriptor_dtype
     num_threads: int = 1
     workdir: Path | None = None

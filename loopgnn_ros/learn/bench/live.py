@@ -33,6 +33,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from loopgnn_ros.core.detector import DetectorConfig
+
 __all__ = ["LiveConfig", "LiveMode", "free_domain", "run_live"]
 
 _LOG = logging.getLogger(__name__)
@@ -48,17 +50,18 @@ class LiveMode:
     """How the detector node runs in a live run: pipelined or not, and its verification threads."""
 
     pipelined: bool = True
-    verification_threads: int = 1
+    verification_threads: int = DetectorConfig().verification_threads
 
     @property
     def name(self) -> str:
-        """Return ``pipelined`` / ``sequential``, with ``:N`` for N verification threads (N > 1)."""
+        """Return ``pipelined`` / ``sequential``, with ``:N`` unless N is the detector's default threads."""
         base = "pipelined" if self.pipelined else "sequential"
-        return base if self.verification_threads == 1 else f"{base}:{self.verification_threads}"
+        default = DetectorConfig().verification_threads
+        return base if self.verification_threads == default else f"{base}:{self.verification_threads}"
 
     @classmethod
     def parse(cls, text: str) -> LiveMode:
-        """Parse a :attr:`name` (``pipelined``, ``sequential``, ``pipelined:2``).
+        """Parse a :attr:`name` (``pipelined``, ``sequential``, ``pipelined:1``).
 
         Raises:
             ValueError: on another word or a bad thread count.
@@ -66,7 +69,7 @@ class LiveMode:
         base, _, threads = text.strip().partition(":")
         if base not in ("pipelined", "sequential") or (threads and not threads.isdigit()):
             raise ValueError(f"a live mode is pipelined or sequential[:threads], got {text!r}")
-        count = int(threads or 1)
+        count = int(threads) if threads else DetectorConfig().verification_threads
         if count < 1:
             raise ValueError(f"verification threads must be >= 1, got {text!r}")
         return cls(base == "pipelined", count)
