@@ -183,7 +183,8 @@ def _add_live_arguments(parser: argparse.ArgumentParser) -> None:
         type=_modes,
         default=None,
         help="detector modes run at every live rate, interleaved: pipelined | sequential, :N for N "
-        f"verification threads (default {','.join(LIVE_MODES)}; the first gives live.sustained_kf_per_s)",
+        "verification threads (without :N the detector's default) "
+        f"(default {','.join(LIVE_MODES)}; the first gives live.sustained_kf_per_s)",
     )
 
 
