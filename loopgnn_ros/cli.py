@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import logging
+import shlex
 import sys
 from collections.abc import Sequence
 
@@ -75,6 +76,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     sub_parser = argparse.ArgumentParser(prog=f"loopgnn {head.command}", description=text)
     module.add_arguments(sub_parser)
     sub_args = sub_parser.parse_args(rest)
+    sub_args.command_line = shlex.join(
+        ["loopgnn", *args_list]
+    )  # what a command's outputs record of their origin
     try:
         return int(module.run(sub_args) or 0)
     except KeyboardInterrupt:

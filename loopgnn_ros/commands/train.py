@@ -429,7 +429,7 @@ def _training_record(
     train: list[DescriptorCache],
     val: list[DescriptorCache],
 ) -> dict[str, Any]:
-    """Return what the checkpoint records of its training: clique sizes, sequences, fine-tuning origin."""
+    """Return what the checkpoint records of its training: the command, clique sizes, sequences, origin."""
     record: dict[str, Any] = {
         "retrieval": {
             "ratio": retrieval.retrieval_ratio,
@@ -443,4 +443,6 @@ def _training_record(
     }
     if args.init is not None:
         record["init_from"] = str(args.init)
+    if getattr(args, "command_line", None):  # set by the loopgnn command line
+        record["command"] = args.command_line
     return record

@@ -1,3 +1,5 @@
+import shlex
+
 import numpy as np
 import pytest
 import torch
@@ -167,6 +169,7 @@ def test_frozen_netvlad_stays_at_initialisation() -> None:
 def test_train_command_writes_a_loadable_checkpoint(tmp_path) -> None:
     import argparse
 
+    from loopgnn_ros.cli import main as cli_main
     from loopgnn_ros.commands import train as command
     from loopgnn_ros.core.model import load_scorer
 
@@ -191,9 +194,13 @@ def test_train_command_writes_a_loadable_checkpoint(tmp_path) -> None:
     # fine-tuning keeps the checkpoint's architecture (depth 1), ignores --depth, and records its origin
     tuned = tmp_path / "tuned.pt"
     argv2 = argv.replace(f"--out {out}", f"--out {tuned}").replace("--depth 1", "--depth 4")
-    assert command.run(parser.parse_args([*argv2.split(), "--init", str(out)])) == 0
+    assert cli_main(["train", *argv2.split(), "--init", str(out), "--no-progress"]) == 0
     tuned_scorer = load_scorer(tuned)
     assert tuned_scorer.info.model.depth == 1 and tuned_scorer.info.meta["init_from"] == str(out)
+    # through the command line the checkpoint records the command that trained it
+    command_line = ["loopgnn", "train", *argv2.split(), "--init", str(out), "--no-progress"]
+    assert tuned_scorer.info.meta["command"] == shlex.join(command_line)
+    assert "command" not in scorer.info.meta  # run() called directly: no command line to record
     start = load_scorer(out).model.state_dict()
     assert any(not torch.equal(v, start[k]) for k, v in tuned_scorer.model.state_dict().items())
     # a missing checkpoint is a clear error, not a traceback
