@@ -92,6 +92,8 @@ def run_whole_image(args: argparse.Namespace) -> int:
         describer = train_loopcnn(
             train, val, _config(args, LoopCnnTrainConfig()), progress=not args.no_progress
         )
+    if getattr(args, "command_line", None):  # set by the loopgnn command line
+        describer.meta["command"] = args.command_line
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     torch.save(describer.to_checkpoint(), out)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shlex
 from pathlib import Path
 
 import cv2
@@ -214,4 +215,5 @@ def test_train_command_writes_a_calc_checkpoint_the_evaluator_loads(tmp_path: Pa
     assert (
         describer.meta["train_sequences"] == ["synth-td2-train-0-120"] and describer.meta["train_images"] > 10
     )
+    assert describer.meta["command"] == shlex.join(["loopgnn", *args])  # the command that trained it
     assert list(tmp_path.glob("synth-td2-train-0-120-images160.npz"))  # the keyframes were cached
