@@ -76,9 +76,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     sub_parser = argparse.ArgumentParser(prog=f"loopgnn {head.command}", description=text)
     module.add_arguments(sub_parser)
     sub_args = sub_parser.parse_args(rest)
-    sub_args.command_line = shlex.join(
-        ["loopgnn", *args_list]
-    )  # what a command's outputs record of their origin
+    # what a command's outputs (a trained checkpoint) record of their origin
+    sub_args.command_line = shlex.join(["loopgnn", *args_list])
     try:
         return int(module.run(sub_args) or 0)
     except KeyboardInterrupt:

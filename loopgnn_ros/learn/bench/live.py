@@ -39,6 +39,9 @@ __all__ = ["LiveConfig", "LiveMode", "free_domain", "run_live"]
 
 _LOG = logging.getLogger(__name__)
 
+#: verification threads of a live mode named without ``:N`` (the detector's default)
+_DEFAULT_THREADS = DetectorConfig().verification_threads
+
 _DOMAIN_RANGE = range(100, 233)
 _LOCK_DIR = Path(tempfile.gettempdir()) / "loopgnn_ros_domains"
 _DETECTOR = "from loopgnn_ros.nodes.detector_node import main; main()"
@@ -50,14 +53,14 @@ class LiveMode:
     """How the detector node runs in a live run: pipelined or not, and its verification threads."""
 
     pipelined: bool = True
-    verification_threads: int = DetectorConfig().verification_threads
+    verification_threads: int = _DEFAULT_THREADS
 
     @property
     def name(self) -> str:
         """Return ``pipelined`` / ``sequential``, with ``:N`` unless N is the detector's default threads."""
         base = "pipelined" if self.pipelined else "sequential"
-        default = DetectorConfig().verification_threads
-        return base if self.verification_threads == default else f"{base}:{self.verification_threads}"
+        threads = self.verification_threads
+        return base if threads == _DEFAULT_THREADS else f"{base}:{threads}"
 
     @classmethod
     def parse(cls, text: str) -> LiveMode:
@@ -69,7 +72,7 @@ class LiveMode:
         base, _, threads = text.strip().partition(":")
         if base not in ("pipelined", "sequential") or (threads and not threads.isdigit()):
             raise ValueError(f"a live mode is pipelined or sequential[:threads], got {text!r}")
-        count = int(threads) if threads else DetectorConfig().verification_threads
+        count = int(threads) if threads else _DEFAULT_THREADS
         if count < 1:
             raise ValueError(f"verification threads must be >= 1, got {text!r}")
         return cls(base == "pipelined", count)
