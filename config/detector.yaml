@@ -8,7 +8,7 @@ detector:
   ros__parameters:
     # --- DetectorConfig (loopgnn_ros.core.detector)
     extractor: xfeat  # local feature extractor (xfeat | orb | sift | aliked | disk)
-    extractor_backend: auto  # runtime of the XFeat network (auto: onnxruntime if its .onnx is there, else torch) (auto | torch | onnxruntime)
+    extractor_backend: auto  # runtime of the XFeat network (auto: onnxruntime if its .onnx is there) (auto | torch | onnxruntime)
     max_keypoints: 2048  # keypoints per image [16, 16384]
     image_width: 512  # width images are resized to before extraction (px; 0 = from the aspect ratio) [0, 4096]
     image_height: 512  # height images are resized to before extraction (px; 0 = from the aspect ratio) [0, 4096]
@@ -34,6 +34,7 @@ detector:
       max_keypoints: 0  # highest-scoring keypoints per image that are matched (0 = all) [0, 1e+06]
       ratio_iterations: true  # cap RANSAC iterations at what a pair at min_inlier_ratio needs at the confidence
     scorer: loopgnn  # clique scorer (loopgnn | pair-netvlad | xfeat-ransac | vlad | calc | loopcnn)
+    scorer_backend: auto  # runtime of the clique network (auto: onnxruntime if its .onnx is there) (auto | torch | onnxruntime)
     score_threshold: 0.9  # candidates scoring at least this are verified [0, inf)
     max_verifications: 10  # most candidates verified per keyframe, followed loops included (0 = no limit) [0, 10000]
     verified_score: fused  # how a verified candidate scores (inlier-ratio | clique | fused)

@@ -75,6 +75,12 @@ def _add_extractor_arguments(parser: argparse.ArgumentParser, defaults: BenchCon
         default=defaults.extractor_backend,
         help="runtime of the XFeat network (the detector's extractor_backend; default %(default)s)",
     )
+    parser.add_argument(
+        "--scorer-backend",
+        choices=BACKENDS,
+        default=defaults.scorer_backend,
+        help="runtime of the clique network (the detector's scorer_backend; default %(default)s)",
+    )
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -204,6 +210,7 @@ def run(args: argparse.Namespace) -> int:
             extractor=args.extractor,
             extractor_backend=args.extractor_backend,
             scorer=args.scorer,
+            scorer_backend=args.scorer_backend,
             base_frames=base_frames,
             queries=queries,
             num_threads=args.threads,
@@ -241,6 +248,7 @@ def _live_config(args: argparse.Namespace) -> LiveConfig:
         modes=tuple(LiveMode.parse(mode) for mode in modes),
         max_runs=_QUICK_LIVE_RUNS if quick else defaults.max_runs,
         extractor_backend=args.extractor_backend,
+        scorer_backend=args.scorer_backend,
     )
 
 

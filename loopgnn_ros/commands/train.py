@@ -405,6 +405,7 @@ def run(args: argparse.Namespace) -> int:
         meta=meta,
         half=args.half,
     )
+    _export_beside(out)
     _LOG.info(
         "saved %s to %s: best epoch %d, val AP %.4f, val MR %.4f, %.0f s",
         model_config.name,
@@ -415,6 +416,18 @@ def run(args: argparse.Namespace) -> int:
         result.wall_s,
     )
     return 0
+
+
+def _export_beside(checkpoint: Path) -> None:
+    """Write the checkpoint's ONNX clique network beside it (the detector's ``scorer_backend: auto``)."""
+    from loopgnn_ros.core.model.gnn_onnx import export_gnn_onnx
+
+    try:
+        report = export_gnn_onnx(checkpoint)
+    except ImportError as exc:  # no onnx package: the scorer runs in torch
+        _LOG.warning("no ONNX export of %s (%s): the detector scores its cliques in torch", checkpoint, exc)
+        return
+    _LOG.info("wrote %s (ORT vs torch max |score diff| %.1e)", report.path, report.max_abs_diff)
 
 
 def _run_whole_image(args: argparse.Namespace) -> int:

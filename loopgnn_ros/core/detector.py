@@ -3,8 +3,7 @@
 Per keyframe: extract local features → VLAD → retrieve the top-k% past keyframes (minus a recent
 window) → node embedding (once per keyframe, stored) → score the clique → verify the best candidates
 with RANSAC, plus those continuing a loop just confirmed (:mod:`loopgnn_ros.core.sequence_guide`) →
-loop closures. The keyframe joins the index and the map only after its own query, so a frame never
-matches itself.
+loop closures. A keyframe joins the index and the map only after its own query: it never matches itself.
 """
 
 from __future__ import annotations
@@ -73,6 +72,8 @@ class DetectorConfig:
         retrieval: VLAD neighbourhood settings.
         verification: mutual matching and RANSAC settings.
         scorer: ``loopgnn`` | ``pair-netvlad`` | ``xfeat-ransac`` | ``vlad``.
+        scorer_backend: runtime of a network's clique scores, as ``extractor_backend`` (the ``.onnx`` beside
+            the checkpoint, exported from it). The same scores within 2e-7 (README "Performance").
         score_threshold: candidates scoring at least this are verified, best first ...
         max_verifications: ... at most this many per keyframe, followed loops included (0 = no limit).
         verified_score: how a verified pair ranks and what ``min_verified_score`` applies to: the
@@ -100,9 +101,7 @@ class DetectorConfig:
 
     extractor: str = setting("xfeat", "local feature extractor", choices=EXTRACTOR_NAMES)
     extractor_backend: str = setting(
-        "auto",
-        "runtime of the XFeat network (auto: onnxruntime if its .onnx is there, else torch)",
-        choices=BACKENDS,
+        "auto", "runtime of the XFeat network (auto: onnxruntime if its .onnx is there)", choices=BACKENDS
     )
     max_keypoints: int = setting(2048, "keypoints per image", low=16, high=16384)
     image_width: int = setting(
@@ -117,6 +116,9 @@ class DetectorConfig:
     retrieval: RetrievalConfig = field(default_factory=RetrievalConfig)
     verification: VerificationConfig = field(default_factory=VerificationConfig)
     scorer: str = setting("loopgnn", "clique scorer", choices=SCORER_NAMES)
+    scorer_backend: str = setting(
+        "auto", "runtime of the clique network (auto: onnxruntime if its .onnx is there)", choices=BACKENDS
+    )
     score_threshold: float = setting(
         LoopRule.score_threshold, "candidates scoring at least this are verified", low=0.0
     )

@@ -108,13 +108,16 @@ class VerifyAllScorer(_SimilarityOnlyScorer):
         return np.ones(similarity.shape[0] - 1, dtype=np.float32)
 
 
-def create_scorer(name: str, checkpoint_path: Path | str | None = None, device: str = "cpu") -> CliqueScorer:
+def create_scorer(
+    name: str, checkpoint_path: Path | str | None = None, device: str = "cpu", backend: str = "auto"
+) -> CliqueScorer:
     """Create the scorer called ``name``.
 
     ``loopgnn`` and ``pair-netvlad`` load a checkpoint (``checkpoint_path``, or the shipped one when
     empty), ``calc`` and ``loopcnn`` a whole-image one (:class:`ImageScorer`). When no checkpoint can be
     loaded they fall back, with a logged warning, to ``xfeat-ransac`` scoring (every retrieved pair is
-    verified), so a fresh install still works.
+    verified), so a fresh install still works. ``backend`` is where a network's clique scores run
+    (:func:`~loopgnn_ros.core.model.gnn_onnx.resolve_query_scores`); the other scorers ignore it.
 
     Raises:
         ValueError: if ``name`` is not one of :data:`SCORER_NAMES`.
@@ -146,7 +149,7 @@ def create_scorer(name: str, checkpoint_path: Path | str | None = None, device: 
             path,
         )
         return VerifyAllScorer()
-    loaded: CliqueScorer = model_scorer.load_scorer(path, device=device)
+    loaded: CliqueScorer = model_scorer.load_scorer(path, device=device, backend=backend)
     _LOG.info("loaded %s scorer from %s", loaded.name, path)
     return loaded
 

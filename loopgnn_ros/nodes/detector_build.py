@@ -45,7 +45,9 @@ def build_detector(
         device=node_config.device,
         backend=config.extractor_backend,
     )
-    scorer = create_scorer(config.scorer, node_config.weights_path or None, node_config.device)
+    scorer = create_scorer(
+        config.scorer, node_config.weights_path or None, node_config.device, config.scorer_backend
+    )
     store = MapStore(
         node_config.map_path or None,
         cache_size=node_config.feature_cache_size,

@@ -189,6 +189,7 @@ def test_train_command_writes_a_loadable_checkpoint(tmp_path) -> None:
     assert command.run(args) == 0
     scorer = load_scorer(out)
     assert scorer.name == "loopgnn" and scorer.info.vocabulary == "vocab.npz"
+    assert scorer.backend == "onnxruntime" and out.with_suffix(".onnx").is_file()  # exported beside it
     assert scorer.info.meta["train_sequences"] == ["toy-train"] and len(scorer.info.meta["history"]) == 1
     assert scorer.embed_descriptors([world.view(0)[0]]).shape == (1, 256)
     # fine-tuning keeps the checkpoint's architecture (depth 1), ignores --depth, and records its origin

@@ -25,6 +25,7 @@ from loopgnn_ros.core.features.xfeat_onnx import (
     normalise_input,
     weights_sha256,
 )
+from loopgnn_ros.core.onnx_session import record_metadata
 
 __all__ = ["ExportReport", "export_xfeat_onnx", "exportable_network"]
 
@@ -79,19 +80,6 @@ def exportable_network(weights: Path) -> torch.nn.Module:
     return net.eval()
 
 
-def _record_metadata(path: Path, values: dict[str, str]) -> None:
-    """Add ``values`` to the metadata of the ONNX model at ``path`` (rewrites the file)."""
-    import onnx
-
-    model = onnx.load(str(path))
-    for key, value in values.items():
-        entry = model.metadata_props.add()
-        entry.key, entry.value = key, value
-    model.producer_name = "loopgnn_ros export-onnx"
-    onnx.checker.check_model(model)
-    onnx.save(model, str(path))
-
-
 def export_xfeat_onnx(weights: Path, out: Path, check_size: tuple[int, int] = (512, 512)) -> ExportReport:
     """Export the XFeat network of the torch ``weights`` to ``out`` and check it in ONNX Runtime.
 
@@ -124,7 +112,7 @@ def export_xfeat_onnx(weights: Path, out: Path, check_size: tuple[int, int] = (5
             do_constant_folding=True,
             dynamo=False,
         )
-    _record_metadata(out, {METADATA_WEIGHTS_SHA: sha, "loopgnn.torch_version": torch.__version__})
+    record_metadata(out, {METADATA_WEIGHTS_SHA: sha, "loopgnn.torch_version": torch.__version__})
     with torch.inference_mode():
         expected = net(example)
         got = load_onnx_net(out, sha, 1).session.run(list(OUTPUT_NAMES), {INPUT_NAME: example.numpy()})

@@ -13,8 +13,6 @@ Backends (``extractor_backend``): ``torch``; ``onnxruntime`` (an error when it c
 from __future__ import annotations
 
 import functools
-import hashlib
-import importlib.util
 import logging
 from pathlib import Path
 from typing import Any
@@ -24,6 +22,7 @@ import torch
 from torch.nn import functional
 
 from loopgnn_ros.core.features.base import BACKENDS
+from loopgnn_ros.core.onnx_session import OnnxUnavailableError, memoised_sha256, open_session
 
 __all__ = [
     "METADATA_WEIGHTS_SHA",
@@ -50,66 +49,23 @@ INPUT_NAME = "image"
 _WARNED: set[str] = set()
 
 
-class OnnxUnavailableError(RuntimeError):
-    """The ONNX Runtime backend cannot run: no package, no (or a corrupt) file, or other weights."""
-
-
 def shipped_onnx_path() -> Path:
     """Return the path of the ``xfeat.onnx`` shipped in ``loopgnn_ros/weights`` (it may be absent)."""
     return Path(__file__).resolve().parents[2] / "weights" / "xfeat.onnx"
 
 
-@functools.lru_cache(maxsize=8)
-def _sha_of(path: str, mtime_ns: int, size: int) -> str:
-    digest = hashlib.sha256()
-    with Path(path).open("rb") as stream:
-        for chunk in iter(lambda: stream.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
-
-
 def weights_sha256(path: Path) -> str:
     """Return the hex SHA-256 of a weights file (memoised while the file is unchanged)."""
-    stat = Path(path).stat()
-    return _sha_of(str(Path(path).resolve()), stat.st_mtime_ns, stat.st_size)
-
-
-def _session_options(num_threads: int) -> Any:
-    """Return ORT session options: ``num_threads`` non-spinning intra-op threads, sequential, ALL opts."""
-    import onnxruntime as ort
-
-    options = ort.SessionOptions()
-    options.intra_op_num_threads = max(int(num_threads), 1)
-    options.inter_op_num_threads = 1
-    options.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
-    options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
-    options.log_severity_level = 3  # errors only: ORT's warnings are about its own graph rewrites
-    # idle pool threads sleep instead of spinning: spinning ones took the shared cores from the
-    # verification thread and from torch (README "Performance", extraction)
-    options.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    return options
+    return memoised_sha256(path)
 
 
 def _open_session(path: Path, num_threads: int) -> Any:
-    """Return an ORT CPU session of ``path``.
+    """Return an ORT CPU session of the XFeat ``.onnx`` at ``path``.
 
     Raises:
         OnnxUnavailableError: no onnxruntime, no file, or a file ORT cannot load.
     """
-    if importlib.util.find_spec("onnxruntime") is None:
-        raise OnnxUnavailableError(
-            "the onnxruntime package is not installed (pip install -r requirements.txt)"
-        )
-    if not path.is_file():
-        raise OnnxUnavailableError(f"no XFeat ONNX file at {path}: make one with `loopgnn export-onnx`")
-    import onnxruntime as ort
-
-    try:
-        return ort.InferenceSession(
-            str(path), _session_options(num_threads), providers=["CPUExecutionProvider"]
-        )
-    except Exception as exc:  # ORT raises its own exception types for unreadable or invalid models
-        raise OnnxUnavailableError(f"ONNX Runtime cannot load {path}: {exc}") from exc
+    return open_session(path, num_threads, "XFeat", "make one with `loopgnn export-onnx`")
 
 
 def _check_session(session: Any, path: Path, weights_sha: str) -> None:

@@ -5,6 +5,8 @@ Shapes: ``B`` cliques, ``M`` nodes per clique (padded), ``H`` node dim, ``E`` ed
 
 from __future__ import annotations
 
+from typing import cast
+
 import torch
 from torch import nn
 from torch.nn import functional as F  # noqa: N812
@@ -49,17 +51,27 @@ class GATLayer(nn.Module):
         self.norm = nn.LayerNorm(dim)
         self.gate = nn.Parameter(torch.zeros(1))
 
-    def forward(self, x: torch.Tensor, edges: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    def forward(
+        self,
+        x: torch.Tensor,
+        edges: torch.Tensor,
+        mask: torch.Tensor,
+        edge_logits: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         """Update node features ``x [B x M x H]`` given ``edges [B x M x M x E]`` and ``mask [B x M]``.
 
+        ``edge_logits [B x h x M x M]`` is this layer's edge term of the attention, ``att_edge(edges)``,
+        when the caller computed it already (:class:`GATStack` does so for all layers in one product).
         Heads lead the attention tensors (``B x h x M(i) x M(j)``) so the softmax runs over contiguous
         memory and both products are batched matrix products (25 % faster than einsum at M = 101).
         """
         b, m, _ = x.shape
+        if edge_logits is None:
+            edge_logits = F.linear(edges, self.att_edge.weight).permute(0, 3, 1, 2)
         h = self.proj(self.norm(x)).view(b, m, self.heads, -1).transpose(1, 2)  # B x h x M x d
-        dst = h @ self.att_dst.unsqueeze(-1)  # B x h x M x 1
-        src = (h @ self.att_src.unsqueeze(-1)).transpose(-1, -2)  # B x h x 1 x M
-        logits = F.leaky_relu(dst + src + F.linear(edges, self.att_edge.weight).permute(0, 3, 1, 2), 0.2)
+        att = h @ torch.stack([self.att_dst, self.att_src], dim=-1)  # B x h x M x 2
+        dst, src = att[..., :1], att[..., 1].unsqueeze(-2)  # B x h x M x 1, B x h x 1 x M
+        logits = F.leaky_relu(dst + src + edge_logits, 0.2)
         if not bool(mask.all()):
             logits = logits.masked_fill(~mask[:, None, None, :], float("-inf"))
         attention = self.dropout(torch.softmax(logits, dim=-1))  # B x h x M(i) x M(j)
@@ -82,7 +94,14 @@ class GATStack(nn.Module):
         self.layers = nn.ModuleList(GATLayer(dim, edge_dim, heads, dropout) for _ in range(depth))
 
     def forward(self, x: torch.Tensor, edges: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-        """Refine node features ``x [B x M x H]`` over the clique; padded rows are zeroed."""
-        for layer in self.layers:
-            x = layer(x, edges, mask)
+        """Refine node features ``x [B x M x H]`` over the clique; padded rows are zeroed.
+
+        The edges are the same in every layer, so their attention terms are one product for all layers.
+        """
+        layers = [cast(GATLayer, layer) for layer in self.layers]
+        if layers:
+            weight = torch.cat([layer.att_edge.weight for layer in layers])  # (L h) x E
+            edge_logits = F.linear(edges, weight).permute(0, 3, 1, 2).contiguous()  # B x (L h) x M x M
+            for i, layer in enumerate(layers):
+                x = layer(x, edges, mask, edge_logits[:, i * layer.heads : (i + 1) * layer.heads])
         return x * mask.unsqueeze(-1).to(x.dtype)

@@ -10,6 +10,7 @@ import numpy.typing as npt
 import torch
 
 from loopgnn_ros.core.model.checkpoint import CheckpointInfo, load_checkpoint
+from loopgnn_ros.core.model.gnn_onnx import OnnxQueryScores, resolve_query_scores
 from loopgnn_ros.core.model.loopgnn import LoopGNN, pad_cliques
 from loopgnn_ros.core.types import Features
 from loopgnn_ros.core.vlad import descriptor_matrix
@@ -56,11 +57,26 @@ class GnnScorer:
 
     needs_embedding: bool = True
 
-    def __init__(self, model: LoopGNN, info: CheckpointInfo, device: str = "cpu") -> None:
+    def __init__(
+        self,
+        model: LoopGNN,
+        info: CheckpointInfo,
+        device: str = "cpu",
+        query_scores: OnnxQueryScores | None = None,
+        path: Path | None = None,
+    ) -> None:
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         self.info = info
         self.name = info.name
+        self.query_scores = query_scores
+        #: the checkpoint file the network came from (None when built in memory)
+        self.path = path
+
+    @property
+    def backend(self) -> str:
+        """Return the runtime of the clique scores: ``onnxruntime`` or ``torch``."""
+        return "torch" if self.query_scores is None else "onnxruntime"
 
     @property
     def embedding_dim(self) -> int:
@@ -105,17 +121,26 @@ class GnnScorer:
             if x.ndim != 2 or x.shape[1] != self.embedding_dim:
                 raise ValueError(f"embeddings must be [K+1 x {self.embedding_dim}], got {tuple(x.shape)}")
         x, sim, mask = pad_cliques(x_list, s_list)
-        with torch.inference_mode():
-            scores = self.model.query_scores(x, sim, mask).cpu().numpy().astype(np.float32)
+        if self.query_scores is not None:
+            scores = self.query_scores(x.numpy(), sim.numpy(), mask.numpy())
+        else:
+            with torch.inference_mode():
+                scores = self.model.query_scores(x, sim, mask).cpu().numpy().astype(np.float32)
         return [scores[i, : int(e.shape[0]) - 1].copy() for i, e in enumerate(x_list)]
 
 
-def load_scorer(path: Path, device: str = "cpu") -> GnnScorer:
-    """Load a checkpoint into a :class:`GnnScorer`.
+def load_scorer(path: Path, device: str = "cpu", backend: str = "auto") -> GnnScorer:
+    """Load a checkpoint into a :class:`GnnScorer` whose clique scores run on ``backend``.
+
+    ``backend`` (``auto`` | ``torch`` | ``onnxruntime``): see
+    :func:`~loopgnn_ros.core.model.gnn_onnx.resolve_query_scores` (the export beside the checkpoint).
 
     Raises:
         FileNotFoundError: if ``path`` does not exist.
         CheckpointError: if it is not a valid checkpoint.
+        ValueError: an unknown backend, or ``onnxruntime`` on a non-CPU device.
+        OnnxUnavailableError: ``onnxruntime`` asked for and the export cannot run.
     """
     model, info = load_checkpoint(path, device)
-    return GnnScorer(model, info, device)
+    query_scores = resolve_query_scores(backend, device, Path(path))
+    return GnnScorer(model, info, device, query_scores, Path(path))

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from loopgnn_ros.core.detector import DetectorConfig
-from loopgnn_ros.core.features.base import check_backend
+from loopgnn_ros.core.features.base import BACKENDS, check_backend
 from loopgnn_ros.core.index import RetrievalConfig
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
 from loopgnn_ros.core.store import DESCRIPTOR_DTYPES
@@ -27,6 +27,8 @@ class BenchConfig:
         max_keypoints: keypoints per image.
         scorer: clique scorer (``loopgnn`` uses the shipped checkpoint, else a randomly initialised
             network of the same architecture: the same cost, meaningless scores).
+        scorer_backend: the detector's ``scorer_backend`` (the clique network's runtime; the results name
+            the one that ran, ``scorer_backend`` in the JSON).
         base_frames: distinct rendered frames the map entries are derived from.
         queries: query keyframes processed per map size.
         seed: seed of the synthetic drive and the augmentation.
@@ -59,6 +61,7 @@ class BenchConfig:
     extractor_backend: str = "auto"
     max_keypoints: int = 2048
     scorer: str = "loopgnn"
+    scorer_backend: str = "auto"
     base_frames: int = 120
     queries: int = 30
     seed: int = 0
@@ -95,6 +98,8 @@ class BenchConfig:
                 f"descriptor_dtype must be one of {DESCRIPTOR_DTYPES}, got {self.descriptor_dtype}"
             )
         check_backend(self.extractor, self.extractor_backend)
+        if self.scorer_backend not in BACKENDS:
+            raise ValueError(f"scorer_backend must be one of {BACKENDS}, got {self.scorer_backend!r}")
         RetrievalConfig(search=self.search, rerank=self.rerank, raw_dtype=self.raw_dtype)  # checks them
         lo, hi = self.keep_fraction
         if not 0.0 < lo <= hi <= 1.0:

@@ -94,6 +94,7 @@ class LiveConfig:
         startup_timeout_s: wait at most this long for the node's first diagnostics.
         settle_timeout_s: after the replay ends, wait at most this long for the queue to drain.
         extractor_backend: the node's ``extractor_backend`` (XFeat's network runtime).
+        scorer_backend: the node's ``scorer_backend`` (the clique network's runtime).
     """
 
     frames: int = 300
@@ -106,6 +107,7 @@ class LiveConfig:
     startup_timeout_s: float = 90.0
     settle_timeout_s: float = 60.0
     extractor_backend: str = "auto"
+    scorer_backend: str = "auto"
 
     @property
     def rendered_frames(self) -> int:
@@ -223,6 +225,7 @@ def _stop(process: subprocess.Popen[bytes]) -> None:
 def _detector_args(dataset: Any, weights: Path | None, config: LiveConfig, mode: LiveMode) -> list[str]:
     params: dict[str, object] = {
         "extractor_backend": config.extractor_backend,
+        "scorer_backend": config.scorer_backend,
         "image_topic": dataset.topics.image,
         "camera_info_topic": dataset.topics.camera_info,
         "odometry_topic": dataset.topics.odometry,
@@ -343,10 +346,16 @@ def _clean(run: dict[str, Any]) -> bool:
 
 
 def _save_weights(scorer: Any, workdir: Path) -> Path | None:
-    """Write a GNN scorer's network to a checkpoint the node can load (None for other scorers)."""
+    """Return a checkpoint of a GNN scorer's network the node can load (None for other scorers).
+
+    A scorer loaded from a file gives that file, so the node finds the ONNX export beside it too.
+    """
     model = getattr(scorer, "model", None)
     if model is None:
         return None
+    source = getattr(scorer, "path", None)
+    if source is not None and Path(source).is_file():
+        return Path(source)
     from loopgnn_ros.core.model.checkpoint import save_checkpoint
 
     path = workdir / "bench_scorer.pt"

@@ -215,7 +215,7 @@ def _bench_size(  # noqa: PLR0917 - internal
     }
 
 
-def _make_scorer(name: str) -> tuple[CliqueScorer, str]:
+def _make_scorer(name: str, backend: str) -> tuple[CliqueScorer, str]:
     """Return the scorer and where its weights came from."""
     from loopgnn_ros.core.scoring import create_scorer
 
@@ -225,7 +225,7 @@ def _make_scorer(name: str) -> tuple[CliqueScorer, str]:
 
     path = shipped_checkpoint_path(name)
     if path.is_file():
-        return create_scorer(name, path), str(path)
+        return create_scorer(name, path, backend=backend), str(path)
     import torch
 
     from loopgnn_ros.core.model.checkpoint import CheckpointInfo
@@ -259,7 +259,7 @@ def run_bench(config: BenchConfig, live: LiveConfig | None = None) -> dict[str, 
     extractor = create_extractor(
         config.extractor, max_keypoints=config.max_keypoints, backend=config.extractor_backend
     )
-    scorer, weights = _make_scorer(config.scorer)
+    scorer, weights = _make_scorer(config.scorer, config.scorer_backend)
     source = render_source(config, extractor, live_frames=live.rendered_frames if live else 0)
     detector_config = DetectorConfig(
         extractor=config.extractor,
@@ -282,6 +282,7 @@ def run_bench(config: BenchConfig, live: LiveConfig | None = None) -> dict[str, 
         "config": {k: (str(v) if isinstance(v, Path) else v) for k, v in dataclasses.asdict(config).items()},
         "extractor_backend": getattr(extractor, "backend", "torch"),
         "scorer": scorer.name,
+        "scorer_backend": getattr(scorer, "backend", "none"),
         "scorer_weights": weights,
         "detector_config": {
             "retrieval": dataclasses.asdict(detector_config.retrieval),
