@@ -136,6 +136,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=defaults.raw_dtype,
         help="the detector's retrieval.raw_dtype",
     )
+    parser.add_argument(
+        "--pca-dim", type=int, default=defaults.pca_dim, help="the detector's retrieval.pca_dim"
+    )
     _add_live_arguments(parser)
     parser.add_argument("--workdir", type=Path, default=None, help="where map files go (default: a temp dir)")
     parser.add_argument("--keep-maps", action="store_true", help="keep the map files in --workdir")
@@ -220,6 +223,7 @@ def run(args: argparse.Namespace) -> int:
             search=args.search,
             rerank=args.rerank,
             raw_dtype=args.raw_dtype,
+            pca_dim=args.pca_dim,
             workdir=args.workdir,
             keep_maps=args.keep_maps,
             progress=not args.no_progress,

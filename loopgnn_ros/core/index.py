@@ -66,6 +66,7 @@ class RetrievalConfig:
             exact raw neighbourhood on a 4.5k-keyframe map of real features (300: 0.97; PCA alone: 0.54).
         raw_dtype: precision of the raw rows kept in RAM with a PCA search (edge cosines move by < 3e-5
             in float16); the exact search keeps float32 rows (its scan is a float32 product).
+        pca_dim: a PCA search uses this many leading directions of the vocabulary's PCA (0 = all).
     """
 
     retrieval_ratio: float = setting(0.01, "VLAD neighbourhood as a fraction of the map", low=0.0, high=1.0)
@@ -87,6 +88,7 @@ class RetrievalConfig:
         "precision of the raw VLAD rows in RAM with a PCA search (exact: float32)",
         choices=RAW_DTYPES,
     )
+    pca_dim: int = setting(0, "leading PCA directions a PCA search uses (0 = all)", low=0, high=100000)
 
     def __post_init__(self) -> None:
         validate(self)
@@ -214,7 +216,11 @@ class VladIndex:
                 )
             from loopgnn_ros.core.reduced_search import ReducedSearch
 
-            self._reduced = ReducedSearch(projection, config.search)
+            if config.pca_dim > projection.dim:
+                raise ValueError(
+                    f"retrieval.pca_dim={config.pca_dim}: the vocabulary's PCA has only {projection.dim}"
+                )
+            self._reduced = ReducedSearch(projection.leading(config.pca_dim or projection.dim), config.search)
 
     def __len__(self) -> int:
         """Return the number of keyframes in the index."""

@@ -107,6 +107,19 @@ class VladProjection:
             f"{PREFIX}whiten": np.array(self.whiten),
         }
 
+    def leading(self, dim: int) -> VladProjection:
+        """Return the projection onto the ``dim`` leading directions (this one when ``dim`` is all of them).
+
+        Raises:
+            ValueError: if ``dim`` is not in ``[1, self.dim]``.
+        """
+        if not 1 <= dim <= self.dim:
+            raise ValueError(f"the projection has {self.dim} directions, cannot keep {dim}")
+        if dim == self.dim:
+            return self
+        components = np.ascontiguousarray(self.components[:, :dim])
+        return VladProjection(self.mean, components, self.eigenvalues[:dim].copy(), self.whiten)
+
     @classmethod
     def from_arrays(cls, data: Mapping[str, np.ndarray]) -> VladProjection | None:
         """Return the projection stored in a vocabulary file's arrays, or None when it has none."""

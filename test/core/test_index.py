@@ -226,3 +226,36 @@ def test_rerank_of_a_shortlist_takes_the_raw_top_k_among_the_pca_best():
         np.testing.assert_allclose(sims, x[ids] @ x[q], atol=1e-6)
         differs += int(np.any(ids != exact.query(x[q])[0]))
     assert differs  # the shortlist really was searched: on these rows it misses some of the exact top-K
+
+
+def test_pca_dim_searches_the_leading_directions_only():
+    d, n = 64, 600
+    cfg = RetrievalConfig(exclude_recent=5, min_neighbours=10, max_neighbours=10, search="flat", rerank=0)
+    x, projection, _ = _pca_index(d, n, cfg)
+    leading = projection.leading(12)
+    assert projection.leading(projection.dim) is projection and leading.dim == 12
+    np.testing.assert_allclose(
+        leading.transform(x[:50], normalise=False),
+        projection.transform(x[:50], normalise=False)[:, :12],
+        atol=1e-5,
+    )
+    index = VladIndex(d, replace(cfg, pca_dim=12), projection=projection)
+    full = VladIndex(d, cfg, projection=projection)
+    for i in range(n):
+        index.add(i, i * 10**9, x[i])
+        full.add(i, i * 10**9, x[i])
+    y = leading.transform(x)
+    differs = 0
+    for q in (0, 77, 400):
+        order = np.lexsort((np.arange(n - 5), -(y[: n - 5] @ y[q])))[
+            :10
+        ]  # brute force in the 12 leading dims
+        ids, sims = index.query(x[q])
+        np.testing.assert_array_equal(ids, order)
+        np.testing.assert_allclose(sims, y[order] @ y[q], atol=1e-5)
+        differs += int(np.any(ids != full.query(x[q])[0]))
+    assert differs  # 12 of 48 directions rank differently
+    with pytest.raises(ValueError, match="pca_dim=49: the vocabulary's PCA has only 48"):
+        VladIndex(d, replace(cfg, pca_dim=49), projection=projection)
+    with pytest.raises(ValueError, match="cannot keep 0"):
+        projection.leading(0)

@@ -47,6 +47,7 @@ class BenchConfig:
             the recall of its top-K reported.
         rerank: the detector's ``retrieval.rerank``.
         raw_dtype: the detector's ``retrieval.raw_dtype``.
+        pca_dim: the detector's ``retrieval.pca_dim``.
         sequence_depth: the detector's ``sequence.depth`` (following confirmed loops; 0 = off).
         verification_threads: the detector's ``verification_threads``.
         descriptor_dtype: precision of the map's local descriptors (the node's default: float32).
@@ -76,6 +77,7 @@ class BenchConfig:
     search: str = RetrievalConfig().search
     rerank: int = RetrievalConfig().rerank
     raw_dtype: str = RetrievalConfig().raw_dtype
+    pca_dim: int = RetrievalConfig().pca_dim
     sequence_depth: int = SequenceGuideConfig().depth
     verification_threads: int = DetectorConfig().verification_threads
     descriptor_dtype: str = DetectorNodeConfig().map_descriptor_dtype
@@ -83,6 +85,13 @@ class BenchConfig:
     workdir: Path | None = None
     keep_maps: bool = False
     progress: bool = True
+
+    @property
+    def retrieval(self) -> RetrievalConfig:
+        """Return the detector's retrieval settings these name."""
+        return RetrievalConfig(
+            search=self.search, rerank=self.rerank, raw_dtype=self.raw_dtype, pca_dim=self.pca_dim
+        )
 
     def __post_init__(self) -> None:
         if not self.sizes or min(self.sizes) < 1:
@@ -100,7 +109,7 @@ class BenchConfig:
         check_backend(self.extractor, self.extractor_backend)
         if self.scorer_backend not in BACKENDS:
             raise ValueError(f"scorer_backend must be one of {BACKENDS}, got {self.scorer_backend!r}")
-        RetrievalConfig(search=self.search, rerank=self.rerank, raw_dtype=self.raw_dtype)  # checks them
+        self.retrieval  # noqa: B018 - checks them
         lo, hi = self.keep_fraction
         if not 0.0 < lo <= hi <= 1.0:
             raise ValueError(f"keep_fraction must satisfy 0 < low <= high <= 1, got {self.keep_fraction}")

@@ -23,7 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.detector import STAGES, DetectorConfig, LoopDetector
-from loopgnn_ros.core.index import RetrievalConfig, VladIndex
+from loopgnn_ros.core.index import VladIndex
 from loopgnn_ros.core.reduced_search import SEARCH_KINDS
 from loopgnn_ros.core.scoring import CliqueScorer
 from loopgnn_ros.core.sequence_guide import SequenceGuideConfig
@@ -264,7 +264,7 @@ def run_bench(config: BenchConfig, live: LiveConfig | None = None) -> dict[str, 
     detector_config = DetectorConfig(
         extractor=config.extractor,
         extractor_backend=config.extractor_backend,
-        retrieval=RetrievalConfig(search=config.search, rerank=config.rerank, raw_dtype=config.raw_dtype),
+        retrieval=config.retrieval,
         max_keypoints=config.max_keypoints,
         scorer=scorer.name,
         sequence=dataclasses.replace(SequenceGuideConfig(), depth=config.sequence_depth),
