@@ -10,14 +10,62 @@ from __future__ import annotations
 import functools
 import hashlib
 import importlib.util
+import logging
 from pathlib import Path
 from typing import Any
 
-__all__ = ["OnnxUnavailableError", "memoised_sha256", "open_session", "record_metadata", "session_options"]
+import torch
+
+from loopgnn_ros.core.features.base import BACKENDS
+
+__all__ = [
+    "OnnxUnavailableError",
+    "fall_back",
+    "memoised_sha256",
+    "open_session",
+    "record_metadata",
+    "session_options",
+    "wants_onnxruntime",
+]
+
+_LOG = logging.getLogger(__name__)
+_WARNED: set[str] = set()
 
 
 class OnnxUnavailableError(RuntimeError):
     """An ONNX Runtime backend cannot run: no package, no (or a corrupt) file, or other weights."""
+
+
+def wants_onnxruntime(setting: str, requested: str, device: str) -> bool:
+    """Return whether the backend ``requested`` for ``setting`` tries ONNX Runtime on ``device``.
+
+    ``torch`` never does, nor ``auto`` on a non-CPU device (torch is meant there).
+
+    Raises:
+        ValueError: an unknown backend, or ``onnxruntime`` asked for on a non-CPU device.
+    """
+    if requested not in BACKENDS:
+        raise ValueError(f"{setting}={requested!r} is not one of {', '.join(BACKENDS)}")
+    if requested == "torch":
+        return False
+    if torch.device(device).type != "cpu":
+        if requested == "onnxruntime":
+            raise ValueError(f"{setting}=onnxruntime runs on the CPU only, not on device {device!r}")
+        return False
+    return True
+
+
+def fall_back(setting: str, requested: str, reason: str, what: str) -> None:
+    """Handle an ONNX Runtime backend that cannot run: an error if asked for, else one warning per reason.
+
+    Raises:
+        OnnxUnavailableError: ``requested`` is ``onnxruntime`` (the message says why it cannot run).
+    """
+    if requested == "onnxruntime":
+        raise OnnxUnavailableError(f"{setting}=onnxruntime: {reason}")
+    if reason not in _WARNED:
+        _WARNED.add(reason)
+        _LOG.warning("%s runs in torch (%s=auto): %s", what, setting, reason)
 
 
 @functools.lru_cache(maxsize=16)

@@ -13,7 +13,6 @@ Backends (``extractor_backend``): ``torch``; ``onnxruntime`` (an error when it c
 from __future__ import annotations
 
 import functools
-import logging
 from pathlib import Path
 from typing import Any
 
@@ -21,8 +20,13 @@ import numpy as np
 import torch
 from torch.nn import functional
 
-from loopgnn_ros.core.features.base import BACKENDS
-from loopgnn_ros.core.onnx_session import OnnxUnavailableError, memoised_sha256, open_session
+from loopgnn_ros.core.onnx_session import (
+    OnnxUnavailableError,
+    fall_back,
+    memoised_sha256,
+    open_session,
+    wants_onnxruntime,
+)
 
 __all__ = [
     "METADATA_WEIGHTS_SHA",
@@ -36,8 +40,6 @@ __all__ = [
     "weights_sha256",
 ]
 
-_LOG = logging.getLogger(__name__)
-
 
 #: metadata key of the ``.onnx`` holding the SHA-256 of the torch weights it was exported from
 METADATA_WEIGHTS_SHA = "loopgnn.xfeat_weights_sha256"
@@ -45,8 +47,6 @@ METADATA_WEIGHTS_SHA = "loopgnn.xfeat_weights_sha256"
 #: output names of the exported graph, in ``XFeatModel.forward``'s order
 OUTPUT_NAMES: tuple[str, ...] = ("feats", "keypoints", "heatmap")
 INPUT_NAME = "image"
-
-_WARNED: set[str] = set()
 
 
 def shipped_onnx_path() -> Path:
@@ -155,22 +155,12 @@ def resolve_backend(requested: str, device: str, onnx_path: Path, weights_path: 
         ValueError: unknown backend, or ``onnxruntime`` asked for on a non-CPU device.
         OnnxUnavailableError: ``onnxruntime`` asked for and it cannot run (the message says why).
     """
-    if requested not in BACKENDS:
-        raise ValueError(f"extractor_backend={requested!r} is not one of {', '.join(BACKENDS)}")
-    if requested == "torch":
-        return "torch"
-    if torch.device(device).type != "cpu":
-        if requested == "onnxruntime":
-            raise ValueError(f"extractor_backend=onnxruntime runs on the CPU only, not on device {device!r}")
+    if not wants_onnxruntime("extractor_backend", requested, device):
         return "torch"
     path = Path(onnx_path)
     mtime = path.stat().st_mtime_ns if path.is_file() else -1
     reason = _probe(str(path.resolve()), mtime, weights_sha256(weights_path))
     if not reason:
         return "onnxruntime"
-    if requested == "onnxruntime":
-        raise OnnxUnavailableError(f"extractor_backend=onnxruntime: {reason}")
-    if reason not in _WARNED:
-        _WARNED.add(reason)
-        _LOG.warning("XFeat falls back to torch (extractor_backend=auto): %s", reason)
+    fall_back("extractor_backend", requested, reason, "XFeat's network")
     return "torch"

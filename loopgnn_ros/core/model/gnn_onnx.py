@@ -14,7 +14,6 @@ Backends (``scorer_backend``): ``torch``; ``onnxruntime`` (an error when it cann
 
 from __future__ import annotations
 
-import logging
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,9 +23,15 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from loopgnn_ros.core.features.base import BACKENDS
 from loopgnn_ros.core.model.loopgnn import LoopGNN
-from loopgnn_ros.core.onnx_session import OnnxUnavailableError, memoised_sha256, open_session, record_metadata
+from loopgnn_ros.core.onnx_session import (
+    OnnxUnavailableError,
+    fall_back,
+    memoised_sha256,
+    open_session,
+    record_metadata,
+    wants_onnxruntime,
+)
 
 __all__ = [
     "METADATA_CHECKPOINT_SHA",
@@ -38,15 +43,12 @@ __all__ = [
     "resolve_query_scores",
 ]
 
-_LOG = logging.getLogger(__name__)
 
 #: metadata key of the ``.onnx`` holding the SHA-256 of the checkpoint it was exported from
 METADATA_CHECKPOINT_SHA = "loopgnn.checkpoint_sha256"
 INPUT_NAMES = ("x", "similarity", "mask")
 OUTPUT_NAME = "scores"
 OPSET = 17
-
-_WARNED: set[str] = set()
 
 
 def gnn_onnx_path(checkpoint: Path) -> Path:
@@ -190,21 +192,10 @@ def resolve_query_scores(requested: str, device: str, checkpoint: Path) -> OnnxQ
         ValueError: unknown backend, or ``onnxruntime`` asked for on a non-CPU device.
         OnnxUnavailableError: ``onnxruntime`` asked for and it cannot run (the message says why).
     """
-    if requested not in BACKENDS:
-        raise ValueError(f"scorer_backend={requested!r} is not one of {', '.join(BACKENDS)}")
-    if requested == "torch":
-        return None
-    if torch.device(device).type != "cpu":
-        if requested == "onnxruntime":
-            raise ValueError(f"scorer_backend=onnxruntime runs on the CPU only, not on device {device!r}")
+    if not wants_onnxruntime("scorer_backend", requested, device):
         return None
     try:
         return load_query_scores(Path(checkpoint), torch.get_num_threads())
     except OnnxUnavailableError as exc:
-        if requested == "onnxruntime":
-            raise OnnxUnavailableError(f"scorer_backend=onnxruntime: {exc}") from exc
-        reason = str(exc)
-        if reason not in _WARNED:
-            _WARNED.add(reason)
-            _LOG.warning("the clique network runs in torch (scorer_backend=auto): %s", reason)
+        fall_back("scorer_backend", requested, str(exc), "the clique network")
         return None
