@@ -12,20 +12,26 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import logging
 import math
 import os
 import shutil
 import sqlite3
+import threading
 from pathlib import Path
 from typing import BinaryIO
 
 import numpy as np
 import numpy.typing as npt
 
+_LOG = logging.getLogger(__name__)
+
 __all__ = [
     "ARRAY_DTYPES",
     "BlobError",
     "StorageError",
+    "WalCheckpointer",
+    "commit_and_truncate_log",
     "connect",
     "decode_array",
     "enable_wal",
@@ -145,6 +151,81 @@ def enable_wal(conn: sqlite3.Connection) -> None:
     """Switch a file database to WAL mode with ``synchronous=NORMAL`` (the first write to the file)."""
     conn.execute("PRAGMA journal_mode=WAL")
     conn.execute("PRAGMA synchronous=NORMAL")
+
+
+class WalCheckpointer:
+    """Checkpoint a WAL database's log on a thread of its own, so that no commit waits for it.
+
+    SQLite's automatic checkpoint runs inside the commit that takes the log past 1000 pages: with map
+    keyframes of ~0.55 MB that is every seventh keyframe, whose commit it stalled for ~28 ms (copying the
+    log into the file and syncing it; README "Performance"). The writer's connection gets
+    ``wal_autocheckpoint=0`` and this thread runs a PASSIVE checkpoint, which never blocks a writer or a
+    reader, after writes (:meth:`poke`), at most every ``period_s``. Nothing committed is at risk: the log
+    is part of the database until it is checkpointed, and a closing store still truncates it.
+    """
+
+    def __init__(self, path: Path, writer: sqlite3.Connection, period_s: float = 0.25) -> None:
+        writer.execute("PRAGMA wal_autocheckpoint=0")
+        self.path = Path(path)
+        self.period_s = float(period_s)
+        self.checkpoints = 0
+        self.failures = 0
+        self._wake = threading.Event()
+        self._stopping = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="loopgnn-wal-checkpoint", daemon=True)
+        self._thread.start()
+
+    def poke(self) -> None:
+        """Note a commit: the log is checkpointed soon."""
+        self._wake.set()
+
+    def stop(self) -> None:
+        """Stop the thread (its checkpoint in progress finishes first)."""
+        self._stopping.set()
+        self._wake.set()
+        self._thread.join()
+
+    def _run(self) -> None:
+        conn = sqlite3.connect(str(self.path))
+        try:
+            while True:
+                self._wake.wait()
+                if self._stopping.is_set():
+                    return
+                self._wake.clear()
+                self._checkpoint(conn)
+                if self._stopping.wait(self.period_s):
+                    return
+        finally:
+            conn.close()
+
+    def _checkpoint(self, conn: sqlite3.Connection) -> None:
+        try:
+            conn.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchall()
+            self.checkpoints += 1
+        except sqlite3.Error as exc:  # a full disk: the log keeps it all until a checkpoint succeeds
+            self.failures += 1
+            if self.failures == 1:
+                _LOG.warning("%s: the write-ahead log was not checkpointed (%s); retrying", self.path, exc)
+
+
+def commit_and_truncate_log(conn: sqlite3.Connection, path: Path | None, what: str) -> None:
+    """Commit, then checkpoint the write-ahead log into the file at ``path`` and truncate it (None: memory).
+
+    On a full disk the checkpoint cannot grow the file: what is committed stays in the log, which SQLite
+    reads back on the next open, so nothing committed is lost; that is logged and not raised.
+
+    Raises:
+        sqlite3.OperationalError: if the file system refuses the commit for another reason.
+    """
+    try:
+        conn.commit()
+        if path is not None:
+            conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+    except sqlite3.OperationalError as exc:
+        if not is_disk_full(exc):
+            raise
+        _LOG.warning("%s %s: disk full, the write-ahead log was not checkpointed (%s)", what, path, exc)
 
 
 def table_names(conn: sqlite3.Connection) -> set[str]:

@@ -36,6 +36,8 @@ from loopgnn_ros.core.map_schema import (
 )
 from loopgnn_ros.core.sqlite import (
     StorageError,
+    WalCheckpointer,
+    commit_and_truncate_log,
     connect,
     enable_wal,
     encode_array,
@@ -104,6 +106,7 @@ class MapStore(VocabularyRows):
         self.overflow: MemoryOverflow | None = None
         self.write_failures = 0
         self._file_lock = None
+        self._checkpointer: WalCheckpointer | None = None
         if self.path is not None:
             try:
                 self._file_lock = lock_file(self.path, min_free_bytes=min_free_bytes)
@@ -128,7 +131,10 @@ class MapStore(VocabularyRows):
             raise
 
     def _release(self) -> None:
-        """Close the connection (if open) and drop the file lock."""
+        """Stop the log's checkpoints, close the connection (if open) and drop the file lock."""
+        if self._checkpointer is not None:
+            self._checkpointer.stop()
+            self._checkpointer = None
         conn = getattr(self, "_conn", None)
         if conn is not None:
             conn.close()
@@ -149,6 +155,7 @@ class MapStore(VocabularyRows):
             self._check_existing()
         if self.path is not None:
             enable_wal(conn)
+            self._checkpointer = WalCheckpointer(self.path, conn)
         conn.executescript(SCHEMA)
         if existed:
             if metadata is not None:
@@ -228,6 +235,8 @@ class MapStore(VocabularyRows):
                 try:
                     self._add(keyframe, features, vlad, embedding)
                     self._remember(int(keyframe.id), features)
+                    if self._checkpointer is not None:
+                        self._checkpointer.poke()
                     return
                 except sqlite3.OperationalError as exc:
                     if not is_disk_full(exc):
@@ -341,16 +350,7 @@ class MapStore(VocabularyRows):
             sqlite3.OperationalError: if the file system refuses the commit for another reason.
         """
         with self._lock:
-            try:
-                self._conn.commit()
-                if self.path is not None:
-                    self._conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
-            except sqlite3.OperationalError as exc:
-                if not is_disk_full(exc):
-                    raise
-                _LOG.warning(
-                    "map %s: disk full, the write-ahead log was not checkpointed (%s)", self.path, exc
-                )
+            commit_and_truncate_log(self._conn, self.path, "map")
 
     def close(self) -> None:
         """Flush and close the database; release the file's lock."""

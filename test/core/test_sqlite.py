@@ -151,3 +151,38 @@ def test_map_store_refuses_another_schema_version_untouched(tmp_path: Path) -> N
     with pytest.raises(MapStoreError, match="schema version 2, this build reads 1"):
         MapStore(path, MapMetadata("xfeat", "abc"))
     assert _sha(path) == before and _journal_mode(path) == "delete"
+
+
+def test_the_map_log_is_checkpointed_by_its_own_thread_and_nothing_is_lost(tmp_path: Path) -> None:
+    import threading
+    import time
+
+    from loopgnn_ros.core.types import Features
+
+    path = tmp_path / "map.db"
+    rng = np.random.default_rng(0)
+    store = MapStore(path)
+    assert store._conn.execute("PRAGMA wal_autocheckpoint").fetchone()[0] == 0  # no commit checkpoints
+    checkpointer = store._checkpointer
+    assert checkpointer is not None and checkpointer._thread.is_alive()
+    for i in range(12):  # ~0.6 MB each: beyond SQLite's 1000-page automatic checkpoint
+        desc = rng.standard_normal((2048, 64)).astype(np.float32)
+        feats = Features(
+            rng.uniform(0, 512, (2048, 2)).astype(np.float32), desc, np.ones(2048, np.float32), (512, 512)
+        )
+        store.add(Keyframe(i, i * 10**8), feats, rng.standard_normal(64).astype(np.float32))
+    deadline = time.monotonic() + 10.0
+    while checkpointer.checkpoints == 0 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert checkpointer.checkpoints >= 1 and checkpointer.failures == 0
+    time.sleep(2 * checkpointer.period_s)  # the last poke's checkpoint
+    with closing(sqlite3.connect(str(path))) as other:  # a passive checkpoint now finds nothing left to copy
+        busy, log, copied = other.execute("PRAGMA wal_checkpoint(PASSIVE)").fetchone()
+    assert busy == 0 and log == copied
+    store.close()
+    assert not checkpointer._thread.is_alive()
+    assert "loopgnn-wal-checkpoint" not in [t.name for t in threading.enumerate()]
+    assert not Path(f"{path}-wal").exists() or Path(f"{path}-wal").stat().st_size == 0  # truncated on close
+    with MapStore(path) as again:
+        assert len(again) == 12
+        np.testing.assert_array_equal(again.features(11).descriptors, desc)
