@@ -7,8 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from model_fixtures import SMALL, one_seeded_thread  # noqa: F401 - the autouse fixture
 
-from loopgnn_ros.core.model import LoopGNN, ModelConfig, load_scorer, save_checkpoint, shipped_checkpoint_path
+from loopgnn_ros.core.model import LoopGNN, load_scorer, save_checkpoint, shipped_checkpoint_path
 from loopgnn_ros.core.model.gat import GATStack
 from loopgnn_ros.core.model.gnn_onnx import (
     METADATA_CHECKPOINT_SHA,
@@ -18,16 +19,6 @@ from loopgnn_ros.core.model.gnn_onnx import (
 )
 from loopgnn_ros.core.model.scorer import CHECKPOINT_NAMES
 from loopgnn_ros.core.onnx_session import OnnxUnavailableError
-
-SMALL = ModelConfig(
-    descriptor_dim=16, n_clusters=8, node_dim=32, edge_dim=8, depth=2, heads=4, head_hidden=16
-)
-
-
-@pytest.fixture(autouse=True)
-def _threads() -> None:
-    torch.set_num_threads(1)
-    torch.manual_seed(0)
 
 
 def _cliques(rng: np.random.Generator, sizes: tuple[int, ...], dim: int) -> tuple[list, list]:

@@ -3,6 +3,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from model_fixtures import SMALL, one_seeded_thread  # noqa: F401 - the autouse fixture
 
 from loopgnn_ros.core.model import (
     CheckpointError,
@@ -18,16 +19,6 @@ from loopgnn_ros.core.model import (
 )
 from loopgnn_ros.core.model.netvlad import NetVLAD
 from loopgnn_ros.core.types import Features
-
-SMALL = ModelConfig(
-    descriptor_dim=16, n_clusters=8, node_dim=32, edge_dim=8, depth=2, heads=4, head_hidden=16
-)
-
-
-@pytest.fixture(autouse=True)
-def _threads() -> None:
-    torch.set_num_threads(1)
-    torch.manual_seed(0)
 
 
 def _model() -> LoopGNN:
