@@ -78,6 +78,16 @@ def test_an_export_round_trips_with_padding_and_any_clique_size(tmp_path: Path) 
             assert a.size < 2 or np.ptp(a) > 0  # real scores, not a constant
 
 
+def test_the_command_exports_a_checkpoint_beside_it(tmp_path: Path) -> None:
+    from loopgnn_ros.cli import main
+
+    path = _checkpoint(tmp_path)
+    assert main(["export-onnx", "--checkpoint", str(path)]) == 0
+    assert (tmp_path / "small.onnx").is_file() and load_scorer(
+        path, backend="onnxruntime"
+    ).backend == "onnxruntime"
+
+
 def test_a_stale_or_missing_export_is_refused(tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     path = _checkpoint(tmp_path)
     with pytest.raises(OnnxUnavailableError, match=r"no clique network ONNX file.*export-onnx --checkpoint"):

@@ -155,8 +155,13 @@ def test_the_feature_cache_tells_the_runtimes_apart():
 
 def test_export_onnx_writes_a_checked_file(tmp_path):
     from loopgnn_ros.cli import main
+    from loopgnn_ros.core.model.gnn_onnx import gnn_onnx_path
+    from loopgnn_ros.core.model.scorer import shipped_checkpoint_path
 
+    shipped = gnn_onnx_path(shipped_checkpoint_path("loopgnn"))
+    before = shipped.stat().st_mtime_ns
     out = tmp_path / "x.onnx"
     assert main(["export-onnx", "--out", str(out), "--check-size", "96", "64"]) == 0
     assert onnx_weights_sha(out) == weights_sha256(shipped_xfeat_weights())
+    assert shipped.stat().st_mtime_ns == before  # --out: XFeat only, the shipped clique exports untouched
     assert XFeatExtractor(max_keypoints=64, onnx_path=out, backend="onnxruntime").backend == "onnxruntime"
