@@ -125,6 +125,10 @@ def test_quick_bench_writes_the_json_schema(tmp_path: Path) -> None:
         assert latency["total"]["p50"] >= latency["total_excl_extract"]["p50"]
         assert entry["candidates_per_keyframe"] >= 5  # retrieval returned real neighbourhoods
         assert entry["pairs_verified_per_keyframe"] >= 0.0
+        by_pairs = entry["keyframes_by_pairs_verified"]  # the queries, by how many pairs each verified
+        assert sum(by_pairs.values()) == 3
+        mean = sum(int(k) * n for k, n in by_pairs.items()) / 3
+        assert abs(mean - entry["pairs_verified_per_keyframe"]) < 1e-3
         assert entry["memory"]["rss_loaded_mb"] > 0
         assert 50 < entry["disk"]["map_per_keyframe_kb"] < 1000  # features on disk: ~0.3 MB per entry
         assert entry["disk"]["map_bytes"] > int(size) * 50_000

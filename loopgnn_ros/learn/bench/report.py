@@ -121,6 +121,10 @@ def format_report(results: dict[str, Any]) -> str:
             f"{only['search']} recall of the exact raw top-K {only['recall_of_exact']:.3f}"
             + (f", of the exact PCA top-K {only['recall_of_flat']:.3f}" if "recall_of_flat" in only else "")
         )
+        by_pairs = entry.get("keyframes_by_pairs_verified", {})
+        if by_pairs:
+            counts = ", ".join(f"{pairs}: {n}" for pairs, n in by_pairs.items())
+            lines.append(f"{size:>7} keyframes by pairs verified ({counts})")
         lines.append("")
     live = results.get("live")
     if live:

@@ -199,6 +199,8 @@ def _bench_size(  # noqa: PLR0917 - internal
         "latency_ms": {stage: latency_stats(values) for stage, values in samples.items()},
         "retrieval_only_ms": retrieval,
         "pairs_verified_per_keyframe": round(float(np.mean(verified)), 3),
+        # how many keyframes verified 0, 1, 2, ... pairs: the latency tail is the keyframes verifying several
+        "keyframes_by_pairs_verified": {str(k): verified.count(k) for k in sorted(set(verified))},
         "candidates_per_keyframe": round(float(np.mean(candidates)), 3),
         "closures_per_keyframe": round(float(np.mean(closures)), 3),
         "memory": {
