@@ -181,7 +181,7 @@ def test_the_map_log_is_checkpointed_by_its_own_thread_and_nothing_is_lost(tmp_p
     assert busy == 0 and log == copied
     store.close()
     assert not checkpointer._thread.is_alive()
-    assert "loopgnn-wal-checkpoint" not in [t.name for t in threading.enumerate()]
+    assert checkpointer._thread not in threading.enumerate()  # (other tests' open stores keep theirs)
     assert not Path(f"{path}-wal").exists() or Path(f"{path}-wal").stat().st_size == 0  # truncated on close
     with MapStore(path) as again:
         assert len(again) == 12
