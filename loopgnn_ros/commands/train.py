@@ -420,14 +420,12 @@ def run(args: argparse.Namespace) -> int:
 
 def _export_beside(checkpoint: Path) -> None:
     """Write the checkpoint's ONNX clique network beside it (the detector's ``scorer_backend: auto``)."""
-    from loopgnn_ros.core.model.gnn_onnx import export_gnn_onnx
+    from loopgnn_ros.commands.export_onnx import export_checkpoint
 
     try:
-        report = export_gnn_onnx(checkpoint)
+        export_checkpoint(checkpoint)
     except ImportError as exc:  # no onnx package: the scorer runs in torch
         _LOG.warning("no ONNX export of %s (%s): the detector scores its cliques in torch", checkpoint, exc)
-        return
-    _LOG.info("wrote %s (ORT vs torch max |score diff| %.1e)", report.path, report.max_abs_diff)
 
 
 def _run_whole_image(args: argparse.Namespace) -> int:
