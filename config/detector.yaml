@@ -6,7 +6,7 @@
 # Use: detector --ros-args --params-file config/detector.yaml
 detector:
   ros__parameters:
-    # --- DetectorConfig (loopgnn_ros.core.detector)
+    # --- DetectorConfig (loopgnn_ros.core.detector_config)
     extractor: xfeat  # local feature extractor (xfeat | orb | sift | aliked | disk)
     extractor_backend: auto  # runtime of the XFeat network (auto: onnxruntime if its .onnx is there) (auto | torch | onnxruntime)
     max_keypoints: 2048  # keypoints per image [16, 16384]
@@ -38,6 +38,7 @@ detector:
     scorer_backend: auto  # runtime of the clique network (auto: onnxruntime if its .onnx is there) (auto | torch | onnxruntime)
     score_threshold: 0.9  # candidates scoring at least this are verified [0, inf)
     max_verifications: 10  # most candidates verified per keyframe, followed loops included (0 = no limit) [0, 10000]
+    stop_after_accepted: 4  # stop verifying a keyframe's candidates once this many became loops (0 = verify all) [0, 10000]
     verified_score: fused  # how a verified candidate scores (inlier-ratio | clique | fused)
     gnn_weight: 0.1  # weight of the GNN score in the fused verified score [0, 1]
     min_verified_score: 0.88  # verified score a RANSAC-accepted candidate needs to become a loop closure [0, 2]

@@ -215,6 +215,7 @@ def _settings(args: argparse.Namespace) -> EvalSettings:
         rule=LoopRule(
             score_threshold=args.score_threshold,
             max_verifications=args.max_verifications,
+            stop_after_accepted=args.stop_after_accepted,
             verified_score=args.verified_score,
             gnn_weight=args.gnn_weight,
             min_verified_score=args.min_verified_score,

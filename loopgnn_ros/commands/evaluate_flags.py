@@ -32,6 +32,13 @@ def add_verification_arguments(parser: argparse.ArgumentParser, defaults: EvalSe
         "default %(default)s)",
     )
     parser.add_argument(
+        "--stop-after-accepted",
+        type=int,
+        default=rule.stop_after_accepted,
+        help="online protocol, as the node: stop verifying a keyframe's candidates once this many became "
+        "loop closures; the rest stay unverified (0 = verify all; default %(default)s)",
+    )
+    parser.add_argument(
         "--score-quantile",
         type=float,
         default=rule.score_quantile,

@@ -17,13 +17,17 @@ same :meth:`LoopRule.rank` and :meth:`LoopRule.accepts`.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.geometry import rotation_angle_deg
+
+if TYPE_CHECKING:
+    from loopgnn_ros.core.verify import Verification
 
 __all__ = ["FUSED_GNN_WEIGHT", "VERIFIED_SCORES", "LoopRule", "verified_rank"]
 
@@ -84,6 +88,8 @@ class LoopRule:
         score_quantile: also verify candidates among the best ``score_quantile`` fraction of every clique
             score the detector has seen so far (the paper's top 0.5 %, made causal by
             :class:`~loopgnn_ros.core.score_quantile.ScoreQuantile`; 0 = off).
+        stop_after_accepted: stop verifying a keyframe's selected candidates, in their order, once this
+            many became loop closures (:meth:`accepts`); the rest stay unverified (0 = verify them all).
     """
 
     score_threshold: float = 0.9
@@ -93,14 +99,17 @@ class LoopRule:
     min_verified_score: float = 0.88
     max_rotation_deg: float = 0.0
     score_quantile: float = 0.0
+    stop_after_accepted: int = 4
 
     def __post_init__(self) -> None:
         if self.verified_score not in VERIFIED_SCORES:
             raise ValueError(
                 f"verified_score must be one of {', '.join(VERIFIED_SCORES)}, not {self.verified_score!r}"
             )
-        if self.max_verifications < 0 or self.min_verified_score < 0 or self.max_rotation_deg < 0:
-            raise ValueError("max_verifications, min_verified_score and max_rotation_deg must be >= 0")
+        if min(self.max_verifications, self.stop_after_accepted) < 0:
+            raise ValueError("max_verifications and stop_after_accepted must be >= 0")
+        if self.min_verified_score < 0 or self.max_rotation_deg < 0:
+            raise ValueError("min_verified_score and max_rotation_deg must be >= 0")
         if not 0.0 <= self.gnn_weight <= 1.0:
             raise ValueError(f"gnn_weight must lie in [0, 1], not {self.gnn_weight}")
         if not 0.0 <= self.score_quantile < 1.0:
@@ -167,3 +176,33 @@ class LoopRule:
         if not self.confirms(accepted, T_query_match):
             return False
         return self.rank(score, accepted, inlier_ratio) - 1.0 >= self.min_verified_score - 1e-12
+
+    def verify_in_order(
+        self,
+        selected: Sequence[int],
+        scores: npt.NDArray[np.float32],
+        verify: Callable[[list[int]], list[Verification]],
+        batch: int = 1,
+    ) -> dict[int, Verification]:
+        """Verify the ``selected`` candidates (indices into ``scores``) in order; return index -> outcome.
+
+        With ``stop_after_accepted`` the candidates go to ``verify`` ``batch`` at a time (the verification
+        threads) and verification stops at the candidate that makes ``stop_after_accepted`` loop closures;
+        outcomes verified after it in the same batch are dropped, so the result does not depend on
+        ``batch``. Without it every candidate goes to ``verify`` at once.
+        """
+        todo = list(selected)
+        if self.stop_after_accepted <= 0:
+            return dict(zip(todo, verify(todo), strict=True))
+        outcomes: dict[int, Verification] = {}
+        accepted = 0
+        step = max(1, batch)
+        for start in range(0, len(todo), step):
+            part = todo[start : start + step]
+            for k, result in zip(part, verify(part), strict=True):
+                outcomes[k] = result
+                if self.accepts(float(scores[k]), result.accepted, result.inlier_ratio, result.T_query_match):
+                    accepted += 1
+                    if accepted >= self.stop_after_accepted:
+                        return outcomes
+        return outcomes

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -96,17 +97,24 @@ def test_threaded_verification_gives_the_same_outcome(
 ) -> None:
     poses, feats = observations
     runs = {}
-    for threads in (1, 3):
+    for threads, stop in itertools.product((1, 3), (0, 1)):
         config = DetectorConfig(
             scorer="xfeat-ransac",
             max_verifications=4,
+            stop_after_accepted=stop,
             retrieval=RetrievalConfig(exclude_recent=10),
             verification_threads=threads,
         )
         detector = LoopDetector(config, INTRINSICS, None, vocabulary, VerifyAllScorer())
-        runs[threads] = _run(detector, poses, feats)
+        runs[threads, stop] = _run(detector, poses, feats)
         detector.close()
-    single, threaded = runs[1], runs[3]
+    # stopping at the first loop closure verifies fewer pairs, on one thread as on three
+    verified = {key: sum(c.verified for r in run for c in r.candidates) for key, run in runs.items()}
+    assert verified[1, 1] == verified[3, 1] < verified[1, 0] == verified[3, 0]
+    for a, b in zip(runs[1, 1], runs[3, 1], strict=True):
+        assert a.candidates == b.candidates and len(a.closures) <= 1
+        assert [c.match_id for c in a.closures] == [c.match_id for c in b.closures]
+    single, threaded = runs[1, 0], runs[3, 0]
     assert sum(len(r.closures) for r in single) > 10
     assert sum(sum(c.verified for c in r.candidates) > 1 for r in single) > 10  # keyframes with a pool job
     for a, b in zip(single, threaded, strict=True):

@@ -10,6 +10,7 @@ import pytest
 
 from loopgnn_ros.core.detector import DetectorConfig
 from loopgnn_ros.core.loop_rule import VERIFIED_SCORES, LoopRule, verified_rank
+from loopgnn_ros.core.verify import Verification
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -77,11 +78,48 @@ def test_accepts_needs_ransac_a_pose_the_rotation_and_the_verified_score() -> No
     assert paper.accepts(0.1, True, 0.95, _turned(5.0)) and not paper.accepts(0.99, True, 0.85, _turned(5.0))
 
 
+def _outcome(accepted: bool, ratio: float = 0.95) -> Verification:
+    return Verification(
+        accepted, ratio, 100, 105, _turned(5.0) if accepted else None, "" if accepted else "no"
+    )
+
+
+def test_verify_in_order_stops_at_the_closure_that_reaches_the_count_whatever_the_batch() -> None:
+    scores = np.full(6, 0.95, dtype=np.float32)
+    table = {
+        0: _outcome(False),
+        1: _outcome(True),
+        2: _outcome(True, 0.5),
+        3: _outcome(True),
+        4: _outcome(True),
+    }
+    table[5] = _outcome(True)
+    rule = LoopRule(stop_after_accepted=2)  # candidate 2 passes RANSAC but not min_verified_score
+    results = {}
+    for batch in (1, 2, 4, 10):
+        calls: list[list[int]] = []
+
+        def verify(part: list[int], calls: list[list[int]] = calls) -> list[Verification]:
+            calls.append(part)
+            return [table[k] for k in part]
+
+        results[batch] = rule.verify_in_order([0, 1, 2, 3, 4, 5], scores, verify, batch)
+        assert all(len(part) <= batch for part in calls)
+        assert [k for part in calls for k in part][:4] == [0, 1, 2, 3]  # in order, never past a needed one
+    assert all(list(r) == [0, 1, 2, 3] for r in results.values())  # what came after 3 is dropped
+    everything = LoopRule(stop_after_accepted=0).verify_in_order([0, 1, 2, 3, 4], scores, verify, 1)
+    assert list(everything) == [0, 1, 2, 3, 4]
+    assert list(LoopRule(stop_after_accepted=9).verify_in_order([3, 0], scores, verify, 2)) == [3, 0]
+    assert LoopRule(stop_after_accepted=2).verify_in_order([], scores, verify, 2) == {}
+
+
 def test_bad_rules_are_refused() -> None:
     with pytest.raises(ValueError, match="verified_score"):
         LoopRule(verified_score="product")
     with pytest.raises(ValueError, match=">= 0"):
         LoopRule(max_verifications=-1)
+    with pytest.raises(ValueError, match=">= 0"):
+        LoopRule(stop_after_accepted=-1)
     with pytest.raises(ValueError, match="gnn_weight"):
         LoopRule(gnn_weight=1.5)
     with pytest.raises(ValueError, match="verified_score"):
@@ -93,7 +131,13 @@ def test_node_parameters_evaluation_and_shipped_file_define_one_rule() -> None:
     from loopgnn_ros.nodes.param_files import load_parameter_file
     from loopgnn_ros.nodes.params import unflatten
 
-    rule = LoopRule(score_threshold=0.7, max_verifications=4, verified_score="clique", min_verified_score=0.3)
+    rule = LoopRule(
+        score_threshold=0.7,
+        max_verifications=4,
+        stop_after_accepted=2,
+        verified_score="clique",
+        min_verified_score=0.3,
+    )
     # the rule's fields are the detector's parameters of the same names
     assert DetectorConfig(**dataclasses.asdict(rule)).rule == rule
     shipped = unflatten(DetectorConfig, load_parameter_file(ROOT / "config" / "detector.yaml", "detector"))

@@ -79,6 +79,7 @@ def _detector_config(
         scorer=str(getattr(scorer, "name", "vlad")),
         score_threshold=threshold,
         max_verifications=rule.max_verifications if mode == "rule" else 0,
+        stop_after_accepted=rule.stop_after_accepted if mode == "rule" else 0,
         verified_score=rule.verified_score,
         gnn_weight=rule.gnn_weight,
         min_verified_score=rule.min_verified_score,
