@@ -5,10 +5,5 @@
 # Use: detector --ros-args --params-file config/td2.yaml --params-file config/demo.yaml
 detector:
   ros__parameters:
-    max_keypoints: 1024  # half the keypoints: the demo runs three processes on a shared 2-core CPU (default 2048)
-    max_verifications: 5  # fewer verifications per keyframe, for the same time budget (default 10)
-    verification:
-      min_inlier_ratio: 0.88  # strict: raised from 0.8 until the demo bag gave no false loop (not a validated operating point) (default 0.5)
     max_rotation_deg: 30.0  # the ground-truth loop definition's rotation limit (default 0.0)
-    max_closures: 1  # the nearest verified view only (most inliers) (default 3)
     num_threads: 1  # one torch/BLAS thread: three processes share two cores (default 0)

@@ -30,14 +30,7 @@ USE_SIM_TIME_NOTE = "run on the bag's time: `replay` publishes /clock"
 
 #: the demo's detector settings that differ from the node defaults: value and why
 DEMO_DETECTOR: dict[str, tuple[ParamValue, str]] = {
-    "max_keypoints": (1024, "half the keypoints: the demo runs three processes on a shared 2-core CPU"),
-    "max_verifications": (5, "fewer verifications per keyframe, for the same time budget"),
-    "verification.min_inlier_ratio": (
-        0.88,
-        "strict: raised from 0.8 until the demo bag gave no false loop (not a validated operating point)",
-    ),
     "max_rotation_deg": (30.0, "the ground-truth loop definition's rotation limit"),
-    "max_closures": (1, "the nearest verified view only (most inliers)"),
     "num_threads": (1, "one torch/BLAS thread: three processes share two cores"),
 }
 

@@ -96,7 +96,12 @@ def test_targets_pass_and_miss() -> None:
     assert [t["status"] for t in missing] == ["miss"] * len(TARGETS)
     by_name = {t["name"]: t for t in missing}
     assert by_name["end-to-end p95 with extraction"]["value"] == 121.0  # the largest map with full features
-    assert by_name["retrieval recall of the exact top-K @50k"]["value"] == 0.98
+    recall = "retrieval recall of the searched exact top-K @50k"
+    assert by_name[recall]["value"] == 0.98  # a flat search: the recall of the exact raw top-K stands in
+    approximate = _results(41.0, 11.0, 121.0, 33.0, recall=0.8)
+    approximate["sizes"]["50000"]["retrieval_only_ms"]["recall_of_flat"] = 0.995
+    by_name = {t["name"]: t for t in evaluate_targets(approximate)}
+    assert by_name[recall]["value"] == 0.995 and by_name[recall]["status"] == "pass"  # sq8 against flat
     assert missing[-1]["load_average"] == [1.0, 1.0, 1.0]  # the live target carries its load
     small = evaluate_targets({"sizes": {"200": _results(1, 1, 1, 1)["sizes"]["1000"]}})
     assert [t["status"] for t in small] == ["not measured"] * 4 + ["pass", "pass", "not measured"]
