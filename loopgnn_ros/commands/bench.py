@@ -195,6 +195,13 @@ def _add_live_arguments(parser: argparse.ArgumentParser) -> None:
         "verification threads (without :N the detector's default) "
         f"(default {','.join(LIVE_MODES)}; the first gives live.sustained_kf_per_s)",
     )
+    parser.add_argument(
+        "--live-image-height",
+        type=int,
+        default=None,
+        help="the node's image_height in the live runs (0 = from the camera's aspect ratio: the bag's "
+        "512 x 272 frames at 512 x 288; default the node's own, 512)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -253,6 +260,7 @@ def _live_config(args: argparse.Namespace) -> LiveConfig:
         max_runs=_QUICK_LIVE_RUNS if quick else defaults.max_runs,
         extractor_backend=args.extractor_backend,
         scorer_backend=args.scorer_backend,
+        image_height=defaults.image_height if args.live_image_height is None else args.live_image_height,
     )
 
 

@@ -176,6 +176,7 @@ def test_live_run_reports_processed_keyframes(ros_domain: int, tmp_path: Path) -
     assert run["processed"] + run["dropped"] == run["offered"] - run["skipped"]
     assert run["processed"] >= 1 and run["latency_total_ms_p50"] > 0.0
     assert live["sustained_kf_per_s"] in (0.0, 1.0)
+    assert live["image_size"] == [512, 272] and live["prepared_size"] == [512, 512]  # the node's default size
 
 
 def test_bench_config_rejects_bad_verification_settings() -> None:
@@ -193,6 +194,8 @@ def test_live_modes_and_options() -> None:
 
     from loopgnn_ros.commands import bench as bench_command
     from loopgnn_ros.core.detector import DetectorConfig
+    from loopgnn_ros.learn.bench import live as live_module
+    from loopgnn_ros.learn.bench import scaled_dataset
     from loopgnn_ros.learn.bench.live import LiveConfig, LiveMode
 
     for name in ("pipelined", "sequential", "pipelined:1", "sequential:3"):
@@ -213,5 +216,9 @@ def test_live_modes_and_options() -> None:
     quick = bench_command._live_config(parser.parse_args(["--quick", "--live-modes", "pipelined:2"]))
     assert quick.stride == 1 and quick.rates == () and quick.modes == (LiveMode(True, 2),)
     assert LiveConfig().modes == (LiveMode(),)  # the node's defaults
+    assert full.image_height == DetectorConfig().image_height
+    aspect = bench_command._live_config(parser.parse_args(["--live-image-height", "0"]))
+    args = live_module._detector_args(scaled_dataset(0.5), None, aspect, LiveMode())
+    assert aspect.image_height == 0 and "image_height:=0" in args  # the node keeps the camera's aspect
     with pytest.raises(SystemExit):
         parser.parse_args(["--live-rates", "5,-1"])

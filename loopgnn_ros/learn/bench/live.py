@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from loopgnn_ros.core.detector import DetectorConfig
+from loopgnn_ros.core.image import prepared_size
 
 __all__ = ["LiveConfig", "LiveMode", "free_domain", "run_live"]
 
@@ -95,6 +96,7 @@ class LiveConfig:
         settle_timeout_s: after the replay ends, wait at most this long for the queue to drain.
         extractor_backend: the node's ``extractor_backend`` (XFeat's network runtime).
         scorer_backend: the node's ``scorer_backend`` (the clique network's runtime).
+        image_height: the node's ``image_height`` (0 = from the camera's aspect ratio).
     """
 
     frames: int = 300
@@ -108,6 +110,7 @@ class LiveConfig:
     settle_timeout_s: float = 60.0
     extractor_backend: str = "auto"
     scorer_backend: str = "auto"
+    image_height: int = DetectorConfig().image_height
 
     @property
     def rendered_frames(self) -> int:
@@ -236,6 +239,7 @@ def _detector_args(dataset: Any, weights: Path | None, config: LiveConfig, mode:
         "diagnostics_period_s": 0.25,
         "pipeline": str(mode.pipelined).lower(),
         "verification_threads": mode.verification_threads,
+        "image_height": int(config.image_height),
     }
     if weights is not None:
         params["weights_path"] = str(weights)
@@ -426,6 +430,11 @@ def run_live(  # noqa: PLR0917 - what a live run needs
         "path_m": round(_path_length(kept), 1),
         "queue_size": config.queue_size,
         "image_size": [int(dataset.width), int(dataset.height)],
+        "prepared_size": list(
+            prepared_size(
+                int(dataset.width), int(dataset.height), DetectorConfig().image_width, config.image_height
+            )
+        ),
         "modes": [mode.name for mode in config.modes],
         "runs": runs,
         "sustained_kf_per_s": by_mode[first],

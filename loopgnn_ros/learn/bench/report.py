@@ -136,7 +136,9 @@ def format_report(results: dict[str, Any]) -> str:
     if live:
         lines.append(
             f"live replay (detector node over DDS, {live.get('frames')} keyframes over "
-            f"{live.get('path_m', 0.0):.0f} m, queue {live.get('queue_size')}):"
+            f"{live.get('path_m', 0.0):.0f} m, queue {live.get('queue_size')}, frames "
+            f"{'x'.join(map(str, live.get('image_size', [])))} prepared at "
+            f"{'x'.join(map(str, live.get('prepared_size', [])))}):"
         )
         lines.append(
             f"  {'offered':>7} {'mode':<13} {'sustained':>9} {'processed':>11} {'dropped':>7} "
