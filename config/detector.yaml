@@ -83,7 +83,7 @@ detector:
     keyframe_distance_m: 0.5  # odometry path length between keyframes (m) [0.001, 1e+09]
     pairing_tolerance_s: 0.05  # largest image/odometry stamp difference of a pair (s) [0, 10]
     pairing_queue_size: 100  # messages kept per stream while pairing [1, 100000]
-    pairing_max_age_s: 1.0  # decide an image once it is this much older than the newest stamp (s) [0, 60]
+    pairing_max_age_s: 1.0  # decide an image this much older than the newest stamp once its odometry was silent as long (s) [0, 60]
     queue_size: 8  # keyframes waiting for the detector; the oldest is dropped when full [1, 100000]
     pipeline: true  # extract keyframe k+1 on a second thread while keyframe k is scored and verified
     map_path: ''  # SQLite map file (empty = in memory); an existing map is reloaded

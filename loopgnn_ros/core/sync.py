@@ -64,8 +64,10 @@ class ApproximateTimePairer(Generic[T]):
         slop_ns: largest accepted ``|stamp_other - stamp_pivot|``.
         queue_size: messages kept per stream (pending pivots, or candidates on other streams).
         max_age_ns: decide a pivot once the newest stamp seen on any stream is this much newer,
-            even if a stream has not caught up (a silent stream must not stall the output);
-            None waits for the queue to overflow or `flush`.
+            even if a stream has not caught up, provided that stream has also been silent that long
+            (no message arrived for ``max_age_ns`` by the arrival times given to `push`): a silent stream
+            must not stall the output, a stream that is only late (a busy executor serving it behind
+            the others) must not lose its partners. None waits for the queue to overflow or `flush`.
         pivot: name of the pivot stream.
     """
 
@@ -94,6 +96,8 @@ class ApproximateTimePairer(Generic[T]):
         self._queues: dict[str, deque[tuple[int, T]]] = {n: deque() for n in names}
         self._last: dict[str, int | None] = dict.fromkeys(names)
         self._newest: int | None = None
+        self._arrived: dict[str, int | None] = dict.fromkeys(names)
+        self._now: int | None = None
 
     @property
     def streams(self) -> list[str]:
@@ -104,8 +108,11 @@ class ApproximateTimePairer(Generic[T]):
         """Return how many messages of ``stream`` are queued."""
         return len(self._queues[stream])
 
-    def push(self, stream: str, stamp_ns: int, item: T) -> list[Match[T]]:
+    def push(self, stream: str, stamp_ns: int, item: T, arrival_ns: int | None = None) -> list[Match[T]]:
         """Add a message and return the matches it completes, oldest first.
+
+        ``arrival_ns`` is when the message arrived (a monotonic clock; None = its stamp, as when reading a
+        bag in stamp order): a stream counts as silent when nothing arrived on it for ``max_age_ns``.
 
         Raises:
             KeyError: if ``stream`` is not one of the pairer's streams.
@@ -113,6 +120,9 @@ class ApproximateTimePairer(Generic[T]):
         if stream not in self._queues:
             raise KeyError(f"unknown stream {stream!r}; streams are {self.streams}")
         stamp = int(stamp_ns)
+        arrival = stamp if arrival_ns is None else int(arrival_ns)
+        self._now = arrival if self._now is None else max(self._now, arrival)
+        self._arrived[stream] = arrival
         last = self._last[stream]
         if last is not None and stamp <= last:
             self.stats.out_of_order[stream] += 1
@@ -138,6 +148,8 @@ class ApproximateTimePairer(Generic[T]):
             queue.clear()
         self._last = dict.fromkeys(self._queues)
         self._newest = None
+        self._arrived = dict.fromkeys(self._queues)
+        self._now = None
 
     def push_many(self, messages: Iterable[tuple[str, int, T]]) -> list[Match[T]]:
         """Push ``(stream, stamp_ns, item)`` messages in order and return all completed matches."""
@@ -151,17 +163,31 @@ class ApproximateTimePairer(Generic[T]):
         return self._drain(final=True)
 
     def _ready(self, stamp: int) -> bool:
-        if (
+        """Return whether the pivot stamped ``stamp`` can be decided.
+
+        Every other stream caught up with it, or it is ``max_age_ns`` old and every stream that did not
+        catch up has been silent as long.
+        """
+        aged = (
             self.max_age_ns is not None
             and self._newest is not None
             and self._newest - stamp > self.max_age_ns
-        ):
-            return True
+        )
         for name in self.others:
             last = self._last[name]
-            if last is None or last < stamp:
+            if last is not None and last >= stamp:
+                continue
+            if not (aged and self._silent(name)):
                 return False
         return True
+
+    def _silent(self, name: str) -> bool:
+        """Return whether nothing arrived on ``name`` for ``max_age_ns`` (never = since the first message)."""
+        if self.max_age_ns is None or self._now is None:
+            return False
+        arrived = self._arrived[name]
+        since = arrived if arrived is not None else min(a for a in self._arrived.values() if a is not None)
+        return self._now - since > self.max_age_ns
 
     def _drain(self, *, final: bool) -> list[Match[T]]:
         out: list[Match[T]] = []

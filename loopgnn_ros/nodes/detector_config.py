@@ -87,7 +87,10 @@ class DetectorNodeConfig:
     )
     pairing_queue_size: int = setting(100, "messages kept per stream while pairing", low=1, high=100000)
     pairing_max_age_s: float = setting(
-        1.0, "decide an image once it is this much older than the newest stamp (s)", low=0.0, high=60.0
+        1.0,
+        "decide an image this much older than the newest stamp once its odometry was silent as long (s)",
+        low=0.0,
+        high=60.0,
     )
     queue_size: int = setting(
         8, "keyframes waiting for the detector; the oldest is dropped when full", low=1, high=100000

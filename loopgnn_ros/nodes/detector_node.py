@@ -255,7 +255,8 @@ class DetectorNode(Node):
 
     def _push(self, stream: str, stamp: int, item: Any) -> None:
         before = self.pairer.stats.out_of_order[stream]
-        matches = self.pairer.push(stream, stamp, item)
+        # arrival on the monotonic clock: a stream served late by a busy executor is not a silent one
+        matches = self.pairer.push(stream, stamp, item, time.monotonic_ns())
         if self.pairer.stats.out_of_order[stream] > before:
             self._skip(f"out-of-order {stream} stamp", f"stamp {stamp} ns is not newer than the last one")
         for match in matches:

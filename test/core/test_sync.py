@@ -105,6 +105,26 @@ def test_max_age_decides_without_partner_catching_up() -> None:
     assert [m.items for m in out] == [{"image": "i100", "odom": "o95"}]
 
 
+def test_a_late_stream_that_keeps_arriving_keeps_its_partners() -> None:
+    def pairer() -> ApproximateTimePairer[str]:
+        return ApproximateTimePairer(["image", "odom"], slop_ns=20 * MS, max_age_ns=200 * MS)
+
+    # a busy executor serves odometry behind the images: its stamps lag, but its messages keep arriving
+    late = pairer()
+    for k in range(1, 6):  # images 100 ... 500 ms on time, odometry stamped 91 ... 95 ms arriving with them
+        assert late.push("image", k * 100 * MS, f"i{k * 100}", arrival_ns=k * 100 * MS) == []
+        assert late.push("odom", (90 + k) * MS, f"o{90 + k}", arrival_ns=k * 100 * MS) == []
+    out = [m.items for m in late.push("odom", 102 * MS, "o102", arrival_ns=510 * MS)]
+    assert out == [{"image": "i100", "odom": "o102"}] and late.stats.unmatched == 0  # nothing aged out
+    # a silent one (nothing arrives after 95 ms) does not stall the images: they are decided as before
+    silent = pairer()
+    silent.push("odom", 95 * MS, "o95", arrival_ns=95 * MS)
+    assert silent.push("image", 100 * MS, "i100", arrival_ns=100 * MS) == []
+    assert silent.push("image", 250 * MS, "i250", arrival_ns=250 * MS) == []
+    out = [m.items for m in silent.push("image", 301 * MS, "i301", arrival_ns=301 * MS)]
+    assert out == [{"image": "i100", "odom": "o95"}]
+
+
 def test_pivot_choice_and_errors() -> None:
     pairer: ApproximateTimePairer[int] = ApproximateTimePairer(["odom", "image"], slop_ns=MS, pivot="image")
     assert pairer.streams == ["image", "odom"]
