@@ -137,6 +137,8 @@ def test_quick_bench_writes_the_json_schema(tmp_path: Path) -> None:
         assert entry["memory"]["rss_loaded_mb"] > 0
         assert 50 < entry["disk"]["map_per_keyframe_kb"] < 1000  # features on disk: ~0.3 MB per entry
         assert entry["disk"]["map_bytes"] > int(size) * 50_000
+        # each query keyframe adds its full feature set (~0.5 MB), measured with the log truncated both times
+        assert 100 < entry["disk"]["real_keyframe_kb"] < 2000
         only = entry["retrieval_only_ms"]
         assert set(only) >= {"search", "searched", "exact", "recall_of_exact"}
         # the default search approximates flat's PCA space, so it also reports the recall of flat's top-K

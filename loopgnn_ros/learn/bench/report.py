@@ -160,7 +160,7 @@ def format_report(results: dict[str, Any]) -> str:
         lines.append("")
     lines.append("targets:")
     for t in results["targets"]:
-        value = "-" if t["value"] is None else f"{t['value']:.2f}"
+        value = "-" if t["value"] is None else f"{t['value']:.3f}" if not t["unit"] else f"{t['value']:.2f}"
         sign = ">=" if t.get("at_least") else "<="
         load = f"  (load average {t['load_average']})" if t.get("load_average") else ""
         lines.append(

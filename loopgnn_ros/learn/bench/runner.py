@@ -157,8 +157,8 @@ def _bench_size(  # noqa: PLR0917 - internal
     tic = time.perf_counter()
     store = build_map(path, n_keyframes, source, vocabulary, scorer, config)
     build_s = time.perf_counter() - tic
+    store.close()  # truncates the write-ahead log: the map's size is the file's, as after the queries' flush
     disk_map = _map_file_bytes(path)
-    store.close()
 
     rss_before = rss_bytes()
     store = MapStore(path, cache_size=16, descriptor_dtype=config.descriptor_dtype)
