@@ -97,6 +97,7 @@ class ApproximateTimePairer(Generic[T]):
         self._last: dict[str, int | None] = dict.fromkeys(names)
         self._newest: int | None = None
         self._arrived: dict[str, int | None] = dict.fromkeys(names)
+        self._first: int | None = None
         self._now: int | None = None
 
     @property
@@ -121,6 +122,7 @@ class ApproximateTimePairer(Generic[T]):
             raise KeyError(f"unknown stream {stream!r}; streams are {self.streams}")
         stamp = int(stamp_ns)
         arrival = stamp if arrival_ns is None else int(arrival_ns)
+        self._first = arrival if self._first is None else self._first
         self._now = arrival if self._now is None else max(self._now, arrival)
         self._arrived[stream] = arrival
         last = self._last[stream]
@@ -149,6 +151,7 @@ class ApproximateTimePairer(Generic[T]):
         self._last = dict.fromkeys(self._queues)
         self._newest = None
         self._arrived = dict.fromkeys(self._queues)
+        self._first = None
         self._now = None
 
     def push_many(self, messages: Iterable[tuple[str, int, T]]) -> list[Match[T]]:
@@ -183,11 +186,10 @@ class ApproximateTimePairer(Generic[T]):
 
     def _silent(self, name: str) -> bool:
         """Return whether nothing arrived on ``name`` for ``max_age_ns`` (never = since the first message)."""
-        if self.max_age_ns is None or self._now is None:
+        if self.max_age_ns is None or self._now is None or self._first is None:
             return False
         arrived = self._arrived[name]
-        since = arrived if arrived is not None else min(a for a in self._arrived.values() if a is not None)
-        return self._now - since > self.max_age_ns
+        return self._now - (self._first if arrived is None else arrived) > self.max_age_ns
 
     def _drain(self, *, final: bool) -> list[Match[T]]:
         out: list[Match[T]] = []

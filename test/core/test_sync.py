@@ -123,6 +123,11 @@ def test_a_late_stream_that_keeps_arriving_keeps_its_partners() -> None:
     assert silent.push("image", 250 * MS, "i250", arrival_ns=250 * MS) == []
     out = [m.items for m in silent.push("image", 301 * MS, "i301", arrival_ns=301 * MS)]
     assert out == [{"image": "i100", "odom": "o95"}]
+    # a stream that never delivered anything is silent since the first message
+    never = pairer()
+    for k in range(1, 4):
+        never.push("image", k * 150 * MS, f"i{k * 150}", arrival_ns=k * 150 * MS)
+    assert never.stats.unmatched == 1 and never.pending("image") == 2  # i150 decided once 300 ms old
 
 
 def test_pivot_choice_and_errors() -> None:
