@@ -21,7 +21,7 @@ detector:
       search: sq8  # exact raw-VLAD search, or faiss in the PCA space (exact | flat | sq16 | sq8 | hnsw)
       rerank: 1000  # PCA shortlist re-ranked by the exact raw cosine (0 = rank by PCA cosine) [0, 100000]
       raw_dtype: float16  # precision of the raw VLAD rows in RAM with a PCA search (exact: float32) (float32 | float16)
-      pca_dim: 0  # leading PCA directions a PCA search uses (0 = all) [0, 100000]
+      pca_dim: 128  # leading PCA directions a PCA search uses, at most the PCA's (0 = all) [0, 100000]
     verification:
       method: magsac  # robust estimator of the fundamental matrix (magsac | ransac)
       threshold_px: 3.0  # RANSAC inlier threshold (px) [0.1, 100]

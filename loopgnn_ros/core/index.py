@@ -5,11 +5,11 @@
 - ``exact``: brute force on the raw VLAD rows, one matrix-vector product and ``np.argpartition`` per
   query. Memory bound: 50k x 4096 float32 is 800 MB read per query.
 - ``sq8`` (default) | ``flat`` | ``sq16`` | ``hnsw``: faiss in the vocabulary's PCA space
-  (:mod:`loopgnn_ros.core.reduced_search`), 256-D instead of 4096-D. With ``rerank > 0`` (default
-  1000) a shortlist of that many is re-ranked by the exact raw cosine, so the returned similarities are
-  exact and the neighbourhood is the exact one unless the shortlist missed some of it. ``sq8``'s 8-bit
-  rows only choose the shortlist (0.995 of ``flat``'s exact PCA top-K at 50k, the same recall of the raw
-  top-K), in a quarter of ``flat``'s memory read; a map no larger than the shortlist is re-ranked whole,
+  (:mod:`loopgnn_ros.core.reduced_search`), its 128 leading directions (``pca_dim``) instead of 4096-D.
+  With ``rerank > 0`` (default 1000) a shortlist of that many is re-ranked by the exact raw cosine, so the
+  returned similarities are exact and the neighbourhood is the exact one unless the shortlist missed some
+  of it. ``sq8``'s 8-bit rows only choose the shortlist (0.99 of ``flat``'s exact top-K in the same space
+  at 50k), in a quarter of ``flat``'s memory read; a map no larger than the shortlist is re-ranked whole,
   whatever the kind.
 
 The raw rows are always kept (the GNN's edge input is their cosine, :meth:`VladIndex.descriptors`), as
@@ -66,7 +66,10 @@ class RetrievalConfig:
             exact raw neighbourhood on a 4.5k-keyframe map of real features (300: 0.97; PCA alone: 0.54).
         raw_dtype: precision of the raw rows kept in RAM with a PCA search (edge cosines move by < 3e-5
             in float16); the exact search keeps float32 rows (its scan is a float32 product).
-        pca_dim: a PCA search uses this many leading directions of the vocabulary's PCA (0 = all).
+        pca_dim: a PCA search uses at most this many leading directions of the vocabulary's PCA (0 = all;
+            a PCA with fewer directions is searched whole). The default 128 of the shipped 256 reads half
+            the codes per query; it recalls 0.996 of the exact raw top-100 on a 4.4k-keyframe map of real
+            features (all 256: 0.998; README "Fewer PCA directions").
     """
 
     retrieval_ratio: float = setting(0.01, "VLAD neighbourhood as a fraction of the map", low=0.0, high=1.0)
@@ -88,7 +91,9 @@ class RetrievalConfig:
         "precision of the raw VLAD rows in RAM with a PCA search (exact: float32)",
         choices=RAW_DTYPES,
     )
-    pca_dim: int = setting(0, "leading PCA directions a PCA search uses (0 = all)", low=0, high=100000)
+    pca_dim: int = setting(
+        128, "leading PCA directions a PCA search uses, at most the PCA's (0 = all)", low=0, high=100000
+    )
 
     def __post_init__(self) -> None:
         validate(self)
@@ -96,6 +101,10 @@ class RetrievalConfig:
             raise ValueError(
                 f"need min_neighbours <= max_neighbours, got {self.min_neighbours} and {self.max_neighbours}"
             )
+
+    def searched_projection(self, projection: VladProjection) -> VladProjection:
+        """Return the part of the vocabulary's PCA a PCA search uses: its ``pca_dim`` leading directions."""
+        return projection.leading(min(self.pca_dim, projection.dim) if self.pca_dim else projection.dim)
 
     def for_projection(self, projection: VladProjection | None) -> RetrievalConfig:
         """Return these settings, or their exact raw equivalent when there is no PCA to search."""
@@ -216,11 +225,7 @@ class VladIndex:
                 )
             from loopgnn_ros.core.reduced_search import ReducedSearch
 
-            if config.pca_dim > projection.dim:
-                raise ValueError(
-                    f"retrieval.pca_dim={config.pca_dim}: the vocabulary's PCA has only {projection.dim}"
-                )
-            self._reduced = ReducedSearch(projection.leading(config.pca_dim or projection.dim), config.search)
+            self._reduced = ReducedSearch(config.searched_projection(projection), config.search)
 
     def __len__(self) -> int:
         """Return the number of keyframes in the index."""

@@ -255,7 +255,9 @@ def test_pca_dim_searches_the_leading_directions_only():
         np.testing.assert_allclose(sims, y[order] @ y[q], atol=1e-5)
         differs += int(np.any(ids != full.query(x[q])[0]))
     assert differs  # 12 of 48 directions rank differently
-    with pytest.raises(ValueError, match="pca_dim=49: the vocabulary's PCA has only 48"):
-        VladIndex(d, replace(cfg, pca_dim=49), projection=projection)
+    # more directions than the PCA has: the whole PCA is searched, as with 0
+    assert replace(cfg, pca_dim=49).searched_projection(projection) is projection
+    assert replace(cfg, pca_dim=0).searched_projection(projection) is projection
+    assert replace(cfg, pca_dim=12).searched_projection(projection).dim == 12
     with pytest.raises(ValueError, match="cannot keep 0"):
         projection.leading(0)

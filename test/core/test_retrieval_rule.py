@@ -75,3 +75,34 @@ def test_recent_window_counts_positions_and_seconds() -> None:
     assert mask.tolist() == [True, True, True, True, False, False]
     assert RetrievalConfig(exclude_recent=1).eligible(5, np.arange(6)).tolist() == [True] * 4 + [False] * 2
     assert rule.neighbour_count(10_000, 7) == 7
+
+
+def test_evaluation_searches_the_same_pca_directions_as_the_index() -> None:
+    """The offline PCA neighbourhoods use ``pca_dim`` leading directions and the shortlist, as the node."""
+    from loopgnn_ros.core.projection import VladProjection
+
+    rng = np.random.default_rng(3)
+    n, d = 400, 64
+    x = rng.normal(size=(n, d)).astype(np.float32)
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    stamps = np.arange(n, dtype=np.int64) * 100_000_000
+    projection = VladProjection.fit(x[:200], 48)
+    rule = RetrievalConfig(
+        min_neighbours=10, max_neighbours=10, exclude_recent=5, search="flat", rerank=30, pca_dim=12
+    )
+    sequence = _Stamps("pca", [SimpleNamespace(stamp_ns=int(s)) for s in stamps])
+    data = SequenceData(sequence, EvalSettings(protocol="online", retrieval=rule), np.zeros((n, n), bool))  # type: ignore[arg-type]
+    data.vocabulary = lambda _ext: SimpleNamespace(projection=projection)  # type: ignore[method-assign]
+    data.vlad = lambda _ext: x  # type: ignore[method-assign]
+    data.similarity = lambda _ext: x @ x.T  # type: ignore[method-assign]
+    offline = data.vlad_neighbourhoods("xfeat", rule)
+    whole = data.vlad_neighbourhoods("xfeat", RetrievalConfig(**{**rule.__dict__, "pca_dim": 0}))
+    index = VladIndex(d, rule, projection=projection)
+    differs = 0
+    for q in range(n):
+        if q in (150, 250, 399):
+            node, _ = index.query(x[q], stamp_ns=int(stamps[q]))
+            np.testing.assert_array_equal(offline[q], node)
+            differs += int(not np.array_equal(offline[q], whole[q]))
+        index.add(q, int(stamps[q]), x[q])
+    assert differs  # 12 of 48 directions shortlist other keyframes

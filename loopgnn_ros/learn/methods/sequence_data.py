@@ -281,17 +281,19 @@ class SequenceData:
     ) -> list[npt.NDArray[np.int64]]:
         """Return the VLAD neighbourhoods (:meth:`neighbourhoods`) in the space ``config.search`` searches.
 
-        ``exact`` (or a vocabulary without a PCA): the raw VLAD cosine; else the vocabulary's PCA cosine
-        (searched exactly, as the detector's ``flat``), the ``rerank`` best of it re-ranked by the raw cosine.
+        ``exact`` (or a vocabulary without a PCA): the raw VLAD cosine; else the cosine in the ``pca_dim``
+        leading directions of the vocabulary's PCA (searched exactly, as the detector's ``flat``), the
+        ``rerank`` best of it re-ranked by the raw cosine.
         """
         projection = self.vocabulary(extractor).projection
         cfg = (config or self.settings.retrieval).for_projection(projection)
         raw = self.similarity(extractor)
         if cfg.search == "exact" or projection is None:  # no PCA: the detector's fallback, exact raw
             return self.neighbourhoods(raw, cfg)
-        key = ("pca-similarity", extractor)
+        searched = cfg.searched_projection(projection)
+        key = ("pca-similarity", extractor, searched.dim)
         if key not in self.memo:
-            reduced = projection.transform(self.vlad(extractor))
+            reduced = searched.transform(self.vlad(extractor))
             self.memo[key] = reduced @ reduced.T
         hoods = self.neighbourhoods(self.memo[key], cfg)
         if not cfg.rerank:
