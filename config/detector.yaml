@@ -100,5 +100,6 @@ detector:
     clock_jump_back_s: 1.0  # the node clock going back by more than this restarts pairing and the session (s) [1e-09, 1e+09]
     device: cpu  # torch device of the extractor and scorer (cpu, cuda, cuda:0)
     num_threads: 0  # torch and BLAS CPU threads (0 = library defaults) [0, 1024]
+    extractor_threads: 2  # ONNX Runtime threads of XFeat's network (0 = num_threads); idle ones sleep, so a second one extracts on the core the scoring stage leaves free [0, 1024]
     diagnostics_period_s: 1.0  # period of /diagnostics (s) [0.05, 3600]
     markers_period_s: 1.0  # least time between two ~/loop_markers messages (s; 0: one per keyframe with closures); the marker holds every loop closure, so its size grows with the map [0, 3600]

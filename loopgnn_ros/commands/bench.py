@@ -105,6 +105,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="torch/BLAS threads (0 = library default)",
     )
     parser.add_argument(
+        "--extractor-threads",
+        type=int,
+        default=defaults.extractor_threads,
+        help="ONNX Runtime threads of XFeat's network, in the node too (default %(default)s)",
+    )
+    parser.add_argument(
         "--sequence-depth",
         type=int,
         default=defaults.sequence_depth,
@@ -224,6 +230,7 @@ def run(args: argparse.Namespace) -> int:
             base_frames=base_frames,
             queries=queries,
             num_threads=args.threads,
+            extractor_threads=args.extractor_threads,
             sequence_depth=args.sequence_depth,
             verification_threads=args.verification_threads,
             descriptor_dtype=args.map_descriptor_dtype,
@@ -261,6 +268,7 @@ def _live_config(args: argparse.Namespace) -> LiveConfig:
         extractor_backend=args.extractor_backend,
         scorer_backend=args.scorer_backend,
         image_height=defaults.image_height if args.live_image_height is None else args.live_image_height,
+        extractor_threads=args.extractor_threads,
     )
 
 

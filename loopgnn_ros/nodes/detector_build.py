@@ -44,6 +44,7 @@ def build_detector(
         max_keypoints=config.max_keypoints,
         device=node_config.device,
         backend=config.extractor_backend,
+        num_threads=node_config.extractor_threads,
     )
     scorer = create_scorer(
         config.scorer, node_config.weights_path or None, node_config.device, config.scorer_backend

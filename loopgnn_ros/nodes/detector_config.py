@@ -128,6 +128,13 @@ class DetectorNodeConfig:
     )
     device: str = setting("cpu", "torch device of the extractor and scorer (cpu, cuda, cuda:0)")
     num_threads: int = setting(0, "torch and BLAS CPU threads (0 = library defaults)", low=0, high=1024)
+    extractor_threads: int = setting(
+        2,
+        "ONNX Runtime threads of XFeat's network (0 = num_threads); idle ones sleep, so a second one "
+        "extracts on the core the scoring stage leaves free",
+        low=0,
+        high=1024,
+    )
     diagnostics_period_s: float = setting(1.0, "period of /diagnostics (s)", low=0.05, high=3600.0)
     markers_period_s: float = setting(
         1.0,

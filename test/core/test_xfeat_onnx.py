@@ -86,6 +86,21 @@ def test_the_session_runs_on_the_given_threads():
     assert (options.intra_op_num_threads, options.inter_op_num_threads) == (1, 1)
 
 
+def test_two_session_threads_find_the_same_features(pair):
+    """The node's ``extractor_threads`` (2) changes the speed of extraction, not its keypoints."""
+    from loopgnn_ros.core.features import create_extractor
+
+    two = create_extractor("xfeat", backend="onnxruntime", num_threads=2)
+    assert two._model.net.session.get_session_options().intra_op_num_threads == 2  # type: ignore[attr-defined]
+    for width, height, seed in ((512, 512, 5), (512, 288, 6)):
+        image = _scene(width, height, seed)
+        a, b = pair[1].extract(image), two.extract(image)
+        assert len(a.keypoints) > 500
+        np.testing.assert_array_equal(a.keypoints, b.keypoints)
+        np.testing.assert_array_equal(a.scores, b.scores)
+        np.testing.assert_array_equal(a.descriptors, b.descriptors)
+
+
 def test_a_missing_file_falls_back_to_torch_with_one_warning(tmp_path, caplog):
     missing = tmp_path / "absent.onnx"
     with caplog.at_level(logging.WARNING, logger="loopgnn_ros.core.features.xfeat_onnx"):

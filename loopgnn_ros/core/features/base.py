@@ -95,7 +95,7 @@ def extractor_metric(name: str) -> str:
 
 
 def create_extractor(
-    name: str, *, max_keypoints: int = 2048, device: str = "cpu", backend: str = "auto"
+    name: str, *, max_keypoints: int = 2048, device: str = "cpu", backend: str = "auto", num_threads: int = 0
 ) -> Extractor:
     """Build the extractor ``name`` (one of ``EXTRACTOR_NAMES``).
 
@@ -105,6 +105,8 @@ def create_extractor(
         device: torch device.
         backend: XFeat's network runtime, ``auto`` | ``torch`` | ``onnxruntime`` (`xfeat_onnx.BACKENDS`);
             the other extractors have one runtime and take ``auto`` or ``torch``.
+        num_threads: ONNX Runtime threads of XFeat's network (0 = ``torch.get_num_threads()``); the
+            keypoints and descriptors are the same with any number.
 
     Raises:
         ValueError: unknown name or backend, or ``onnxruntime`` for an extractor other than xfeat.
@@ -120,7 +122,7 @@ def create_extractor(
     module = importlib.import_module(module_name)
     factory: Callable[..., Extractor] = getattr(module, class_name)
     if name == "xfeat":
-        return factory(max_keypoints=max_keypoints, device=device, backend=backend)
+        return factory(max_keypoints=max_keypoints, device=device, backend=backend, num_threads=num_threads)
     return factory(max_keypoints=max_keypoints, device=device)
 
 

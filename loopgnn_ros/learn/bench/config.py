@@ -52,6 +52,7 @@ class BenchConfig:
         verification_threads: the detector's ``verification_threads``.
         descriptor_dtype: precision of the map's local descriptors (the node's default: float32).
         num_threads: torch and BLAS threads (0 = library defaults).
+        extractor_threads: ONNX Runtime threads of XFeat's network (the node's ``extractor_threads``).
         workdir: where map files go (a temporary folder when None); removed unless ``keep_maps``.
         keep_maps: keep the map files.
         progress: show progress bars.
@@ -82,6 +83,7 @@ class BenchConfig:
     verification_threads: int = DetectorConfig().verification_threads
     descriptor_dtype: str = DetectorNodeConfig().map_descriptor_dtype
     num_threads: int = 1
+    extractor_threads: int = DetectorNodeConfig().extractor_threads
     workdir: Path | None = None
     keep_maps: bool = False
     progress: bool = True

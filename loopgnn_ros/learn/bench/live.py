@@ -35,6 +35,7 @@ from typing import Any
 
 from loopgnn_ros.core.detector import DetectorConfig
 from loopgnn_ros.core.image import prepared_size
+from loopgnn_ros.nodes.detector_config import DetectorNodeConfig
 
 __all__ = ["LiveConfig", "LiveMode", "free_domain", "run_live"]
 
@@ -97,6 +98,7 @@ class LiveConfig:
         extractor_backend: the node's ``extractor_backend`` (XFeat's network runtime).
         scorer_backend: the node's ``scorer_backend`` (the clique network's runtime).
         image_height: the node's ``image_height`` (0 = from the camera's aspect ratio).
+        extractor_threads: the node's ``extractor_threads`` (ONNX Runtime threads of XFeat's network).
     """
 
     frames: int = 300
@@ -111,6 +113,7 @@ class LiveConfig:
     extractor_backend: str = "auto"
     scorer_backend: str = "auto"
     image_height: int = DetectorConfig().image_height
+    extractor_threads: int = DetectorNodeConfig().extractor_threads
 
     @property
     def rendered_frames(self) -> int:
@@ -236,6 +239,7 @@ def _detector_args(dataset: Any, weights: Path | None, config: LiveConfig, mode:
         "keyframe_distance_m": 0.01,
         "queue_size": int(config.queue_size),
         "num_threads": 1,
+        "extractor_threads": int(config.extractor_threads),
         "diagnostics_period_s": 0.25,
         "pipeline": str(mode.pipelined).lower(),
         "verification_threads": mode.verification_threads,

@@ -23,6 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.detector import STAGES, DetectorConfig, LoopDetector
+from loopgnn_ros.core.features import Extractor
 from loopgnn_ros.core.index import VladIndex
 from loopgnn_ros.core.reduced_search import SEARCH_KINDS
 from loopgnn_ros.core.scoring import CliqueScorer
@@ -240,6 +241,18 @@ def _make_scorer(name: str, backend: str) -> tuple[CliqueScorer, str]:
     return GnnScorer(LoopGNN(model_config), CheckpointInfo(model_config)), "random-init (no checkpoint)"
 
 
+def _make_extractor(config: BenchConfig) -> Extractor:
+    """Return the bench's extractor, with the node's ONNX Runtime threads."""
+    from loopgnn_ros.core.features import create_extractor
+
+    return create_extractor(
+        config.extractor,
+        max_keypoints=config.max_keypoints,
+        backend=config.extractor_backend,
+        num_threads=config.extractor_threads,
+    )
+
+
 def _limit_threads(num_threads: int) -> None:
     if num_threads <= 0:
         return
@@ -252,15 +265,12 @@ def _limit_threads(num_threads: int) -> None:
 
 def run_bench(config: BenchConfig, live: LiveConfig | None = None) -> dict[str, Any]:
     """Run the benchmark (and the live run when ``live`` is given); return the results as JSON data."""
-    from loopgnn_ros.core.features import create_extractor
     from loopgnn_ros.core.vlad import shipped_vocabulary_path
 
     _limit_threads(config.num_threads)
     started = time.perf_counter()
     vocabulary = VladVocabulary.load(shipped_vocabulary_path(config.extractor))
-    extractor = create_extractor(
-        config.extractor, max_keypoints=config.max_keypoints, backend=config.extractor_backend
-    )
+    extractor = _make_extractor(config)
     scorer, weights = _make_scorer(config.scorer, config.scorer_backend)
     source = render_source(config, extractor, live_frames=live.rendered_frames if live else 0)
     detector_config = DetectorConfig(
