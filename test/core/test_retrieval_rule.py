@@ -1,6 +1,6 @@
 """The one retrieval rule: the node's index, training cliques and both evaluation protocols agree."""
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from types import SimpleNamespace
 
 import numpy as np
@@ -96,7 +96,7 @@ def test_evaluation_searches_the_same_pca_directions_as_the_index() -> None:
     data.vlad = lambda _ext: x  # type: ignore[method-assign]
     data.similarity = lambda _ext: x @ x.T  # type: ignore[method-assign]
     offline = data.vlad_neighbourhoods("xfeat", rule)
-    whole = data.vlad_neighbourhoods("xfeat", RetrievalConfig(**{**rule.__dict__, "pca_dim": 0}))
+    whole = data.vlad_neighbourhoods("xfeat", replace(rule, pca_dim=0))
     index = VladIndex(d, rule, projection=projection)
     differs = 0
     for q in range(n):

@@ -23,7 +23,7 @@ import numpy as np
 import numpy.typing as npt
 
 from loopgnn_ros.core.detector import STAGES, DetectorConfig, LoopDetector
-from loopgnn_ros.core.features import Extractor
+from loopgnn_ros.core.features import Extractor, create_extractor
 from loopgnn_ros.core.index import VladIndex
 from loopgnn_ros.core.reduced_search import SEARCH_KINDS
 from loopgnn_ros.core.scoring import CliqueScorer
@@ -243,8 +243,6 @@ def _make_scorer(name: str, backend: str) -> tuple[CliqueScorer, str]:
 
 def _make_extractor(config: BenchConfig) -> Extractor:
     """Return the bench's extractor, with the node's ONNX Runtime threads."""
-    from loopgnn_ros.core.features import create_extractor
-
     return create_extractor(
         config.extractor,
         max_keypoints=config.max_keypoints,
