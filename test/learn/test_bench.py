@@ -16,6 +16,7 @@ from loopgnn_ros.learn.bench import (
     TARGETS,
     augment_features,
     evaluate_targets,
+    format_report,
     latency_stats,
     rss_bytes,
 )
@@ -121,6 +122,9 @@ def test_quick_bench_writes_the_json_schema(tmp_path: Path) -> None:
     assert results["schema_version"] == BENCH_SCHEMA_VERSION
     assert set(results["sizes"]) == {"60", "150"}
     assert results["source"]["base_frames"] == 4 and results["source"]["keypoints_per_base_frame"] > 100
+    probe = results["environment"]["compute_probe"]  # what the cores deliver together, beside the load
+    assert probe["threads"] >= 1 and probe["alone_ms"] > 0.0 and probe["effective_cores"] > 0.0
+    assert "cores' worth" in format_report(results)
     for size, entry in results["sizes"].items():
         latency = entry["latency_ms"]
         assert set(latency) == {*STAGES, "total_excl_extract", "total_cpu"}

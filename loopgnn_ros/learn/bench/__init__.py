@@ -18,8 +18,8 @@ entry (their retrieval, embedding and GNN costs are unchanged; their verificatio
 as not representative).
 
 Modules: ``config`` (`BenchConfig`), ``maps`` (rendered source frames and map stores), ``runner``
-(`run_bench`), ``live`` (the detector node under replay, `run_live`) and ``report`` (targets and the
-text report).
+(`run_bench`), ``live`` (the detector node under replay, `run_live`), ``probe`` (what the cores deliver
+when all run, printed beside the load average) and ``report`` (targets and the text report).
 """
 
 from __future__ import annotations

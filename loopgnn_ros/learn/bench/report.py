@@ -97,11 +97,22 @@ def evaluate_targets(results: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
+def _probe_line(probe: dict[str, Any] | None) -> list[str]:
+    """Return the report line of the core probe (none for results written before it existed)."""
+    if not probe:
+        return []
+    return [
+        f"cores: {probe['kernel']} {probe['alone_ms']:.2f} ms alone, {probe['together_ms']:.2f} ms on "
+        f"{probe['threads']} threads at once: {probe['effective_cores']:.2f} cores' worth"
+    ]
+
+
 def format_report(results: dict[str, Any]) -> str:
     """Return the human-readable tables of a benchmark result."""
     lines = [
         f"loopgnn bench ({results['config']['extractor']}, scorer {results['scorer']}, "
         f"weights {results['scorer_weights']}, load average {results['environment']['load_average']})",
+        *_probe_line(results["environment"].get("compute_probe")),
         "",
         f"{'map':>7} {'stage':<20} {'p50 ms':>9} {'p95 ms':>9} {'max ms':>9}",
     ]

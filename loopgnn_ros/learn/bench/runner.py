@@ -34,6 +34,7 @@ from loopgnn_ros.core.vlad import VladVocabulary
 from loopgnn_ros.learn.bench.config import BenchConfig
 from loopgnn_ros.learn.bench.live import LiveConfig, run_live
 from loopgnn_ros.learn.bench.maps import MAP_START_NS, SourceFrames, build_map, render_source
+from loopgnn_ros.learn.bench.probe import probe_cores
 from loopgnn_ros.learn.bench.report import evaluate_targets
 
 __all__ = ["BENCH_SCHEMA_VERSION", "latency_stats", "rss_bytes", "run_bench"]
@@ -304,6 +305,7 @@ def run_bench(config: BenchConfig, live: LiveConfig | None = None) -> dict[str, 
         "environment": {
             "cpus": os.cpu_count(),
             "load_average": [round(x, 2) for x in os.getloadavg()],
+            "compute_probe": probe_cores(),
             "python": platform.python_version(),
             "machine": platform.machine(),
         },

@@ -1,0 +1,83 @@
+"""What the machine's cores deliver together: one compute kernel timed alone, then on every core at once.
+
+A "2-core" virtual machine may deliver less than two cores of arithmetic when both run: its vCPUs can be
+hyper-threads of one physical core, or share it with other guests. The benchmark's latency and live figures
+depend on that, so it prints the probe beside the load average. The kernel is verification's own: the
+product of two 2048 x 64 float32 descriptor matrices (one BLAS thread), timed on one thread and then on
+``threads`` threads at once (NumPy releases the GIL inside the product).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+__all__ = ["descriptor_product", "probe_cores"]
+
+
+def descriptor_product(keypoints: int = 2048, dim: int = 64, seed: int = 0) -> Callable[[], None]:
+    """Return a call computing one ``keypoints x dim`` by ``dim x keypoints`` float32 product."""
+    rng = np.random.default_rng(seed)
+    a = rng.standard_normal((keypoints, dim)).astype(np.float32)
+    b = rng.standard_normal((keypoints, dim)).astype(np.float32)
+    out = np.empty((keypoints, keypoints), np.float32)
+
+    def run() -> None:
+        np.matmul(a, b.T, out=out)
+
+    return run
+
+
+def _timed(work: Callable[[], None], repeats: int) -> float:
+    """Return the median wall time of ``work`` in ms over ``repeats`` calls (after one warm-up)."""
+    work()
+    times = []
+    for _ in range(repeats):
+        tic = time.perf_counter()
+        work()
+        times.append((time.perf_counter() - tic) * 1e3)
+    return float(np.median(times))
+
+
+def probe_cores(
+    work_factory: Callable[[], Callable[[], None]] = descriptor_product,
+    threads: int | None = None,
+    repeats: int = 100,
+) -> dict[str, Any]:
+    """Time ``work`` on one thread, then on ``threads`` threads at once (default: the CPUs).
+
+    Each thread gets its own ``work_factory()`` (its own buffers). Returns the median ms per call alone
+    (``alone_ms``) and with all threads busy (``together_ms``, the slowest thread's median), and
+    ``effective_cores = threads * alone_ms / together_ms``: how many cores' worth of that work the machine
+    delivered with every thread running (``threads`` on a machine whose cores do not share).
+    """
+    count = max(1, int(threads if threads is not None else (os.cpu_count() or 1)))
+    results = [0.0] * count
+    start = threading.Barrier(count)
+    with threadpool_limits(1, user_api="blas"):
+        alone = _timed(work_factory(), repeats)
+        works = [work_factory() for _ in range(count)]
+
+        def one(i: int) -> None:
+            start.wait()
+            results[i] = _timed(works[i], repeats)
+
+        pool = [threading.Thread(target=one, args=(i,), name=f"probe-{i}") for i in range(count)]
+        for thread in pool:
+            thread.start()
+        for thread in pool:
+            thread.join()
+    together = max(results)
+    return {
+        "kernel": "2048x64 @ 64x2048 float32 product, one BLAS thread",
+        "threads": count,
+        "alone_ms": round(alone, 3),
+        "together_ms": round(together, 3),
+        "effective_cores": round(count * alone / max(together, 1e-9), 2),
+    }
