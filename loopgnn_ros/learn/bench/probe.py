@@ -34,6 +34,12 @@ def descriptor_product(keypoints: int = 2048, dim: int = 64, seed: int = 0) -> C
     return run
 
 
+def _usable_cpus() -> int:
+    """Return the CPUs this process may run on (its affinity mask where the OS has one)."""
+    affinity = getattr(os, "sched_getaffinity", None)
+    return len(affinity(0)) if affinity is not None else (os.cpu_count() or 1)
+
+
 def _timed(work: Callable[[], None], repeats: int) -> float:
     """Return the median wall time of ``work`` in ms over ``repeats`` calls (after one warm-up)."""
     work()
@@ -50,14 +56,14 @@ def probe_cores(
     threads: int | None = None,
     repeats: int = 100,
 ) -> dict[str, Any]:
-    """Time ``work`` on one thread, then on ``threads`` threads at once (default: the CPUs).
+    """Time ``work`` on one thread, then on ``threads`` threads at once (default: the usable CPUs).
 
     Each thread gets its own ``work_factory()`` (its own buffers). Returns the median ms per call alone
     (``alone_ms``) and with all threads busy (``together_ms``, the slowest thread's median), and
     ``effective_cores = threads * alone_ms / together_ms``: how many cores' worth of that work the machine
     delivered with every thread running (``threads`` on a machine whose cores do not share).
     """
-    count = max(1, int(threads if threads is not None else (os.cpu_count() or 1)))
+    count = max(1, int(threads if threads is not None else _usable_cpus()))
     results = [0.0] * count
     start = threading.Barrier(count)
     with threadpool_limits(1, user_api="blas"):
