@@ -40,15 +40,9 @@ def _usable_cpus() -> int:
     return len(affinity(0)) if affinity is not None else (os.cpu_count() or 1)
 
 
-def _timed(work: Callable[[], None], repeats: int) -> float:
-    """Return the median wall time of ``work`` in ms over ``repeats`` calls (after one warm-up)."""
-    work()
-    times = []
+def _run(work: Callable[[], None], repeats: int) -> None:
     for _ in range(repeats):
-        tic = time.perf_counter()
         work()
-        times.append((time.perf_counter() - tic) * 1e3)
-    return float(np.median(times))
 
 
 def probe_cores(
@@ -58,28 +52,35 @@ def probe_cores(
 ) -> dict[str, Any]:
     """Time ``work`` on one thread, then on ``threads`` threads at once (default: the usable CPUs).
 
-    Each thread gets its own ``work_factory()`` (its own buffers). Returns the median ms per call alone
-    (``alone_ms``) and with all threads busy (``together_ms``, the slowest thread's median), and
-    ``effective_cores = threads * alone_ms / together_ms``: how many cores' worth of that work the machine
-    delivered with every thread running (``threads`` on a machine whose cores do not share).
+    Each thread gets its own ``work_factory()`` (its own buffers) and one warm-up call. ``alone_ms`` is the
+    wall time of ``repeats`` calls on one thread, divided by ``repeats``; ``together_ms`` the wall time until
+    every thread has made ``repeats`` calls, divided by ``repeats``. ``effective_cores = threads * alone_ms /
+    together_ms`` is how many cores' worth of that work the machine delivered with every thread running
+    (``threads`` where the cores do not share, 1 where the threads take turns).
     """
     count = max(1, int(threads if threads is not None else _usable_cpus()))
-    results = [0.0] * count
-    start = threading.Barrier(count)
+    start = threading.Barrier(count + 1)
     with threadpool_limits(1, user_api="blas"):
-        alone = _timed(work_factory(), repeats)
+        work = work_factory()
+        work()
+        tic = time.perf_counter()
+        _run(work, repeats)
+        alone = (time.perf_counter() - tic) * 1e3 / repeats
         works = [work_factory() for _ in range(count)]
 
         def one(i: int) -> None:
+            works[i]()
             start.wait()
-            results[i] = _timed(works[i], repeats)
+            _run(works[i], repeats)
 
         pool = [threading.Thread(target=one, args=(i,), name=f"probe-{i}") for i in range(count)]
         for thread in pool:
             thread.start()
+        start.wait()
+        tic = time.perf_counter()
         for thread in pool:
             thread.join()
-    together = max(results)
+        together = (time.perf_counter() - tic) * 1e3 / repeats
     return {
         "kernel": "2048x64 @ 64x2048 float32 product, one BLAS thread",
         "threads": count,
