@@ -49,6 +49,7 @@ def probe_cores(
     work_factory: Callable[[], Callable[[], None]] = descriptor_product,
     threads: int | None = None,
     repeats: int = 100,
+    kernel: str = "2048x64 @ 64x2048 float32 product, one BLAS thread",
 ) -> dict[str, Any]:
     """Time ``work`` on one thread, then on ``threads`` threads at once (default: the usable CPUs).
 
@@ -56,7 +57,8 @@ def probe_cores(
     wall time of ``repeats`` calls on one thread, divided by ``repeats``; ``together_ms`` the wall time until
     every thread has made ``repeats`` calls, divided by ``repeats``. ``effective_cores = threads * alone_ms /
     together_ms`` is how many cores' worth of that work the machine delivered with every thread running
-    (``threads`` where the cores do not share, 1 where the threads take turns).
+    (``threads`` where the cores do not share, 1 where the threads take turns). ``kernel`` names the work
+    in the result.
     """
     count = max(1, int(threads if threads is not None else _usable_cpus()))
     start = threading.Barrier(count + 1)
@@ -82,7 +84,7 @@ def probe_cores(
             thread.join()
         together = (time.perf_counter() - tic) * 1e3 / repeats
     return {
-        "kernel": "2048x64 @ 64x2048 float32 product, one BLAS thread",
+        "kernel": kernel,
         "threads": count,
         "alone_ms": round(alone, 3),
         "together_ms": round(together, 3),
